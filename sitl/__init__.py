@@ -1,0 +1,1 @@
+"""quad-sitl: the simulated world (vehicle, sensors, camera, target) behind a MAVLink link."""
