@@ -1,0 +1,295 @@
+"""MAVLink endpoints from pymavlink-style connection strings, with parsing at the edge.
+
+Why not ``mavutil.mavlink_connection``: the BRIEF measured ``recv_match`` at ~35 us a tick over
+parsing a raw socket's bytes, its ``udpin`` keeps every address that ever sent a datagram as a
+client forever, and it binds with SO_REUSEADDR so a second process silently shares the port.
+This module keeps the part of pymavlink that is good (the generated MAVLink encoder/decoder)
+and owns the sockets:
+
+* ``udpin:HOST:PORT``  bind and serve clients. A client is an address that sent a *valid*
+  MAVLink frame; it is dropped after ``client_timeout`` seconds (wall clock) of silence, and
+  with ``max_clients=1`` the latest sender replaces the previous one (a restarted peer).
+  The port is bound without SO_REUSEADDR, so a port another process holds is refused with
+  :class:`PortInUseError` instead of being shared.
+* ``udpout:HOST:PORT`` send to a fixed address from an ephemeral port; replies are read.
+* ``tcp:HOST:PORT`` (client), ``tcpin:HOST:PORT`` (server) and serial devices
+  (``/dev/ttyUSB0[,BAUD]`` or ``serial:/dev/x:BAUD``) go through pymavlink's port classes,
+  but frames are still parsed here.
+
+Every frame sent or received can be appended to a :class:`mavio.tlog.TlogWriter`.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (needs MAVLINK20 first)
+
+__all__ = ["mavlink", "Link", "LinkError", "PortInUseError", "open_link", "parse_url", "Endpoint"]
+
+_MAX_DATAGRAM = 65535
+
+
+class LinkError(Exception):
+    """A connection string or an endpoint that cannot be used."""
+
+
+class PortInUseError(LinkError):
+    """Another process already holds the UDP/TCP port we were asked to bind."""
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    kind: str  # "udpin" | "udpout" | "tcp" | "tcpin" | "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 115200
+
+
+def parse_url(url: str) -> Endpoint:
+    """Parse a pymavlink connection string (``udpin:127.0.0.1:14580`` ...)."""
+    if not isinstance(url, str) or not url:
+        raise LinkError(f"empty connection string {url!r}")
+    text = url.replace("://", ":")
+    head, _, rest = text.partition(":")
+    head = head.lower()
+    if head in ("udpin", "udpout", "udp", "tcp", "tcpin"):
+        host, sep, port_text = rest.rpartition(":")
+        if not sep or not port_text.isdigit():
+            raise LinkError(f"connection string {url!r}: expected {head}:HOST:PORT")
+        port = int(port_text)
+        if not 0 <= port <= 65535:
+            raise LinkError(f"connection string {url!r}: port {port} out of range")
+        kind = "udpin" if head == "udp" else head
+        return Endpoint(kind, host or "127.0.0.1", port)
+    if head == "serial":
+        device, _, baud = rest.rpartition(":")
+        if not device:
+            device, baud = rest, "115200"
+        if not baud.isdigit():
+            raise LinkError(f"connection string {url!r}: bad baud rate {baud!r}")
+        return Endpoint("serial", device=device, baud=int(baud))
+    if text.startswith("/dev/") or text.startswith("COM"):
+        device, _, baud = text.partition(",")
+        return Endpoint("serial", device=device, baud=int(baud) if baud.isdigit() else 115200)
+    raise LinkError(f"unsupported connection string {url!r} (use udpin:, udpout:, tcp:, tcpin: or a serial device)")
+
+
+class Link:
+    """One MAVLink endpoint. ``link.mav`` is the pymavlink encoder: ``link.mav.heartbeat_send(...)``.
+
+    ``recv()`` returns the messages parsed from everything that has arrived; it never raises on
+    bad bytes (they are counted in ``stats["rx_bad"]``).
+    """
+
+    def __init__(self, url: str, *, system: int, component: int, tlog=None,
+                 client_timeout: float | None = 5.0, max_clients: int | None = None):
+        self.url = url
+        self.endpoint = parse_url(url)
+        self.tlog = tlog
+        self.client_timeout = client_timeout
+        self.max_clients = max_clients
+        self.clients: dict[tuple[str, int], float] = {}
+        self.stats = {"rx_frames": 0, "rx_bad": 0, "tx_frames": 0, "rx_bytes": 0, "tx_errors": 0}
+        self._sock: socket.socket | None = None
+        self._port = None  # pymavlink port object for tcp / serial
+        self._dest: tuple[str, int] | None = None
+        self._last_sender: tuple[str, int] | None = None
+        self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
+        self.mav.robust_parsing = True
+        self._open()
+
+    # --- opening --------------------------------------------------------------------------
+    def _open(self) -> None:
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                # Deliberately no SO_REUSEADDR: a port someone else holds is an error, not shared.
+                sock.bind((ep.host, ep.port))
+            except OSError as exc:
+                sock.close()
+                if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                    raise PortInUseError(f"UDP port {ep.host}:{ep.port} is already in use by another process") from exc
+                raise LinkError(f"cannot bind {self.url}: {exc}") from exc
+            sock.setblocking(False)
+            self._sock = sock
+        elif ep.kind == "udpout":
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setblocking(False)
+            try:
+                self._dest = (socket.gethostbyname(ep.host), ep.port)
+            except OSError as exc:
+                sock.close()
+                raise LinkError(f"cannot resolve {self.url}: {exc}") from exc
+            self._sock = sock
+        else:
+            from pymavlink import mavutil  # only for tcp / serial ports
+
+            try:
+                if ep.kind == "serial":
+                    conn = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)
+                elif ep.kind == "tcp":
+                    conn = mavutil.mavtcp(f"{ep.host}:{ep.port}", autoreconnect=True, retries=3)
+                else:
+                    conn = mavutil.mavtcpin(f"{ep.host}:{ep.port}")
+            except Exception as exc:  # pymavlink raises many kinds here
+                raise LinkError(f"cannot open {self.url}: {exc}") from exc
+            self._port = conn
+
+    # --- file protocol used by pymavlink's MAVLink.send ------------------------------------
+    def write(self, buf: bytes) -> None:
+        self.stats["tx_frames"] += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        if self._sock is not None:
+            if self._dest is not None:
+                self._sendto(buf, self._dest)
+            else:
+                for addr in self.live_clients():
+                    self._sendto(buf, addr)
+        elif self._port is not None:
+            try:
+                self._port.write(buf)
+            except Exception:
+                self.stats["tx_errors"] += 1
+
+    def _sendto(self, buf: bytes, addr) -> None:
+        try:
+            self._sock.sendto(buf, addr)
+        except OSError:
+            # Nobody listening, buffer full: a real link just loses the frame.
+            self.stats["tx_errors"] += 1
+
+    def send(self, msg) -> None:
+        """Pack and send a pymavlink message object."""
+        self.mav.send(msg)
+
+    def send_to(self, msg, addr) -> None:
+        """Send to one udpin client only (a reply that concerns nobody else)."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.stats["tx_frames"] += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        self._sendto(buf, addr)
+
+    # --- clients ---------------------------------------------------------------------------
+    def live_clients(self) -> list[tuple[str, int]]:
+        if self.client_timeout is None:
+            return list(self.clients)
+        now = time.monotonic()
+        stale = [a for a, t in self.clients.items() if now - t > self.client_timeout]
+        for a in stale:
+            del self.clients[a]
+        return list(self.clients)
+
+    @property
+    def has_peer(self) -> bool:
+        return self._dest is not None or self._port is not None or bool(self.live_clients())
+
+    @property
+    def last_sender(self):
+        return self._last_sender
+
+    def _register(self, addr) -> None:
+        if self.max_clients == 1 and addr not in self.clients:
+            self.clients.clear()
+        elif self.max_clients and len(self.clients) >= self.max_clients and addr not in self.clients:
+            oldest = min(self.clients, key=self.clients.get)
+            del self.clients[oldest]
+        self.clients[addr] = time.monotonic()
+
+    # --- receiving -------------------------------------------------------------------------
+    def fileno(self) -> int:
+        if self._sock is not None:
+            return self._sock.fileno()
+        return self._port.fd if self._port is not None else -1
+
+    def wait(self, timeout: float) -> bool:
+        """Block up to ``timeout`` s until data is readable."""
+        fd = self.fileno()
+        if fd < 0:
+            time.sleep(timeout)
+            return False
+        try:
+            readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return False
+        return bool(readable)
+
+    def recv(self, timeout: float = 0.0) -> list:
+        """All messages that have arrived (waiting up to ``timeout`` s for the first datagram)."""
+        if timeout > 0 and not self.wait(timeout):
+            return []
+        out: list = []
+        if self._sock is not None:
+            while True:
+                try:
+                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break  # e.g. ICMP port unreachable reported on a later call
+                msgs = self._parse(data)
+                if msgs:
+                    self._last_sender = addr
+                    if self._dest is None:
+                        self._register(addr)
+                    for m in msgs:
+                        m._link_addr = addr  # which client sent it (for replies)
+                    out.extend(msgs)
+        elif self._port is not None:
+            try:
+                data = self._port.recv(4096)
+            except Exception:
+                data = b""
+            if data:
+                out.extend(self._parse(data))
+        return out
+
+    def _parse(self, data: bytes) -> list:
+        self.stats["rx_bytes"] += len(data)
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except Exception:
+            # robust_parsing should prevent this; a hostile frame must never kill the caller
+            self.stats["rx_bad"] += 1
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            return []
+        if not msgs:
+            return []
+        good = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.stats["rx_bad"] += 1
+                continue
+            self.stats["rx_frames"] += 1
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+            good.append(m)
+        return good
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._port is not None:
+            try:
+                self._port.close()
+            except Exception:
+                pass
+            self._port = None
+
+
+def open_link(url: str, *, system: int, component: int, **kwargs) -> Link:
+    """Open an endpoint; raises :class:`LinkError` / :class:`PortInUseError` with a clear message."""
+    return Link(url, system=system, component=component, **kwargs)
