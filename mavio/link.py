@@ -129,6 +129,8 @@ class Link:
             except OSError as exc:
                 sock.close()
                 raise LinkError(f"cannot resolve {self.url}: {exc}") from exc
+            # A loopback peer gets a loopback source address: nothing leaves the machine.
+            sock.bind(("127.0.0.1" if self._dest[0].startswith("127.") else "", 0))
             self._sock = sock
         else:
             from pymavlink import mavutil  # only for tcp / serial ports
@@ -238,6 +240,9 @@ class Link:
                     break
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on a later call
+                # A UDP datagram carries whole frames: whatever a previous (truncated or hostile)
+                # datagram left half-parsed must not swallow the frames of this one.
+                self._reset_parser()
                 msgs = self._parse(data)
                 if msgs:
                     self._last_sender = addr
@@ -254,6 +259,14 @@ class Link:
             if data:
                 out.extend(self._parse(data))
         return out
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        if mav.buf_len():
+            self.stats["rx_bad"] += 1
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def _parse(self, data: bytes) -> list:
         self.stats["rx_bytes"] += len(data)
