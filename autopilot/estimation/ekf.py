@@ -1,0 +1,519 @@
+"""The autopilot's state estimator: a 17-state error-state EKF on filterpy.
+
+Attitude is a nominal quaternion (body -> NED) with a 3-state rotation error in NED axes
+held in the filter and folded back after every accepted update (multiplicative EKF); every
+other state is additive and is the filter's own `x`.  Layout (see ekf_model.py and
+docs/estimation.md): d_theta(3) v_ned(3) p_ned(3) gyro_bias(3) accel_bias_z(1)
+target_rel_ne(2) target_vel_ne(2).
+
+The nominal state is integrated with plain floats; filterpy does the covariance algebra
+(F P F^T + Q in `predict`, the Joseph-form update in `update`).  Gating is done on
+filterpy's own innovation `y` and its covariance `S`: a rejected update is undone.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from . import ekf_model as m
+from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
+from .types import EkfParams, NavEstimate, TestRatios
+
+if TYPE_CHECKING:  # the vision module is optional at run time: only .f, .width, .height are read
+    from autopilot.vision.pinhole import CameraIntrinsics
+
+KINDS = ("range", "flow", "mag", "target", "target_heading", "fake_vel")
+
+
+class _Filter(ExtendedKalmanFilter):
+    """filterpy's EKF with the state prediction done outside (plain-float strapdown)."""
+
+    def predict_x(self, u=0):  # noqa: ARG002 - x was already propagated by Ekf.predict
+        pass
+
+
+def _finite(*values) -> bool:
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def _wrapped_residual(a, b):
+    r = a - b
+    r[0] = m.wrap_pi(float(r[0]))
+    return r
+
+
+class Ekf:
+    """EKF fusing IMU (prediction), optical flow + range, magnetometer and camera."""
+
+    def __init__(self, params: EkfParams, *, camera: CameraIntrinsics | None = None,
+                 target_length_m: float = 0.2):
+        if not isinstance(params, EkfParams):
+            raise TypeError(f"params must be EkfParams, not {type(params).__name__}")
+        params.validate()
+        if not (math.isfinite(target_length_m) and target_length_m > 0.0):
+            raise ValueError(f"target_length_m: {target_length_m!r} must be a positive length")
+        self.params = params
+        self.camera = camera
+        self.target_length_m = float(target_length_m)
+        self._F = np.eye(N_STATES)
+        self._Q = np.zeros((N_STATES, N_STATES))
+        self._H = {k: np.zeros((k, N_STATES)) for k in (1, 2, 3)}
+        self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
+        self.counters: dict[str, int] = {}
+        self.reset()
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self) -> None:
+        """Reinitialise everything (start-up, SITL restart): the next samples re-align."""
+        p = self.params
+        kf = _Filter(dim_x=N_STATES, dim_z=1)
+        kf.x = np.zeros(N_STATES)
+        kf.F = self._F
+        kf.Q = self._Q
+        self._kf = kf
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._last_t: int | None = None
+        self._t_usec = 0
+        self._aligned = False
+        self._t_aligned = 0
+        self._align_sum = [0.0, 0.0, 0.0]
+        self._align_n = 0
+        self._align_time = 0.0
+        self._align_first_t: int | None = None
+        self._last_mag: tuple[float, float, float] | None = None
+        self._last_range: float | None = None
+        self._rates = (0.0, 0.0, 0.0)
+        self._acc_ned = (0.0, 0.0, 0.0)
+        self._t_flow_ok: int | None = None
+        self._t_fake = 0
+        self._target_init = False
+        self._t_target: int | None = None
+        self._target_rel_heading: float | None = None
+        self._reject_since: dict[str, int | None] = {k: None for k in KINDS}
+        self._ratios = {"vel_ratio": 0.0, "pos_horiz_ratio": 0.0, "pos_vert_ratio": 0.0,
+                        "mag_ratio": 0.0, "hagl_ratio": 0.0, "tas_ratio": 0.0}
+        self._F[:] = np.eye(N_STATES)
+        self._Q.fill(0.0)
+        diag = [p.init_tilt_std ** 2] * 2 + [p.init_yaw_std ** 2] \
+            + [p.init_vel_std ** 2] * 3 + [p.init_pos_std ** 2] * 2 + [p.init_height_std ** 2] \
+            + [p.init_gyro_bias_std ** 2] * 3 + [p.init_accel_bias_std ** 2] \
+            + [p.init_target_pos_std ** 2] * 2 + [p.init_target_vel_std ** 2] * 2
+        kf.P = np.diag(diag)
+        counters = {"predict": 0, "nan_refused": 0, "dt_rejected": 0, "resets": 0}
+        for k in KINDS:
+            counters.update({f"{k}_accepted": 0, f"{k}_rejected": 0, f"{k}_invalid": 0, f"{k}_reset": 0})
+        counters["resets"] = self.counters.get("resets", -1) + 1
+        self.counters.clear()
+        self.counters.update(counters)
+
+    @property
+    def aligned(self) -> bool:
+        return self._aligned
+
+    @property
+    def P(self) -> np.ndarray:
+        """The error-state covariance (read-only view for diagnostics and tests)."""
+        return self._kf.P
+
+    # ------------------------------------------------------------------ alignment
+    def _try_align(self, force_yaw: bool) -> None:
+        p = self.params
+        n = self._align_n
+        ax, ay, az = (s / n for s in self._align_sum)
+        if math.sqrt(ax * ax + ay * ay + az * az) < 0.5 * p.gravity:
+            return  # free fall or garbage: no gravity direction to align on
+        roll, pitch = m.tilt_from_accel(ax, ay, az)
+        if self._last_mag is not None:
+            yaw = m.mag_heading(*self._last_mag, roll, pitch, p.mag_declination)
+            yaw_var = p.init_yaw_std ** 2
+        elif force_yaw:
+            yaw, yaw_var = 0.0, math.pi ** 2  # no magnetometer: heading unknown
+        else:
+            return
+        self._q = m.quat_normalize(m.quat_from_euler(roll, pitch, yaw))
+        kf = self._kf
+        kf.P[I_TH + 2, I_TH + 2] = yaw_var
+        if self._last_range is not None:
+            r = m.quat_to_dcm(self._q)
+            kf.x[I_P + 2] = -self._last_range * r[2][2]
+            kf.P[I_P + 2, I_P + 2] = p.range_noise ** 2 + 1e-4
+        self._aligned = True
+        self._t_aligned = self._t_usec
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, t_usec: int, gyro, accel) -> None:
+        """Propagate with one IMU sample (gyro rad/s, accel = specific force m/s^2, body FRD)."""
+        gx, gy, gz = gyro
+        ax, ay, az = accel
+        if not _finite(gx, gy, gz, ax, ay, az):
+            self.counters["nan_refused"] += 1
+            return
+        t_usec = int(t_usec)
+        last = self._last_t
+        self._last_t = t_usec
+        if last is None:
+            self._t_usec = t_usec
+            return
+        dt = (t_usec - last) * 1e-6
+        if not 0.0 < dt <= 0.1:
+            # a repeated, out-of-order or long-gap sample: restart the propagation step
+            # from this sample rather than integrating over a wrong dt
+            self.counters["dt_rejected"] += 1
+            if dt <= 0.0:
+                self._last_t = max(last, t_usec) if dt == 0.0 else t_usec
+            return
+        self._t_usec = t_usec
+        p = self.params
+        if not self._aligned:
+            self._align_sum[0] += ax
+            self._align_sum[1] += ay
+            self._align_sum[2] += az
+            self._align_n += 1
+            self._align_time += dt
+            if self._align_time >= p.align_time_s:
+                self._try_align(force_yaw=self._align_time >= p.align_time_s + 1.0)
+            return
+        kf = self._kf
+        x = kf.x.tolist()
+        bgx, bgy, bgz = x[I_BG], x[I_BG + 1], x[I_BG + 2]
+        gyro_c = (gx - bgx, gy - bgy, gz - bgz)
+        accel_c = (ax, ay, az - x[I_BAZ])
+        q, vel, pos, rel, acc, r = m.integrate_nominal(
+            self._q, (x[I_V], x[I_V + 1], x[I_V + 2]), (x[I_P], x[I_P + 1], x[I_P + 2]),
+            (x[I_R], x[I_R + 1]), (x[I_VT], x[I_VT + 1]), gyro_c, accel_c, dt, p.gravity)
+        self._q = q
+        self._rates = gyro_c
+        self._acc_ned = acc
+        kf.x[I_V:I_R + 2] = (*vel, *pos, bgx, bgy, bgz, x[I_BAZ], *rel)
+        f_ned = (acc[0], acc[1], acc[2] - p.gravity)
+        m.fill_transition(self._F, r, f_ned, dt)
+        m.fill_process_noise(self._Q, dt, p.gyro_noise, p.accel_noise, p.gyro_bias_rw,
+                             p.accel_bias_rw, p.target_accel_noise)
+        kf.predict()
+        self.counters["predict"] += 1
+        # no velocity aiding (no flow over the floor, on the ground): hold the velocity at
+        # zero loosely, as PX4 does without aiding, so tilt and accel bias stay observable
+        t_ok = self._t_flow_ok if self._t_flow_ok is not None else self._t_aligned
+        if (t_usec - t_ok) * 1e-6 > p.no_aid_timeout_s \
+                and (t_usec - self._t_fake) * 1e-6 >= p.fake_vel_interval_s:
+            self._t_fake = t_usec
+            self._fuse_fake_velocity()
+
+    # ------------------------------------------------------------------ update machinery
+    def _fuse(self, kind: str, z, hx, H, R, gate: float, ratio_key: str | None,
+              residual=np.subtract) -> bool:
+        kf = self._kf
+        x0 = kf.x.copy()
+        P0 = kf.P.copy()
+        kf.update(np.asarray(z, dtype=float), lambda _x: H, lambda _x: np.asarray(hx, dtype=float),
+                  R=R, residual=residual)
+        y = kf.y
+        S = kf.S
+        ratio = 0.0
+        g2 = gate * gate
+        for i in range(len(y)):
+            ratio = max(ratio, float(y[i]) ** 2 / (g2 * float(S[i, i])))
+        if ratio_key is not None:
+            self._ratios[ratio_key] = ratio
+        if not ratio <= 1.0:  # also catches NaN
+            kf.x = x0
+            kf.P = P0
+            self.counters[f"{kind}_rejected"] += 1
+            if self._reject_since[kind] is None:
+                self._reject_since[kind] = self._t_usec
+            return False
+        self._reject_since[kind] = None
+        self.counters[f"{kind}_accepted"] += 1
+        # fold the attitude error into the quaternion (left-multiplied: NED axes) and zero it
+        dth = kf.x[I_TH:I_TH + 3].tolist()
+        if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
+            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
+            kf.x[I_TH:I_TH + 3] = 0.0
+        P = kf.P
+        P += P.T
+        P *= 0.5
+        return True
+
+    def _rejected_for(self, kind: str) -> float:
+        t0 = self._reject_since[kind]
+        return 0.0 if t0 is None else (self._t_usec - t0) * 1e-6
+
+    def _reset_block(self, idx, variances) -> None:
+        P = self._kf.P
+        for i in idx:
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+        for i, var in zip(idx, variances):
+            P[i, i] = var
+
+    def _fuse_fake_velocity(self) -> None:
+        H = self._H[3]
+        m.velocity_ned_model(H)
+        R = self._Rm[3]
+        R.fill(0.0)
+        var = self.params.fake_vel_noise ** 2
+        R[0, 0] = R[1, 1] = R[2, 2] = var
+        x = self._kf.x
+        self._fuse("fake_vel", (0.0, 0.0, 0.0), (x[I_V], x[I_V + 1], x[I_V + 2]), H, R,
+                   gate=1e3, ratio_key=None)
+
+    # ------------------------------------------------------------------ measurements
+    def update_range(self, distance: float) -> bool:
+        """Rangefinder distance along body +z [m]; None / out of range is ignored."""
+        if distance is None:
+            return False
+        if not _finite(distance):
+            self.counters["nan_refused"] += 1
+            return False
+        p = self.params
+        if not p.range_min <= distance <= p.range_max:
+            self.counters["range_invalid"] += 1
+            return False
+        self._last_range = float(distance)
+        if not self._aligned:
+            return False
+        r = m.quat_to_dcm(self._q)
+        H = self._H[1]
+        pred = m.range_model(H, r, float(self._kf.x[I_P + 2]))
+        if pred is None:
+            self.counters["range_invalid"] += 1
+            return False
+        R = self._Rm[1]
+        R[0, 0] = p.range_noise ** 2
+        ok = self._fuse("range", (distance,), (pred,), H, R, p.range_gate, "hagl_ratio")
+        if not ok and self._rejected_for("range") > p.reset_after_reject_s:
+            # persistently inconsistent: trust the sensor, reset the height to it
+            self._kf.x[I_P + 2] = -distance * r[2][2]
+            self._reset_block((I_P + 2,), (p.range_noise ** 2,))
+            self._reject_since["range"] = None
+            self.counters["range_reset"] += 1
+        return ok
+
+    def update_flow(self, integrated_x, integrated_y, integrated_xgyro, integrated_ygyro,
+                    integration_time_s, quality, distance) -> bool:
+        """HIL_OPTICAL_FLOW: gyro-compensated flow times the distance -> body velocity."""
+        if distance is None:
+            distance = -1.0
+        if not _finite(integrated_x, integrated_y, integrated_xgyro, integrated_ygyro,
+                       integration_time_s, quality, distance):
+            self.counters["nan_refused"] += 1
+            return False
+        p = self.params
+        if quality <= 0 or quality < p.flow_min_quality or not 0.0 < integration_time_s <= 0.5:
+            self.counters["flow_invalid"] += 1
+            return False
+        if not self._aligned:
+            return False
+        r = m.quat_to_dcm(self._q)
+        if p.range_min <= distance <= p.range_max:
+            d = distance
+        else:
+            h = -float(self._kf.x[I_P + 2])
+            d = h / r[2][2] if r[2][2] > 0.1 else -1.0
+            if not p.range_min <= d <= p.range_max:
+                self.counters["flow_invalid"] += 1
+                return False
+        # integrated_x = (p - v_y/d) T, integrated_y = (q + v_x/d) T (docs/internal-interfaces.md)
+        wx = (integrated_x - integrated_xgyro) / integration_time_s
+        wy = (integrated_y - integrated_ygyro) / integration_time_s
+        vbx, vby = wy * d, -wx * d
+        H = self._H[2]
+        x = self._kf.x
+        pred = m.body_velocity_model(H, r, (float(x[I_V]), float(x[I_V + 1]), float(x[I_V + 2])))
+        R = self._Rm[2]
+        sigma = max(p.flow_noise * d, p.flow_vel_noise_min)
+        R.fill(0.0)
+        R[0, 0] = R[1, 1] = sigma * sigma
+        ok = self._fuse("flow", (vbx, vby), pred, H, R, p.flow_gate, "vel_ratio")
+        if ok:
+            self._t_flow_ok = self._t_usec
+        elif self._rejected_for("flow") > p.reset_after_reject_s:
+            # the horizontal velocity is inconsistent with the flow for a long time: reset it
+            vn, ve, _ = m.rotate(r, vbx, vby, float(m.rotate_t(r, *x[I_V:I_V + 3].tolist())[2]))
+            x[I_V] = vn
+            x[I_V + 1] = ve
+            self._reset_block((I_V, I_V + 1), (sigma * sigma, sigma * sigma))
+            self._reject_since["flow"] = None
+            self.counters["flow_reset"] += 1
+        return ok
+
+    def update_mag(self, mag) -> bool:
+        """Magnetometer (gauss, body): fused as a tilt-compensated heading."""
+        mx, my, mz = mag
+        if not _finite(mx, my, mz):
+            self.counters["nan_refused"] += 1
+            return False
+        if mx * mx + my * my + mz * mz < 1e-8:
+            self.counters["mag_invalid"] += 1
+            return False
+        self._last_mag = (float(mx), float(my), float(mz))
+        if not self._aligned:
+            return False
+        p = self.params
+        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(self._q))
+        meas = m.mag_heading(mx, my, mz, roll, pitch, p.mag_declination)
+        H = self._H[1]
+        H.fill(0.0)
+        H[0, I_TH + 2] = 1.0  # left-multiplied rotation about NED down adds to the Z-Y-X yaw exactly
+        R = self._Rm[1]
+        R[0, 0] = p.mag_heading_noise ** 2
+        ok = self._fuse("mag", (meas,), (yaw,), H, R, p.mag_gate, "mag_ratio",
+                        residual=_wrapped_residual)
+        if not ok and self._rejected_for("mag") > p.reset_after_reject_s:
+            dyaw = m.wrap_pi(meas - yaw)
+            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(0.0, 0.0, dyaw), self._q))
+            self._reset_block((I_TH + 2,), (p.mag_heading_noise ** 2,))
+            self._reject_since["mag"] = None
+            self.counters["mag_reset"] += 1
+        return ok
+
+    def _init_target(self, r, los, depth) -> bool:
+        p = self.params
+        h = -float(self._kf.x[I_P + 2])
+        if depth is not None:
+            tn, te, _ = m.rotate(r, los[0] * depth, los[1] * depth, depth)
+            rel = (tn, te)
+        else:
+            rel = m.ground_intersection(r, los, h)
+            if rel is None:
+                return False
+        kf = self._kf
+        kf.x[I_R:I_R + 2] = rel
+        kf.x[I_VT:I_VT + 2] = 0.0
+        self._reset_block((I_R, I_R + 1, I_VT, I_VT + 1),
+                          (p.init_target_pos_std ** 2,) * 2 + (p.init_target_vel_std ** 2,) * 2)
+        self._target_init = True
+        self.counters["target_reset"] += 1
+        return True
+
+    def update_target(self, angle_x, angle_y, distance, heading_q=None, size_x=None, size_y=None) -> bool:
+        """LANDING_TARGET from the camera (body FRD, not attitude-compensated).
+
+        Fuses the exact line of sight (eq. 7, pinhole) and, when a distance is given (or the
+        box size allows one), the depth along the optical axis (eq. 14 corrected); the arrow
+        heading is exposed and, while the target moves, fused as its course.
+        """
+        opt = [v for v in (distance, size_x, size_y) if v is not None]
+        if heading_q is not None:
+            opt.extend(heading_q)
+        if not _finite(angle_x, angle_y, *opt):
+            self.counters["nan_refused"] += 1
+            return False
+        p = self.params
+        u1, u2 = math.tan(angle_x), math.tan(angle_y)
+        if abs(angle_x) >= 1.4 or abs(angle_y) >= 1.4:
+            self.counters["target_invalid"] += 1
+            return False
+        cam = self.camera
+        if cam is not None:
+            fx = 1.05 * (cam.width / 2) / cam.f
+            fy = 1.05 * (cam.height / 2) / cam.f
+            if abs(u1) > fx or abs(u2) > fy:
+                self.counters["target_invalid"] += 1
+                return False
+        if heading_q is not None:
+            self._target_rel_heading = m.heading_from_quat_z(heading_q)
+        if not self._aligned:
+            return False
+        los_norm = math.sqrt(1.0 + u1 * u1 + u2 * u2)
+        depth = None
+        if distance is not None and distance > 0.0:
+            depth = distance / los_norm
+        elif size_x is not None and size_y is not None and size_x > 0.0 and size_y > 0.0:
+            # a thin arrow spans its bounding box's diagonal: eps ~ that, Z = L / eps
+            eps = math.hypot(2.0 * math.tan(0.5 * size_x), 2.0 * math.tan(0.5 * size_y))
+            depth = self.target_length_m / eps
+        r = m.quat_to_dcm(self._q)
+        los = (-u2, u1, 1.0)
+        stale = self._t_target is None or (self._t_usec - self._t_target) * 1e-6 > p.target_reinit_s
+        if not self._target_init or stale:
+            if not self._init_target(r, los, depth):
+                self.counters["target_invalid"] += 1
+                return False
+        kf = self._kf
+        x = kf.x
+        n = 3 if depth is not None else 2
+        H = self._H[n]
+        pred = m.line_of_sight_model(H, r, float(x[I_R]), float(x[I_R + 1]), float(x[I_P + 2]),
+                                     with_depth=depth is not None)
+        if pred is None:
+            self.counters["target_invalid"] += 1
+            return False
+        R = self._Rm[n]
+        R.fill(0.0)
+        R[0, 0] = R[1, 1] = p.target_angle_noise ** 2
+        z = (u1, u2)
+        if depth is not None:
+            R[2, 2] = (p.target_depth_rel_noise * depth) ** 2
+            z = (u1, u2, depth)
+        ok = self._fuse("target", z, pred, H, R, p.target_gate, "pos_horiz_ratio")
+        if depth is not None and ok:
+            y, S = kf.y, kf.S
+            self._ratios["pos_vert_ratio"] = float(y[2]) ** 2 / (p.target_gate ** 2 * float(S[2, 2]))
+        if ok:
+            self._t_target = self._t_usec
+            if self._target_rel_heading is not None:
+                self._fuse_target_course(self._target_rel_heading)
+        elif self._rejected_for("target") > p.reset_after_reject_s:
+            self._reject_since["target"] = None
+            self._init_target(r, los, depth)
+        return ok
+
+    def _fuse_target_course(self, rel_heading: float) -> None:
+        """The arrow points along the target's direction of travel: its heading relative to
+        the nose plus the yaw is the course of the target's velocity (a weak measurement)."""
+        p = self.params
+        x = self._kf.x
+        vtn, vte = float(x[I_VT]), float(x[I_VT + 1])
+        if math.hypot(vtn, vte) < p.target_heading_min_speed:
+            return
+        yaw = m.dcm_to_euler(m.quat_to_dcm(self._q))[2]
+        H = self._H[1]
+        pred = m.target_course_model(H, vtn, vte, yaw)
+        R = self._Rm[1]
+        R[0, 0] = p.target_heading_noise ** 2
+        self._fuse("target_heading", (rel_heading,), (pred,), H, R, p.target_gate, None,
+                   residual=_wrapped_residual)
+
+    # ------------------------------------------------------------------ output
+    def output(self) -> NavEstimate:
+        p = self.params
+        kf = self._kf
+        x = kf.x.tolist()
+        P = kf.P
+        d = P.diagonal().tolist()
+        q = self._q
+        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
+        finite = math.isfinite(float(P.sum()))
+        std_tilt = math.sqrt(max(d[0] + d[1], 0.0))
+        std_yaw = math.sqrt(max(d[2], 0.0))
+        std_vel = math.sqrt(max(d[3] + d[4] + d[5], 0.0))
+        std_h = math.sqrt(max(d[8], 0.0))
+        std_t = math.sqrt(max(d[I_R] + d[I_R + 1], 0.0))
+        std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
+        healthy = (self._aligned and finite and min(d) > 0.0
+                   and float(np.abs(P - P.T).max()) <= 1e-9 * max(d)
+                   and std_tilt < p.health_tilt_std and std_vel < p.health_vel_std
+                   and std_h < p.health_height_std)
+        converged = (healthy and (self._t_usec - self._t_aligned) * 1e-6 >= p.conv_min_time_s
+                     and std_tilt < p.conv_tilt_std and std_yaw < p.conv_yaw_std
+                     and std_bg < p.conv_gyro_bias_std)
+        age = math.inf if self._t_target is None else (self._t_usec - self._t_target) * 1e-6
+        target_valid = (self._target_init and age <= p.target_timeout_s and std_t < p.target_std_limit)
+        return NavEstimate(
+            t_usec=self._t_usec, q=q, roll=roll, pitch=pitch, yaw=yaw, rates=self._rates,
+            vel_ned=(x[I_V], x[I_V + 1], x[I_V + 2]), acc_ned=self._acc_ned,
+            pos_ned=(x[I_P], x[I_P + 1], x[I_P + 2]), height=-x[I_P + 2],
+            target_rel_ne=(x[I_R], x[I_R + 1]), target_vel_ne=(x[I_VT], x[I_VT + 1]),
+            target_valid=target_valid, target_rel_heading=self._target_rel_heading,
+            target_age_s=age, gyro_bias=(x[I_BG], x[I_BG + 1], x[I_BG + 2]),
+            accel_bias=(0.0, 0.0, x[I_BAZ]), std_attitude=std_tilt, std_yaw=std_yaw,
+            std_vel=std_vel, std_height=std_h, std_target=std_t,
+            test_ratios=TestRatios(**self._ratios), healthy=healthy, converged=converged,
+            aligned=self._aligned)
