@@ -1,0 +1,378 @@
+"""The autopilot's parameter table: every tunable, as MAVLink REAL32 parameters.
+
+Each parameter has a name of at most 16 characters, a range, a default and a one-line doc.
+The table is built from three sources:
+
+* ``EkfParams`` (autopilot.estimation.types): each field's ``metadata`` gives range and doc;
+  the name is ``EKF_`` + an abbreviation of the field name (see ``ekf_param_name``).
+* ``ControlParams`` (autopilot.control.types): field name = parameter name, except the two
+  camera-derived ones (TRK_FOCAL_PX, TRK_TGT_LEN), which are computed from CAM_* and
+  TGT_LENGTH so that the camera has one source of truth.
+* the autopilot's own (``OWN_PARAMS``): failsafes, take-off, modes, frame, camera, streams,
+  origin, input limits.
+
+PX4 names that clients use for our features answer as aliases (``ALIASES``): MAVSDK's
+``set_takeoff_altitude`` writes MIS_TAKEOFF_ALT, which is our TKO_HEIGHT.
+
+Values are stored as Python floats rounded to float32 (what REAL32 carries), so a value read
+back over MAVLink equals the stored one.  ``--params FILE`` uses MAVProxy's format: one
+``NAME VALUE`` per line (a comma also separates), ``#`` starts a comment.
+"""
+from __future__ import annotations
+
+import math
+import os
+import struct
+import tempfile
+from dataclasses import dataclass, fields
+from typing import Callable, Iterable
+
+from autopilot.control.types import ControlParams
+from autopilot.estimation.types import EkfParams
+
+__all__ = ["ParamDef", "ParamTable", "ParamError", "ParamFileError", "ALIASES", "OWN_PARAMS",
+           "ekf_param_name", "all_param_defs", "to_float32", "markdown_table", "DERIVED_CONTROL"]
+
+MAX_NAME = 16
+
+
+class ParamError(ValueError):
+    """A parameter set that is refused (unknown name, NaN, out of range, not an integer)."""
+
+
+class ParamFileError(ValueError):
+    """A parameter file that cannot be used; the message names the file and the line."""
+
+
+def to_float32(value: float) -> float:
+    """Round to the nearest IEEE single (what a MAVLink REAL32 parameter carries)."""
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    name: str
+    default: float
+    lo: float
+    hi: float
+    doc: str
+    group: str = "autopilot"          # "ekf" | "control" | "autopilot"
+    field: str | None = None          # the dataclass field behind it (ekf / control)
+    integer: bool = False             # only whole numbers (switches, enums, counts)
+
+
+def _own(name, default, lo, hi, doc, integer=False) -> ParamDef:
+    return ParamDef(name, float(default), float(lo), float(hi), doc, "autopilot", None, integer)
+
+
+# The autopilot's own parameters (times on the flight clock unless the doc says wall clock).
+OWN_PARAMS: tuple[ParamDef, ...] = (
+    # --- take-off, hold, track, land
+    _own("TKO_HEIGHT", 1.0, 0.2, 3.0, "take-off height above the start [m] (NAV_TAKEOFF with NaN altitude; alias MIS_TAKEOFF_ALT)"),
+    _own("TKO_ALT_TOL", 0.08, 0.01, 0.5, "take-off is complete (-> HOLD) within this of the take-off height [m]"),
+    _own("TKO_TIMEOUT", 15.0, 1.0, 120.0, "take-off not complete after this -> HOLD where it is [s]"),
+    _own("TRK_HEIGHT", 1.0, 0.3, 3.0, "height above the target in TRACK [m]"),
+    _own("TRK_FRENET", 1.0, 0.0, 1.0, "1: Frenet-Serret attitude references (eqs. 9-12) in TRACK; 0: off", True),
+    _own("TRK_FRENET_VMIN", 0.3, 0.05, 5.0, "target speed below which the Frenet frame is undefined (fallback) [m/s]"),
+    _own("HLD_TGT_SPD", 0.3, 0.0, 5.0, "HOLD stays over the target when its speed is below this [m/s]"),
+    _own("LND_TD_VZ", 0.15, 0.01, 1.0, "touchdown: climb rate magnitude below this [m/s]"),
+    _own("LND_TD_THR", 0.7, 0.1, 1.0, "touchdown: collective below this fraction of hover thrust"),
+    _own("LND_TD_RNG", 0.08, 0.0, 0.5, "touchdown: rangefinder distance at most this [m] (range minimum)"),
+    _own("LND_TD_TIME", 0.5, 0.05, 5.0, "touchdown: all conditions for this long -> disarm [s]"),
+    # --- arming and pre-arm
+    _own("ARM_IMU_RATE", 200.0, 10.0, 2000.0, "pre-arm: IMU rate (flight clock) at least this [Hz]"),
+    _own("ARM_REST_GYRO", 0.1, 0.005, 2.0, "pre-arm at rest: gyro norm below this [rad/s]"),
+    _own("ARM_REST_ACC", 0.5, 0.05, 5.0, "pre-arm at rest: |specific force| within this of g [m/s^2]"),
+    _own("ARM_BAT_PCT", 30.0, 0.0, 100.0, "pre-arm: battery remaining at least this [%]"),
+    _own("ARM_IDLE_THR", 0.05, 0.0, 0.3, "motor command while armed on the ground [0..1]"),
+    _own("ARM_AUTO_DISARM", 10.0, 0.0, 120.0, "armed on the ground without take-off for this long -> disarm [s] (0 off)"),
+    # --- failsafes
+    _own("FS_IMU_TMO", 0.5, 0.05, 5.0, "no IMU sample for this long (wall clock) -> flight termination [s]"),
+    _own("FS_RNG_TMO", 0.5, 0.05, 10.0, "no valid rangefinder reading for this long in flight -> LAND [s]"),
+    _own("FS_FLOW_TMO", 0.5, 0.05, 10.0, "no valid optical flow for this long in flight -> LAND [s]"),
+    _own("FS_EKF_TMO", 0.5, 0.0, 10.0, "estimator unhealthy for this long in flight -> LAND [s]"),
+    _own("FS_BAT_PCT", 15.0, 0.0, 100.0, "battery remaining below this in flight -> LAND [%] (0 off)"),
+    _own("FS_BAT_TMO", 2.0, 0.0, 30.0, "battery low for this long before the failsafe acts [s]"),
+    _own("FS_TGT_TMO", 1.0, 0.1, 30.0, "target lost this long in TRACK -> HOLD [s] (T)"),
+    _own("FS_TGT_LAND_T", 10.0, 0.0, 300.0, "then still lost this long in HOLD -> LAND [s] (T2, 0 = never)"),
+    _own("FS_GCS_ENABLE", 0.0, 0.0, 1.0, "1: ground-station link loss failsafe on (off by default)", True),
+    _own("FS_GCS_TMO", 5.0, 1.0, 60.0, "no message from a ground station for this long (wall clock) -> HOLD [s]"),
+    _own("FS_GCS_LAND_T", 10.0, 0.0, 300.0, "link still lost this long in HOLD -> LAND [s] (0 = never)"),
+    # --- inputs
+    _own("IN_STALE_S", 0.5, 0.01, 10.0, "aiding samples older than this against the flight clock are rejected [s]"),
+    _own("IN_MAX_DT", 0.1, 0.005, 2.0, "an IMU gap longer than this (flight clock) re-initialises the estimator [s]"),
+    _own("IN_ACC_MAX", 160.0, 20.0, 1000.0, "accelerometer readings beyond this norm are absurd [m/s^2]"),
+    _own("IN_GYRO_MAX", 35.0, 5.0, 100.0, "gyro readings beyond this norm are absurd [rad/s]"),
+    _own("IN_MAG_MAX", 4.0, 0.5, 20.0, "magnetometer readings beyond this norm are absurd [gauss]"),
+    _own("SIM_LOSS_TMO", 0.5, 0.1, 10.0, "no HIL_SENSOR for this long (wall clock) announces sensor loss [s]"),
+    # --- frame and camera
+    _own("CA_FRAME", 0.0, 0.0, 1.0, "mixer frame: 0 plus (paper Fig. 2), 1 x (PX4 numbering)", True),
+    _own("CA_ARM_LEN", 0.05, 0.01, 1.0, "rotor arm length, centre to hub [m]"),
+    _own("CA_YAW_RATIO", 0.0125, 0.0001, 0.1, "rotor reaction torque per thrust k_Q/k_T [m]"),
+    _own("CAM_WIDTH", 320.0, 16.0, 4096.0, "camera image width [px]", True),
+    _own("CAM_HEIGHT", 240.0, 16.0, 4096.0, "camera image height [px]", True),
+    _own("CAM_HFOV", math.radians(90.0), math.radians(10.0), math.radians(170.0), "camera horizontal field of view [rad]"),
+    _own("TGT_LENGTH", 0.20, 0.01, 10.0, "target arrow length L (eq. 14) [m]"),
+    # --- telemetry rates (flight clock) [Hz], 0 = off
+    _own("SR_ATTITUDE", 50.0, 0.0, 250.0, "ATTITUDE rate [Hz]"),
+    _own("SR_LOCAL_POS", 30.0, 0.0, 250.0, "LOCAL_POSITION_NED rate [Hz]"),
+    _own("SR_GLOBAL_POS", 5.0, 0.0, 250.0, "GLOBAL_POSITION_INT rate [Hz]"),
+    _own("SR_SYS_STATUS", 1.0, 0.0, 50.0, "SYS_STATUS rate [Hz]"),
+    _own("SR_EXT_STATE", 1.0, 0.0, 50.0, "EXTENDED_SYS_STATE rate [Hz]"),
+    _own("SR_EST_STATUS", 5.0, 0.0, 50.0, "ESTIMATOR_STATUS rate [Hz]"),
+    _own("SR_LAND_TARGET", 30.0, 0.0, 250.0, "LANDING_TARGET rate while the target estimate is valid [Hz]"),
+    _own("SR_HOME", 0.2, 0.0, 10.0, "HOME_POSITION and GPS_GLOBAL_ORIGIN rate [Hz]"),
+    # --- origin of GLOBAL_POSITION_INT (REAL32: ~0.5 m resolution in latitude via MAVLink)
+    _own("ORIGIN_LAT", 47.397742, -90.0, 90.0, "latitude of the NED origin [deg]"),
+    _own("ORIGIN_LON", 8.545594, -180.0, 180.0, "longitude of the NED origin [deg]"),
+    _own("ORIGIN_ALT", 0.0, -1000.0, 9000.0, "altitude AMSL of the NED origin [m]"),
+)
+
+# PX4 names clients use for our features -> our parameter.
+ALIASES: dict[str, str] = {"MIS_TAKEOFF_ALT": "TKO_HEIGHT"}
+
+# ControlParams fields that are derived from other parameters, not exposed themselves.
+DERIVED_CONTROL: dict[str, str] = {"TRK_FOCAL_PX": "(CAM_WIDTH / 2) / tan(CAM_HFOV / 2)",
+                                   "TRK_TGT_LEN": "TGT_LENGTH"}
+
+_WORD_ABBREV = {
+    "accel": "ACC", "after": "", "aid": "AID", "align": "ALN", "angle": "ANG", "bias": "B",
+    "conv": "C", "declination": "DECL", "depth": "DPT", "fake": "FK", "flow": "FLW", "gate": "GT",
+    "gravity": "GRAV", "gyro": "GYR", "health": "H", "heading": "HDG", "height": "HGT", "init": "I",
+    "interval": "INT", "limit": "LIM", "mag": "MAG", "max": "MAX", "min": "MIN", "no": "NO",
+    "noise": "N", "pos": "POS", "quality": "Q", "range": "RNG", "reinit": "REI", "reject": "REJ",
+    "rel": "R", "reset": "RST", "rw": "RW", "s": "", "speed": "SPD", "std": "SD", "target": "TGT",
+    "tilt": "TLT", "time": "T", "timeout": "TMO", "vel": "VEL", "yaw": "YAW",
+}
+
+
+def ekf_param_name(field_name: str) -> str:
+    """``EKF_`` + an abbreviation of an EkfParams field name, at most 16 characters.
+
+    Words are abbreviated by a fixed table (unknown words keep their first 3 letters) and
+    joined with ``_``; if that is too long the underscores after the prefix are dropped.
+    """
+    words = [w for w in field_name.split("_") if w]
+    parts = [_WORD_ABBREV.get(w, w[:3].upper()) for w in words]
+    parts = [p for p in parts if p]
+    name = "EKF_" + "_".join(parts)
+    if len(name) > MAX_NAME:
+        name = "EKF_" + "".join(parts)
+    if len(name) > MAX_NAME:
+        raise ValueError(f"EkfParams.{field_name}: no parameter name of at most {MAX_NAME} characters ({name})")
+    return name
+
+
+def _is_integer_default(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def all_param_defs() -> tuple[ParamDef, ...]:
+    """Every parameter, in a stable order: the autopilot's own, then control, then EKF."""
+    defs: list[ParamDef] = list(OWN_PARAMS)
+    for f in fields(ControlParams):
+        if f.name in DERIVED_CONTROL:
+            continue
+        lo, hi = f.metadata["range"]
+        defs.append(ParamDef(f.name, float(f.default), float(lo), float(hi), f.metadata["doc"],
+                             "control", f.name, _is_integer_default(f.default)))
+    for f in fields(EkfParams):
+        lo, hi = f.metadata["range"]
+        defs.append(ParamDef(ekf_param_name(f.name), float(f.default), float(lo), float(hi),
+                             f.metadata["doc"], "ekf", f.name, _is_integer_default(f.default)))
+    seen: set[str] = set()
+    for d in defs:
+        if len(d.name) > MAX_NAME:
+            raise ValueError(f"parameter name {d.name!r} is longer than {MAX_NAME} characters")
+        if d.name in seen or d.name in ALIASES:
+            raise ValueError(f"parameter name {d.name!r} is defined twice")
+        seen.add(d.name)
+    for alias, target in ALIASES.items():
+        if target not in seen:
+            raise ValueError(f"alias {alias} points to unknown parameter {target}")
+    return tuple(defs)
+
+
+class ParamTable:
+    """The live values.  ``set`` validates; listeners hear every accepted change."""
+
+    def __init__(self, defs: Iterable[ParamDef] | None = None):
+        self.defs: tuple[ParamDef, ...] = tuple(defs) if defs is not None else all_param_defs()
+        self._by_name = {d.name: d for d in self.defs}
+        self._index = {d.name: i for i, d in enumerate(self.defs)}
+        self._values = {d.name: to_float32(d.default) for d in self.defs}
+        self._listeners: list[Callable[[str, float], None]] = []
+        self.version = 0   # bumped on every accepted change (cheap "did anything change?")
+
+    # --- lookup
+    def __len__(self) -> int:
+        return len(self.defs)
+
+    def __contains__(self, name: str) -> bool:
+        return self.resolve(name) is not None
+
+    def resolve(self, name: str) -> str | None:
+        """Canonical name for a name or alias (case-sensitive, as MAVLink), None if unknown."""
+        if name in self._by_name:
+            return name
+        return ALIASES.get(name)
+
+    def definition(self, name: str) -> ParamDef:
+        canon = self.resolve(name)
+        if canon is None:
+            raise ParamError(f"unknown parameter {name!r}")
+        return self._by_name[canon]
+
+    def index(self, name: str) -> int:
+        return self._index[self.definition(name).name]
+
+    def by_index(self, i: int) -> ParamDef:
+        if not 0 <= i < len(self.defs):
+            raise ParamError(f"parameter index {i} out of range 0..{len(self.defs) - 1}")
+        return self.defs[i]
+
+    def get(self, name: str) -> float:
+        return self._values[self.definition(name).name]
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[self.definition(name).name]
+
+    def items(self):
+        return ((d.name, self._values[d.name]) for d in self.defs)
+
+    # --- changing
+    def check(self, name: str, value) -> float:
+        """The float32 value that ``set`` would store, or ParamError with the reason."""
+        d = self.definition(name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamError(f"{d.name}: {value!r} is not a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParamError(f"{d.name}: {value} is not a finite number")
+        v32 = to_float32(value)
+        # compare in float32 so a boundary value that went through REAL32 is still in range
+        if not to_float32(d.lo) <= v32 <= to_float32(d.hi):
+            raise ParamError(f"{d.name}: {value:g} is outside its range [{d.lo:g}, {d.hi:g}]")
+        if d.integer and v32 != round(v32):
+            raise ParamError(f"{d.name}: {value:g} must be a whole number")
+        return v32
+
+    def set(self, name: str, value) -> float:
+        """Set a parameter (or alias); returns the stored value.  Refusal raises ParamError
+        and keeps the old value."""
+        d = self.definition(name)
+        v32 = self.check(d.name, value)
+        if self._values[d.name] != v32:
+            self._values[d.name] = v32
+            self.version += 1
+            for listener in self._listeners:
+                listener(d.name, v32)
+        return v32
+
+    def on_change(self, listener: Callable[[str, float], None]) -> None:
+        self._listeners.append(listener)
+
+    def reset_defaults(self) -> None:
+        for d in self.defs:
+            self.set(d.name, d.default)
+
+    # --- the objects the estimator and the cascade take
+    def ekf_params(self) -> EkfParams:
+        values = {d.field: self._clamped(d) for d in self.defs if d.group == "ekf"}
+        return EkfParams(**values)
+
+    def _clamped(self, d: ParamDef) -> float:
+        # a float32 boundary value may lie a rounding step outside the float64 range
+        return min(d.hi, max(d.lo, self._values[d.name]))
+
+    def camera_focal_px(self) -> float:
+        return (self["CAM_WIDTH"] / 2.0) / math.tan(self["CAM_HFOV"] / 2.0)
+
+    def control_params(self) -> ControlParams:
+        values = {d.field: self._clamped(d) for d in self.defs if d.group == "control"}
+        values["TRK_FOCAL_PX"] = self.camera_focal_px()
+        values["TRK_TGT_LEN"] = self["TGT_LENGTH"]
+        return ControlParams(**values)
+
+    # --- files
+    def load_file(self, path: str) -> int:
+        """Apply a MAVProxy-format parameter file; returns how many values were set.
+
+        The whole file is checked first: any bad line raises ParamFileError naming the file
+        and the line, and then nothing is applied.
+        """
+        try:
+            with open(path, encoding="utf-8") as fh:
+                lines = fh.readlines()
+        except UnicodeDecodeError as exc:
+            raise ParamFileError(f"{path}: not a text parameter file ({exc.reason})") from None
+        except OSError as exc:
+            raise ParamFileError(f"{path}: cannot read parameter file: {exc.strerror or exc}") from None
+        staged: list[tuple[str, float]] = []
+        for lineno, raw in enumerate(lines, 1):
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = line.replace(",", " ").replace("\t", " ").split()
+            if len(parts) != 2:
+                raise ParamFileError(f"{path}:{lineno}: expected 'NAME VALUE', got {raw.strip()!r}")
+            name, text = parts
+            try:
+                value = float(text)
+            except ValueError:
+                raise ParamFileError(f"{path}:{lineno}: {name}: value {text!r} is not a number") from None
+            try:
+                canon = self.definition(name).name
+                staged.append((canon, self.check(canon, value)))
+            except ParamError as exc:
+                raise ParamFileError(f"{path}:{lineno}: {exc}") from None
+        for name, value in staged:
+            self.set(name, value)
+        return len(staged)
+
+    def format_file(self) -> str:
+        out = ["# quad-autopilot parameters (NAME VALUE; MAVProxy's format)"]
+        for d in self.defs:
+            out.append(f"{d.name:<16} {self._values[d.name]!r}")
+        return "\n".join(out) + "\n"
+
+    def save_file(self, path: str) -> None:
+        """Write every parameter atomically: a temporary file in the same folder, fsync,
+        then os.replace, so an interruption leaves the old file or the new one, never half."""
+        text = self.format_file()
+        folder = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(prefix=".params-", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+        try:  # make the rename itself durable
+            dfd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
+
+
+def markdown_table(table: ParamTable | None = None) -> str:
+    """The parameter table of docs/autopilot.md (generated from the code)."""
+    table = table or ParamTable()
+    rows = ["| name | default | range | group | description |", "|---|---|---|---|---|"]
+    for d in table.defs:
+        rows.append(f"| `{d.name}` | {d.default:.6g} | {d.lo:.6g} .. {d.hi:.6g} | {d.group}"
+                    f"{' (' + d.field + ')' if d.group == 'ekf' else ''} | {d.doc.replace('|', '/')} |")
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":  # python -m autopilot.params > table.md
+    print(markdown_table(), end="")
