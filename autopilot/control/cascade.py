@@ -1,0 +1,125 @@
+"""The whole control cascade, called once per IMU sample (250 Hz) by the autopilot app.
+
+    pos_err, vel_ff, acc_ff --> HorizontalControl --> acc_ne --+
+    height_sp / descend, eps -> AltitudeControl ---> u_z ------+--> thrust.py (eqs. 13, 17, 18)
+                                                                      | q_sp, collective
+                                                     AttitudeControl <+
+                                                          | rates_sp
+                                                     RateControl --> torque --> Mixer --> motors 0..1
+
+Anti-windup across loops: while the mixer saturated on the previous sample the rate
+integrators are frozen; while the collective is at its minimum (on the ground, before
+lift-off) every integrator is frozen so nothing winds up against the floor.
+"""
+from __future__ import annotations
+
+import math
+
+from .altitude import AltitudeControl
+from .attitude import AttitudeControl
+from .mixer import Mixer
+from .position import HorizontalControl
+from .rate import RateControl
+from .thrust import attitude_from_acceleration
+from .types import HORIZONTAL_MODES, ControlInput, ControlParams, ControlSetpoint, ControlStatus
+
+__all__ = ["Cascade"]
+
+GRAVITY = 9.80665
+
+
+class Cascade:
+    def __init__(self, params: ControlParams | None = None, mixer: Mixer | None = None, *,
+                 gravity: float = GRAVITY) -> None:
+        if mixer is None:
+            raise ValueError("Cascade needs the airframe's Mixer (Mixer.from_geometry(frame_rotors(...)))")
+        self.mixer = mixer
+        self.gravity = gravity
+        self.rate = RateControl()
+        self.attitude = AttitudeControl()
+        self.horizontal = HorizontalControl()
+        self.altitude = AltitudeControl()
+        self.params = ControlParams()
+        self.set_params(params if params is not None else ControlParams())
+        self._mixer_saturated = False
+        self._zero = (0.0,) * mixer.n
+        self.status: ControlStatus | None = None
+
+    def set_params(self, p: ControlParams) -> None:
+        """Apply a (validated) parameter set to every loop; the loops keep their state."""
+        self.params = p
+        self.rate.set_gains(0, p.MC_ROLLRATE_P, p.MC_ROLLRATE_I, p.MC_ROLLRATE_D)
+        self.rate.set_gains(1, p.MC_PITCHRATE_P, p.MC_PITCHRATE_I, p.MC_PITCHRATE_D)
+        self.rate.set_gains(2, p.MC_YAWRATE_P, p.MC_YAWRATE_I, p.MC_YAWRATE_D)
+        self.rate.set_integrator_limits((p.MC_RR_INT_LIM, p.MC_PR_INT_LIM, p.MC_YR_INT_LIM))
+        self.rate.set_derivative_cutoff(p.MC_DTERM_CUTOFF)
+        self.rate.set_feed_forward((p.MC_ROLLRATE_FF, p.MC_PITCHRATE_FF, p.MC_YAWRATE_FF))
+        self.attitude.set_gains((p.MC_ROLL_P, p.MC_PITCH_P, p.MC_YAW_P))
+        self.attitude.set_yaw_weight(p.MC_YAW_WEIGHT)
+        self.attitude.set_rate_limits((p.MC_ROLLRATE_MAX, p.MC_PITCHRATE_MAX, p.MC_YAWRATE_MAX))
+        self.horizontal.set_position_gain(p.MPC_XY_P)
+        self.horizontal.set_velocity_gains(p.MPC_XY_VEL_P, p.MPC_XY_VEL_I, p.MPC_XY_VEL_D, p.MPC_XY_VEL_I_LIM)
+        self.horizontal.set_limits(p.MPC_XY_VEL_MAX, p.MPC_ACC_HOR_MAX)
+        self.altitude.set_gains(p.MPC_Z_P, p.MPC_Z_I, p.MPC_Z_D, p.MPC_Z_I_LIM)
+        self.altitude.set_limits(p.MPC_Z_VEL_MAX_UP, p.MPC_Z_VEL_MAX_DN, p.MPC_Z_ERR_MAX,
+                                 p.MPC_ACC_UP_MAX, p.MPC_ACC_DOWN_MAX, p.MPC_Z_SP_ACC)
+        self.altitude.set_vision(p.TRK_Z_VIS_W, p.TRK_FOCAL_PX, p.TRK_TGT_LEN)
+
+    def reset(self) -> None:
+        self.rate.reset()
+        self.horizontal.reset()
+        self.altitude.reset()
+        self._mixer_saturated = False
+        self.status = None
+
+    def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus | None]:
+        """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints."""
+        if sp.thrust_cut:
+            self.reset()
+            return self._zero, None
+        if sp.horizontal not in HORIZONTAL_MODES:
+            raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
+        p = self.params
+        # on the ground before lift-off (collective at its floor last sample) nothing integrates
+        last = self.status
+        grounded = last is not None and last.thrust_sp <= p.MPC_THR_MIN + 1e-9
+
+        # -- vertical: u_z (eqs. 14-16)
+        u_z = self.altitude.update(inp.height, inp.climb_rate, dt, height_sp=sp.height_sp,
+                                   descend_rate=sp.descend_rate if sp.descend_rate is not None else
+                                   (p.MPC_LAND_SPEED if sp.height_sp is None else None),
+                                   target_size_px=inp.target_size_px, roll=inp.roll, pitch=inp.pitch)
+        # -- horizontal
+        if sp.horizontal == "level":
+            self.horizontal.reset()
+            acc_n = acc_e = 0.0
+        else:
+            acc_n, acc_e = self.horizontal.update(sp.pos_err_ne, (inp.vel_ned[0], inp.vel_ned[1]),
+                                                  sp.vel_ff_ne, sp.acc_ff_ne, dt, freeze_integral=grounded)
+        if sp.attitude_ff is not None:
+            # roll/pitch feed-forward (e.g. Frenet) as the equivalent heading-frame acceleration
+            roll_ff, pitch_ff = sp.attitude_ff
+            g_uz = self.gravity - u_z
+            fwd = -g_uz * math.tan(pitch_ff)
+            right = g_uz * math.tan(roll_ff) / math.cos(pitch_ff)
+            cy, sy = math.cos(sp.yaw_sp), math.sin(sp.yaw_sp)
+            acc_n += cy * fwd - sy * right
+            acc_e += sy * fwd + cy * right
+        # -- attitude setpoint and collective (eqs. 13, 17, 18)
+        att = attitude_from_acceleration(acc_n, acc_e, u_z, sp.yaw_sp, gravity=self.gravity,
+                                         thr_hover=p.MPC_THR_HOVER, tilt_max=p.MPC_TILTMAX_AIR,
+                                         thr_min=p.MPC_THR_MIN, thr_max=p.MPC_THR_MAX)
+        thrust = att.thrust
+        # -- attitude and rate loops
+        rates_sp = self.attitude.update(att.q, inp.q)
+        torque = self.rate.update(rates_sp, inp.rates, dt,
+                                  freeze_integral=self._mixer_saturated or thrust <= p.MPC_THR_MIN + 1e-9)
+        motors = self.mixer.mix(torque[0], torque[1], torque[2], thrust)
+        mix_status = self.mixer.last_status
+        self._mixer_saturated = mix_status.rp_scale < 1.0 or mix_status.yaw_scale < 1.0
+        status = ControlStatus(self.horizontal.vel_sp if sp.horizontal != "level" else (0.0, 0.0),
+                               att.acc_ne_used, u_z, self.altitude.setpoint, att.roll, att.pitch, att.yaw,
+                               att.q, thrust, rates_sp, torque, mix_status.saturated,
+                               self.altitude.vision_height)
+        self.status = status
+        return motors, status
