@@ -199,6 +199,7 @@ class Ekf:
         self.counters["predict"] += 1
         # no velocity aiding (no flow over the floor, on the ground): hold the velocity at
         # zero loosely, as PX4 does without aiding, so tilt and accel bias stay observable
+        # (this is also what converges tilt and biases at rest, before take-off)
         t_ok = self._t_flow_ok if self._t_flow_ok is not None else self._t_aligned
         if (t_usec - t_ok) * 1e-6 > p.no_aid_timeout_s \
                 and (t_usec - self._t_fake) * 1e-6 >= p.fake_vel_interval_s:
@@ -361,8 +362,16 @@ class Ekf:
         H = self._H[1]
         H.fill(0.0)
         H[0, I_TH + 2] = 1.0  # left-multiplied rotation about NED down adds to the Z-Y-X yaw exactly
+        # the levelling uses the estimated tilt: a tilt error e moves the heading by up to
+        # tan(inclination) e, so that much of the tilt variance is added to the noise
+        b_h2 = mx * mx + my * my + mz * mz
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        b_down = -sp * mx + cp * (sr * my + cr * mz)
+        b_h2 = max(b_h2 - b_down * b_down, 1e-12)
+        P = self._kf.P
+        tilt_var = float(P[I_TH, I_TH]) + float(P[I_TH + 1, I_TH + 1])
         R = self._Rm[1]
-        R[0, 0] = p.mag_heading_noise ** 2
+        R[0, 0] = p.mag_heading_noise ** 2 + tilt_var * b_down * b_down / b_h2
         ok = self._fuse("mag", (meas,), (yaw,), H, R, p.mag_gate, "mag_ratio",
                         residual=_wrapped_residual)
         if not ok and self._rejected_for("mag") > p.reset_after_reject_s:
