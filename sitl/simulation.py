@@ -1,0 +1,383 @@
+"""The simulated world, stepped in IMU periods: dynamics, wind, battery, sensors, camera, target.
+
+No I/O: :class:`Simulation` is driven by the app (``sitl/app.py``) and by tests alike.
+
+One IMU period at simulated time t (``time_usec``):
+
+1. ``sample()`` returns a :class:`TickOutput` with every message due at t, read from the
+   state at t: optical flow, rangefinder, camera frame (rendered, the onboard extractor run
+   on it, turned into LANDING_TARGET fields), battery, truth, and the HIL_SENSOR of t (the
+   app sends them in that order, HIL_SENSOR last). ``sample()`` is idempotent for a given t
+   (a lockstep resend does not draw new noise).
+2. ``advance(commands, armed)`` integrates ``physics_hz / imu_hz`` physics steps with the
+   motor commands (zero unless ``armed``), the wind sampled once per IMU period (Dryden
+   turbulence has no content near 125 Hz, so holding it over 4 ms is exact enough), the
+   battery and the target, and moves t on by one IMU period.
+
+Streams are scheduled on simulated time: stream k of rate R is due at the first IMU tick at
+or after ``k * 1e6 / R`` us, so every stream keeps its rate exactly on average (30 Hz camera
+on a 4 ms grid alternates 32 and 36 ms) and everything is due at t = 0.
+
+``SIM_*`` parameters (``sitl.params.SimParams``) act through :meth:`apply_param`, at once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from autopilot.vision.extractor import extract_target
+from autopilot.vision.features import TargetFeatures
+from autopilot.vision.landing_target import landing_target_fields
+from sitl.battery import Battery, BatteryStatus
+from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture
+from sitl.config import ConfigError, load_section
+from sitl.dynamics import Multirotor
+from sitl.params import SimParams
+from sitl.sensors.failure import Failure
+from sitl.sensors.flow import FlowConfig, FlowSample, OpticalFlow
+from sitl.sensors.imu import Imu, ImuConfig
+from sitl.sensors.mag import MagConfig, Magnetometer
+from sitl.sensors.rangefinder import Rangefinder, RangefinderConfig
+from sitl.target import GroundTarget
+from sitl.wind import WindModel
+from sitl.world import WorldConfig
+
+__all__ = ["Simulation", "TickOutput", "HilSensorOut", "FlowOut", "RangeOut", "BatteryOut", "FrameOut",
+           "TruthOut", "ned_to_geodetic", "FIELDS_IMU", "FIELDS_MAG", "FIELDS_TEMPERATURE", "FIELDS_RESET",
+           "RESET_PERIOD_US"]
+
+# HIL_SENSOR.fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS)
+FIELDS_IMU = 0x3F            # bits 0-5: x/y/z acc, x/y/z gyro
+FIELDS_MAG = 0x1C0           # bits 6-8: x/y/z mag
+FIELDS_TEMPERATURE = 0x1000  # bit 12
+FIELDS_RESET = 1 << 31       # bit 31: the simulation (re)started: re-initialise
+RESET_PERIOD_US = 100_000    # the reset bit is set on the samples of the first 0.1 s
+
+_EARTH_RADIUS = 6378137.0    # WGS-84 equatorial radius [m]
+
+
+@dataclass(frozen=True, slots=True)
+class HilSensorOut:
+    time_usec: int
+    xacc: float
+    yacc: float
+    zacc: float
+    xgyro: float
+    ygyro: float
+    zgyro: float
+    xmag: float
+    ymag: float
+    zmag: float
+    temperature: float
+    fields_updated: int
+
+
+@dataclass(frozen=True, slots=True)
+class FlowOut:
+    time_usec: int
+    sample: FlowSample
+
+
+@dataclass(frozen=True, slots=True)
+class RangeOut:
+    time_usec: int
+    distance: float | None      # m along body z; None: no valid reading (out of range, tilted)
+    min_distance: float         # m
+    max_distance: float         # m
+    std: float                  # m, the noise std at this distance (DISTANCE_SENSOR covariance)
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryOut:
+    time_usec: int
+    status: BatteryStatus
+
+
+@dataclass(frozen=True, slots=True)
+class FrameOut:
+    time_usec: int
+    index: int                          # 0, 1, 2 ... per rendered frame
+    image: Any                          # (H, W, 3) uint8 BGR (the renderer's; copy to keep)
+    features: TargetFeatures | None     # the onboard extractor's output (None: no detection)
+    landing_target: dict | None         # LANDING_TARGET fields (landing_target_send kwargs, no time)
+
+
+@dataclass(frozen=True, slots=True)
+class TruthOut:
+    time_usec: int
+    position: tuple[float, float, float]       # vehicle NED [m]
+    velocity: tuple[float, float, float]       # NED [m/s]
+    quaternion: tuple[float, float, float, float]
+    rates: tuple[float, float, float]          # body [rad/s]
+    acceleration_ned: tuple[float, float, float]
+    euler: tuple[float, float, float]          # roll, pitch, yaw [rad]
+    target_position: tuple[float, float, float]  # NED of the arrow's area centroid [m]
+    target_velocity: tuple[float, float, float]
+    target_heading: float                      # rad from north toward east
+    wind: tuple[float, float, float]           # air velocity NED [m/s]
+    landed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    """Everything due at one IMU tick, in sending order (``hil_sensor`` last)."""
+    time_usec: int
+    flow: FlowOut | None
+    distance: RangeOut | None
+    frame: FrameOut | None
+    battery: BatteryOut | None
+    truth: TruthOut | None
+    hil_sensor: HilSensorOut
+
+
+def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float, n: float, e: float, d: float):
+    """Flat-earth (local tangent plane) NED offset to (lat_deg, lon_deg, alt_m); exact to
+    millimetres over the few metres of a room."""
+    lat = lat0_deg + math.degrees(n / _EARTH_RADIUS)
+    lon = lon0_deg + math.degrees(e / (_EARTH_RADIUS * math.cos(math.radians(lat0_deg))))
+    return lat, lon, alt0_m - d
+
+
+def _section(vehicle, section: str, cls, rate_hz: float):
+    """A sensor section of the vehicle file (defaults when the file has none), its rate
+    replaced by the world's schedule so the noise-per-sample conversion matches it."""
+    if section in vehicle.raw:
+        cfg = load_section(vehicle.raw, vehicle.path, section, cls, kind="vehicle file")
+    else:
+        cfg = cls()
+    if rate_hz is not None and "rate_hz" in {f.name for f in dataclasses.fields(cls)}:
+        try:
+            cfg = dataclasses.replace(cfg, rate_hz=float(rate_hz))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"vehicle file {vehicle.path}: [{section}] rate {rate_hz:g} Hz from the world "
+                              f"file is not accepted: {exc}") from None
+    return cfg
+
+
+class _Stream:
+    """A rate on the IMU grid: due at the first tick at or after k * 1e6 / rate."""
+    __slots__ = ("rate", "k", "next_us")
+
+    def __init__(self, rate_hz: float):
+        self.rate = float(rate_hz)
+        self.k = 0
+        self.next_us = 0
+
+    def due(self, t_us: int) -> bool:
+        if t_us < self.next_us:
+            return False
+        self.k += 1
+        self.next_us = int(math.ceil(self.k * 1e6 / self.rate - 1e-6))
+        return True
+
+
+class Simulation:
+    def __init__(self, vehicle, world: WorldConfig, seed: int = 0, params: SimParams | None = None,
+                 physics_rate: float | None = None):
+        if physics_rate is not None:
+            world = world.with_physics_rate(physics_rate)
+        self.vehicle = vehicle
+        self.world = world
+        self.seed = int(seed)
+        rates = world.rates
+        self.imu_period_us = int(round(1e6 / rates.imu_hz))
+        self.imu_dt = self.imu_period_us * 1e-6
+        self.substeps = world.physics_steps_per_imu
+        self.physics_dt = self.imu_dt / self.substeps
+        gravity = world.gravity
+        self.field_ned = world.magnetic_field_ned
+
+        streams = np.random.SeedSequence(self.seed).spawn(6)
+        gens = [np.random.default_rng(s) for s in streams]
+        self.dynamics = Multirotor(vehicle.airframe, gravity)
+        self.battery = Battery(vehicle.battery)
+        self.wind = WindModel(rng=gens[0])
+        self.imu = Imu(_section(vehicle, "imu", ImuConfig, rates.imu_hz), gens[1])
+        self.mag = Magnetometer(_section(vehicle, "mag", MagConfig, rates.imu_hz), gens[2])
+        self.rangefinder = Rangefinder(_section(vehicle, "rangefinder", RangefinderConfig, rates.rangefinder_hz),
+                                       gens[3])
+        self.flow = OpticalFlow(_section(vehicle, "flow", FlowConfig, rates.flow_hz), gens[4])
+        cam_cfg = _section(vehicle, "camera", CameraConfig, rates.camera_hz)
+        self.intrinsics = cam_cfg.intrinsics()
+        self.camera = CameraRenderer(self.intrinsics, world, cam_cfg, rng=gens[5])
+        self.target_length = world.target_length
+        tgt = world.target
+        self.target = GroundTarget(tgt.north_m, tgt.east_m, math.radians(tgt.heading_deg), tgt.speed_mps)
+
+        self._flow_stream = _Stream(rates.flow_hz)
+        self._range_stream = _Stream(rates.rangefinder_hz)
+        self._camera_stream = _Stream(rates.camera_hz)
+        self._battery_stream = _Stream(rates.battery_hz)
+        self._truth_stream = _Stream(rates.truth_hz)
+        self._flow_dt = 1.0 / rates.flow_hz
+
+        self.time_usec = 0
+        self.frame_index = 0
+        self.thrust_scale = [1.0] * len(vehicle.airframe.rotors)
+        self.floor_textured = world.floor_textured
+        self.camera_bias_px = 0.0
+        self.camera_bias_on = False
+        self._last: TickOutput | None = None
+        self._last_range: float | None = None
+        self._wind_now = self.wind.steady
+        self._zero = (0.0,) * len(vehicle.airframe.rotors)
+
+        self.params = params if params is not None else SimParams(
+            {"SIM_TGT_SPEED": tgt.speed_mps, "SIM_FLOOR_TEX": 1.0 if world.floor_textured else 0.0})
+        for name, value in self.params.items():
+            self.apply_param(name, value)
+        self.params.add_listener(self.apply_param)
+
+    # ------------------------------------------------------------------ parameters
+    def apply_param(self, name: str, value: float) -> None:
+        """Make a ``SIM_*`` value effective now."""
+        p = self.params
+        if name in ("SIM_WIND_N", "SIM_WIND_E", "SIM_WIND_D"):
+            self.wind.set_steady(p["SIM_WIND_N"], p["SIM_WIND_E"], p["SIM_WIND_D"])
+        elif name == "SIM_GUST":
+            self.wind.set_gust(value)
+        elif name == "SIM_NOISE_SCALE":
+            for s in (self.imu, self.mag, self.rangefinder, self.flow, self.camera):
+                s.noise_scale = value
+        elif name == "SIM_IMU_FAIL":
+            self.imu.failure = int(value)
+        elif name == "SIM_MAG_FAIL":
+            self.mag.failure = int(value)
+        elif name == "SIM_RNG_FAIL":
+            self.rangefinder.failure = int(value)
+        elif name == "SIM_FLOW_FAIL":
+            self.flow.failure = int(value)
+        elif name == "SIM_CAM_FAIL":
+            mode = Failure(int(value))
+            # The renderer stops or freezes; a camera "bias" shifts the detected features.
+            self.camera_bias_on = mode is Failure.BIAS
+            self.camera.failure = Failure.NONE if mode is Failure.BIAS else mode
+        elif name == "SIM_FAIL_BIAS":
+            self.mag.fault_bias = (value, value, value)
+            self.rangefinder.fault_bias = value
+            self.flow.fault_bias = (value, value)
+            self.camera_bias_px = value
+        elif name.startswith("SIM_IMU_BIAS_") or name.startswith("SIM_GYR_BIAS_"):
+            self.imu.fault_bias = (p["SIM_IMU_BIAS_X"], p["SIM_IMU_BIAS_Y"], p["SIM_IMU_BIAS_Z"],
+                                   p["SIM_GYR_BIAS_X"], p["SIM_GYR_BIAS_Y"], p["SIM_GYR_BIAS_Z"])
+        elif name.startswith("SIM_MAG_DIST_"):
+            self.mag.disturbance_ned = (p["SIM_MAG_DIST_N"], p["SIM_MAG_DIST_E"], p["SIM_MAG_DIST_D"])
+        elif name.startswith("SIM_MOT") and name.endswith("_EFF"):
+            i = int(name[7]) - 1
+            if i < len(self.thrust_scale):
+                self.thrust_scale[i] = value
+        elif name == "SIM_TGT_SPEED":
+            self.target.set_speed(value)
+        elif name == "SIM_FLOOR_TEX":
+            textured = value >= 0.5
+            if textured != self.floor_textured or textured != self.camera.floor_textured:
+                self.floor_textured = textured
+                self.camera.floor_textured = textured
+                self.camera.texture = make_floor_texture(self.camera.cfg, textured)
+        # SIM_LOCKSTEP_TMO is the app's; SIM_SEED is read at start.
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def time_s(self) -> float:
+        return self.time_usec * 1e-6
+
+    def advance(self, commands: Sequence[float], armed: bool) -> None:
+        """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
+        dyn = self.dynamics
+        n = len(self._zero)
+        if armed:
+            if len(commands) < n:
+                raise ValueError(f"need {n} motor commands, got {len(commands)}")
+            cmds = tuple(c if 0.0 <= c <= 1.0 else (0.0 if not c > 0.0 else 1.0) for c in commands[:n])
+        else:
+            cmds = self._zero
+        vn, ve, vd = dyn.velocity
+        wind = self._wind_now
+        airspeed = math.sqrt((vn - wind[0]) ** 2 + (ve - wind[1]) ** 2 + (vd - wind[2]) ** 2)
+        wind = self.wind.sample(self.imu_dt, airspeed)
+        self._wind_now = wind
+        battery = self.battery
+        ratio = battery.voltage / self.vehicle.airframe.voltage_ref
+        scale = self.thrust_scale
+        dt = self.physics_dt
+        for _ in range(self.substeps):
+            dyn.step(dt, cmds, wind, scale, ratio)
+        battery.step(self.imu_dt, dyn.total_current(battery.voltage, scale))
+        self.target.step(self.imu_dt)
+        self.time_usec += self.imu_period_us
+
+    def sample(self) -> TickOutput:
+        """The messages due at the current time (computed once per tick)."""
+        last = self._last
+        t = self.time_usec
+        if last is not None and last.time_usec == t:
+            return last
+        dyn = self.dynamics
+        q = dyn.quaternion
+        height = -dyn.position[2]
+
+        rng_out = None
+        if self._range_stream.due(t):
+            d = self.rangefinder.sample(max(height, 0.0), q)
+            self._last_range = d
+            if self.rangefinder.failure is not Failure.STOP:
+                c = self.rangefinder.cfg
+                std = math.hypot(c.noise_const, c.noise_prop * (d if d is not None else 0.0)) * self.rangefinder.noise_scale
+                rng_out = RangeOut(t, d, c.min_range, c.max_range, std)
+        flow_out = None
+        if self._flow_stream.due(t):
+            fs = self.flow.sample(self._flow_dt, dyn.velocity, dyn.rates, q, max(height, 0.0),
+                                  self.floor_textured, distance=self._last_range)
+            if fs is not None:
+                flow_out = FlowOut(t, fs)
+        frame_out = self._camera_frame(t, q) if self._camera_stream.due(t) else None
+        bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
+        truth = self._truth(t) if self._truth_stream.due(t) else None
+
+        fields = FIELDS_TEMPERATURE
+        imu = self.imu.sample(self.imu_dt, dyn.specific_force, dyn.rates)
+        if imu is not None:
+            ax, ay, az, gx, gy, gz, temp = imu.ax, imu.ay, imu.az, imu.gx, imu.gy, imu.gz, imu.temperature
+            fields |= FIELDS_IMU
+        else:
+            ax = ay = az = gx = gy = gz = 0.0
+            temp = self.imu.temperature
+        m = self.mag.sample(q, self.field_ned)
+        if m is not None:
+            mx, my, mz = m
+            fields |= FIELDS_MAG
+        else:
+            mx = my = mz = 0.0
+        if t < RESET_PERIOD_US:
+            fields |= FIELDS_RESET
+        hil = HilSensorOut(t, ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields)
+        out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
+        self._last = out
+        return out
+
+    def _camera_frame(self, t: int, q) -> FrameOut | None:
+        tgt = self.target
+        image = self.camera.render(self.dynamics.position, q, (tgt.north, tgt.east, 0.0), tgt.heading)
+        if image is None:
+            return None  # camera stopped: no frame at all
+        features = extract_target(image)
+        if features is not None and self.camera_bias_on and self.camera_bias_px != 0.0:
+            b = self.camera_bias_px
+            features = dataclasses.replace(features, u=features.u + b, v=features.v + b,
+                                           bbox_left=features.bbox_left + b, bbox_top=features.bbox_top + b)
+        lt = landing_target_fields(features, self.intrinsics, self.target_length) if features is not None else None
+        index = self.frame_index
+        self.frame_index += 1
+        return FrameOut(t, index, image, features, lt)
+
+    def _truth(self, t: int) -> TruthOut:
+        dyn = self.dynamics
+        tgt = self.target
+        tv = tgt.velocity
+        return TruthOut(t, dyn.position, dyn.velocity, dyn.quaternion, dyn.rates, dyn.acceleration_ned,
+                        dyn.euler(), (tgt.north, tgt.east, 0.0), (tv[0], tv[1], 0.0), tgt.heading,
+                        self._wind_now, dyn.landed)
