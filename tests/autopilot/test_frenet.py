@@ -142,9 +142,9 @@ def test_reference_on_a_turning_target():
     # a right turn at this speed: roll right by atan(v^2 / (R g)), no pitch
     assert out.roll == pytest.approx(math.atan(v * v / (R * 9.80665)), abs=0.01)
     # the low-pass lags the rotating acceleration by about w tau (0.09 rad here), which shows
-    # up as a small braking pitch: a tangential 2.5 * sin(0.09) m/s^2
+    # up as a small nose-down pitch: the earlier centripetal vector leans forward by w tau
     w_tau = (v / R) / (2 * math.pi * 3.0)
-    assert out.pitch == pytest.approx(math.atan(v * v / R * math.sin(w_tau) / 9.80665), abs=0.006)
+    assert out.pitch == pytest.approx(-math.atan(v * v / R * math.sin(w_tau) / 9.80665), abs=0.006)
 
 
 def test_reference_holds_yaw_when_target_stops():
