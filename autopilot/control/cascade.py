@@ -8,7 +8,8 @@
                                                      RateControl --> torque --> Mixer --> motors 0..1
 
 Anti-windup across loops: while the mixer saturated on the previous sample the rate
-integrators are frozen; while the collective is at its minimum (on the ground, before
+integrators are frozen, while the tilt limit cut the horizontal demand the velocity
+integrators are; while the collective is at its minimum (on the ground, before
 lift-off) every integrator is frozen so nothing winds up against the floor.
 """
 from __future__ import annotations
@@ -42,6 +43,7 @@ class Cascade:
         self.params = ControlParams()
         self.set_params(params if params is not None else ControlParams())
         self._mixer_saturated = False
+        self._tilt_limited = False
         self._zero = (0.0,) * mixer.n
         self.status: ControlStatus | None = None
 
@@ -58,6 +60,7 @@ class Cascade:
         self.attitude.set_yaw_weight(p.MC_YAW_WEIGHT)
         self.attitude.set_rate_limits((p.MC_ROLLRATE_MAX, p.MC_PITCHRATE_MAX, p.MC_YAWRATE_MAX))
         self.horizontal.set_position_gain(p.MPC_XY_P)
+        self.horizontal.set_position_integrator(p.MPC_XY_I, p.MPC_XY_I_ZONE, p.MPC_XY_I_LIM)
         self.horizontal.set_velocity_gains(p.MPC_XY_VEL_P, p.MPC_XY_VEL_I, p.MPC_XY_VEL_D, p.MPC_XY_VEL_I_LIM)
         self.horizontal.set_limits(p.MPC_XY_VEL_MAX, p.MPC_ACC_HOR_MAX)
         self.altitude.set_gains(p.MPC_Z_P, p.MPC_Z_I, p.MPC_Z_D, p.MPC_Z_I_LIM)
@@ -70,6 +73,7 @@ class Cascade:
         self.horizontal.reset()
         self.altitude.reset()
         self._mixer_saturated = False
+        self._tilt_limited = False
         self.status = None
 
     def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus | None]:
@@ -95,7 +99,8 @@ class Cascade:
             acc_n = acc_e = 0.0
         else:
             acc_n, acc_e = self.horizontal.update(sp.pos_err_ne, (inp.vel_ned[0], inp.vel_ned[1]),
-                                                  sp.vel_ff_ne, sp.acc_ff_ne, dt, freeze_integral=grounded)
+                                                  sp.vel_ff_ne, sp.acc_ff_ne, dt,
+                                                  freeze_integral=grounded or self._tilt_limited)
         if sp.attitude_ff is not None:
             # roll/pitch feed-forward (e.g. Frenet) as the equivalent heading-frame acceleration
             roll_ff, pitch_ff = sp.attitude_ff
@@ -117,6 +122,7 @@ class Cascade:
         motors = self.mixer.mix(torque[0], torque[1], torque[2], thrust)
         mix_status = self.mixer.last_status
         self._mixer_saturated = mix_status.rp_scale < 1.0 or mix_status.yaw_scale < 1.0
+        self._tilt_limited = att.acc_ne_used[0] != acc_n or att.acc_ne_used[1] != acc_e
         status = ControlStatus(self.horizontal.vel_sp if sp.horizontal != "level" else (0.0, 0.0),
                                att.acc_ne_used, u_z, self.altitude.setpoint, att.roll, att.pitch, att.yaw,
                                att.q, thrust, rates_sp, torque, mix_status.saturated,

@@ -28,6 +28,7 @@ class _RigidQuad:
     def __init__(self, rotors, mass=0.1, inertia=(6e-5, 6e-5, 1.1e-4), thrust_to_weight=2.0,
                  yaw_ratio=0.006, motor_tau=0.03, drag=0.05):
         self.rotors = rotors
+        self.wind_ned = (0.0, 0.0, 0.0)
         self.mass = mass
         self.ixx, self.iyy, self.izz = inertia
         self.t_max = thrust_to_weight * mass * GRAVITY / len(rotors)
@@ -128,6 +129,7 @@ class Flight:
         self.time = 0.0
         self.status = None
         self.rotors = rotors
+        self.wind_ned = (0.0, 0.0, 0.0)
 
     def state(self):
         b = self.body
@@ -145,7 +147,7 @@ class Flight:
             if command_override is not None:
                 new_commands = command_override(new_commands)
             for _ in range(CONTROL_EVERY):
-                self.body.step(PHYSICS_DT, self.commands, (0.0, 0.0, 0.0))   # last sample's command
+                self.body.step(PHYSICS_DT, self.commands, self.wind_ned)   # last sample's command
                 self.time += PHYSICS_DT
             self.commands = new_commands
             if on_sample is not None:
@@ -202,8 +204,9 @@ def _circle(t, radius=1.0, speed=1.0):
     return pos, vel, acc
 
 
-def test_tracks_a_target_on_a_one_metre_circle_at_one_metre_per_second():
-    flight = Flight()
+@pytest.mark.parametrize("frame", ["plus", "x"])
+def test_tracks_a_target_on_a_one_metre_circle_at_one_metre_per_second(frame):
+    flight = Flight(frame)
     _take_off(flight)
     t0 = flight.time
     errors = []
@@ -264,3 +267,14 @@ def test_motor_saturation_keeps_attitude():
     assert max(abs(s.pitch) for s in late) < math.radians(3.0)
     assert max(abs(s.yaw) for s in late) < math.radians(5.0)
     assert samples[-1][0].climb_rate > 2.0, "the collective was given up entirely"
+
+
+def test_hold_rejects_a_steady_wind():
+    """The paper's 0.45 / 0.15 m/s wind (Fig. 10): the position integrator removes the offset."""
+    flight = Flight()
+    _take_off(flight)
+    flight.wind_ned = (0.45, 0.15, 0.0)
+    offsets = []
+    flight.run(12.0, _hold(flight), on_sample=lambda t, s, st, c: offsets.append(math.hypot(*flight.body.position[:2])))
+    assert max(offsets) > 0.01, "the wind did not push the vehicle: the test would prove nothing"
+    assert max(offsets[-500:]) < 0.01, f"offset {max(offsets[-500:]) * 100:.1f} cm after 10 s of wind"
