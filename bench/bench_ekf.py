@@ -1,0 +1,95 @@
+"""EKF cost per call on this machine: predict, each update kind, and a full 250 Hz IMU step
+with the typical update mix (flow + range + mag at 50 Hz, camera at 30 Hz), against a bare
+numpy F @ P @ F.T + Q of the same size in the same process.  Prints figures; asserts nothing.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from autopilot.estimation import Ekf, EkfParams
+from autopilot.estimation import ekf_model as m
+
+G = 9.80665
+
+
+def _setup():
+    ekf = Ekf(EkfParams())
+    t = 1_000_000
+    for k in range(100):
+        t += 4000
+        ekf.predict(t, (0.0, 0.0, 0.0), (0.0, 0.0, -G))
+        if k % 5 == 0:
+            ekf.update_mag((0.21, 0.0, 0.42))
+    return ekf, t
+
+
+def _time(fn, n):
+    samples = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append(time.perf_counter_ns() - t0)
+    samples.sort()
+    return samples
+
+
+def main() -> None:
+    ekf, t = _setup()
+    state = {"t": t}
+    gyro, accel = (0.001, -0.002, 0.01), (0.1, -0.05, -G)
+
+    def predict():
+        state["t"] += 4000
+        ekf.predict(state["t"], gyro, accel)
+
+    T = 0.02
+    calls = {
+        "predict": predict,
+        "update_range": lambda: ekf.update_range(1.0),
+        "update_flow": lambda: ekf.update_flow(0.001, -0.002, 0.0, 0.0, T, 255, 1.0),
+        "update_mag": lambda: ekf.update_mag((0.21, 0.0, 0.42)),
+        "update_target": lambda: ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0)),
+        "output": ekf.output,
+    }
+    print(f"{'call':<16}{'best us':>10}{'p50 us':>10}{'p99 us':>10}")
+    for name, fn in calls.items():
+        s = _time(fn, 3000)
+        print(f"{name:<16}{s[0] / 1e3:>10.1f}{s[len(s) // 2] / 1e3:>10.1f}{s[int(len(s) * 0.99)] / 1e3:>10.1f}")
+
+    ekf, t = _setup()
+    state = {"t": t, "k": 0}
+
+    def imu_step():
+        state["t"] += 4000
+        state["k"] += 1
+        k = state["k"]
+        ekf.predict(state["t"], gyro, accel)
+        if k % 5 == 0:
+            ekf.update_mag((0.21, 0.0, 0.42))
+            ekf.update_range(1.0)
+            ekf.update_flow(0.001, -0.002, 0.0, 0.0, T, 255, 1.0)
+        if k % 8 == 0:
+            ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0))
+        ekf.output()
+
+    s = _time(imu_step, 250 * 20)
+    p50, p99 = s[len(s) // 2] / 1e3, s[int(len(s) * 0.99)] / 1e3
+    print(f"full 250 Hz IMU step (predict + mix + output): p50 {p50:.1f} us  p99 {p99:.1f} us  "
+          f"max {s[-1] / 1e3:.1f} us  (budget 4000 us)")
+
+    n = m.N_STATES
+    F = np.eye(n) + 0.01 * np.random.default_rng(0).standard_normal((n, n))
+    P = np.eye(n)
+    Q = np.eye(n) * 1e-6
+    base = _time(lambda: F @ P @ F.T + Q, 3000)
+    pred = _time(predict, 3000)
+    b50, pr50 = base[len(base) // 2] / 1e3, pred[len(pred) // 2] / 1e3
+    print(f"baseline bare numpy F @ P @ F.T + Q ({n}x{n}): p50 {b50:.1f} us; "
+          f"predict / baseline = {pr50 / b50:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
