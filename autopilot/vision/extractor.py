@@ -1,0 +1,179 @@
+"""Finds the green arrow in a BGR frame and measures it (onboard; used by the SITL's camera
+and by a real camera node alike).
+
+Algorithm (docs/sensors-and-camera.md has the reasoning and limits):
+
+1. greenness g = G - max(R, B) (saturating uint8 arithmetic): 0 on a grey / beige floor,
+   about 160 on the arrow, proportional to the coverage on edge pixels;
+2. binary mask g > `min_greenness`; external contours; the largest blob is the target;
+3. rejected (None) when that blob is smaller than `min_area_px`, or its bounding box comes
+   within `border_margin_px` of the image border (not fully in view: its moments would lie);
+4. soft weights w = min(g / g_full, 1) on the blob dilated by one pixel (g_full = the
+   median greenness of the blob's interior), so partly covered edge pixels count for their
+   coverage: the moments are then sub-pixel accurate;
+5. from the weighted moments: centroid (u, v) (+0.5: continuous pixel convention);
+   principal axis angle from the second central moments; length
+   eps = sqrt(lambda_major / ARROW_K2) (the arrow's axial variance is K2 L^2);
+   the head is told from the tail by the sign of the third moment along the axis
+   (the wide head puts the mass forward and leaves the thin shaft as a long tail behind).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .features import ARROW_K2, ARROW_K3, ARROW_TAIL, ARROW_TIP, TargetFeatures
+from .pinhole import CameraIntrinsics
+
+
+@dataclass(frozen=True, slots=True)
+class ExtractorConfig:
+    min_greenness: int = 40          # G - max(R, B) of a target pixel, grey levels
+    min_area_px: float = 12.0        # smaller blobs are noise or too far to measure
+    border_margin_px: int = 1        # a blob this close to the border is not fully in view
+    min_elongation: float = 2.0      # lambda_major / lambda_minor: below it there is no heading
+
+    def __post_init__(self):
+        if not 1 <= self.min_greenness <= 254:
+            raise ValueError(f"ExtractorConfig.min_greenness must be in [1, 254], got {self.min_greenness!r}")
+        if not (math.isfinite(self.min_area_px) and self.min_area_px >= 1.0):
+            raise ValueError(f"ExtractorConfig.min_area_px must be >= 1, got {self.min_area_px!r}")
+        if not 0 <= self.border_margin_px <= 100:
+            raise ValueError(f"ExtractorConfig.border_margin_px must be in [0, 100], got {self.border_margin_px!r}")
+
+
+DEFAULT_EXTRACTOR = ExtractorConfig()
+_KERNEL3 = np.ones((3, 3), np.uint8)
+
+
+def greenness(image_bgr: np.ndarray) -> np.ndarray:
+    """G - max(R, B), saturated at 0 (uint8)."""
+    b, g, r = cv2.split(image_bgr)
+    return cv2.subtract(g, cv2.max(b, r))
+
+
+def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACTOR, *,
+                   intr: CameraIntrinsics | None = None, down_body=None) -> TargetFeatures | None:
+    """The arrow's features, or None unless it is fully in view and large enough.
+
+    `down_body` (optional) is the floor's downward normal in the body frame, R(q)^T (0, 0, 1)
+    (`pinhole.down_in_body(q)`), with `intr` the camera's intrinsics: the moments are then
+    taken on the floor plane, which removes the perspective bias of tilted views (up to
+    about 1.5 px for a 0.2 m arrow at 1 m and 20 degrees of roll and pitch).  Without it
+    the floor is assumed parallel to the image plane (exact when level).
+    """
+    if down_body is not None and intr is None:
+        raise ValueError("extract_target: down_body needs the camera intrinsics (intr=...)")
+    if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3 or image_bgr.shape[2] != 3 \
+            or image_bgr.dtype != np.uint8:
+        raise ValueError("extract_target needs an (H, W, 3) uint8 BGR image, got "
+                         f"{getattr(image_bgr, 'shape', None)} {getattr(image_bgr, 'dtype', type(image_bgr).__name__)}")
+    H, W = image_bgr.shape[:2]
+    g = greenness(image_bgr)
+    _, mask = cv2.threshold(g, cfg.min_greenness, 255, cv2.THRESH_BINARY)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return None
+    best = max(contours, key=cv2.contourArea)
+    x, y, w, h = cv2.boundingRect(best)
+    m = cfg.border_margin_px
+    if x < m or y < m or x + w > W - m or y + h > H - m:
+        return None
+    if w * h < cfg.min_area_px:
+        return None
+    # ROI one pixel larger than the blob on each side (the soft edge), clamped to the image.
+    x0, y0 = max(0, x - 1), max(0, y - 1)
+    x1, y1 = min(W, x + w + 1), min(H, y + h + 1)
+    blob = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(blob, [best], -1, 255, thickness=cv2.FILLED, offset=(-x0, -y0))
+    g_roi = g[y0:y1, x0:x1]
+    interior = cv2.erode(blob, _KERNEL3)
+    inside = g_roi[interior > 0]
+    if inside.size == 0:
+        inside = g_roi[blob > 0]
+    g_full = float(np.median(inside))
+    if g_full <= 0.0:
+        return None
+    region = cv2.dilate(blob, _KERNEL3)
+    weights = np.minimum(g_roi.astype(np.float32) * (1.0 / g_full), 1.0)
+    weights[region == 0] = 0.0
+    if intr is not None and (intr.width, intr.height) != (W, H):
+        raise ValueError(f"extract_target: image is {W}x{H} but the intrinsics say {intr.width}x{intr.height}")
+    # Without a floor normal the focal length cancels out: any value gives the same result.
+    fcc = (intr.f, intr.cx, intr.cy) if intr is not None else (W / 2.0, W / 2.0, H / 2.0)
+    return _measure(weights, x0, y0, fcc, down_body, cfg, x, y, w, h)
+
+
+def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: ExtractorConfig,
+             bx: int, by: int, bw: int, bh: int) -> TargetFeatures | None:
+    """Moments in the floor plane, mapped back into the image (see the module docstring)."""
+    f, cx, cy = fcc
+    nx, ny, nz = (0.0, 0.0, 1.0) if down_body is None else down_body
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if not norm > 0.0 or not math.isfinite(norm):
+        raise ValueError(f"extract_target down_body must be a finite non-zero vector, got {down_body!r}")
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    if nz <= 0.05:
+        return None           # the camera looks at the horizon: no floor plane to measure on
+    rows, cols = np.nonzero(weights)
+    wts = weights[rows, cols].astype(np.float64)
+    # body ray (z = 1) through each pixel centre (continuous convention: index + 0.5)
+    rx = -((rows + (y0 + 0.5)) - cy) / f
+    ry = ((cols + (x0 + 0.5)) - cx) / f
+    s = nx * rx + ny * ry + nz                       # n . r; the plane point is r / (n . r)
+    if np.any(s <= 1e-6):
+        return None
+    # orthonormal basis (e1, e2) of the floor plane
+    e1 = (1.0 - nx * nx, -nx * ny, -nx * nz)
+    l1 = math.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+    e1 = (e1[0] / l1, e1[1] / l1, e1[2] / l1)
+    e2 = (ny * e1[2] - nz * e1[1], nz * e1[0] - nx * e1[2], nx * e1[1] - ny * e1[0])
+    inv_s = 1.0 / s
+    pa = (e1[0] * rx + e1[1] * ry + e1[2]) * inv_s
+    pb = (e2[0] * rx + e2[1] * ry + e2[2]) * inv_s
+    # plane area of a pixel: (1/f^2) / (n . r)^3 (central projection onto a plane at unit distance)
+    wa = wts * inv_s ** 3
+    m00 = float(wa.sum())
+    if m00 <= 0.0:
+        return None
+    ca, cb = float((wa * pa).sum()) / m00, float((wa * pb).sum()) / m00
+    da, db = pa - ca, pb - cb
+    # variances; + 1/12 px^2 (in plane units at the centroid): each pixel is a square, not a point
+    pix2 = (1.0 / f) ** 2 / 12.0 * (float(wa.sum() / wts.sum()) ** (2.0 / 3.0))
+    a = float((wa * da * da).sum()) / m00 + pix2
+    b = float((wa * da * db).sum()) / m00
+    c = float((wa * db * db).sum()) / m00 + pix2
+    half_diff = 0.5 * (a - c)
+    root = math.sqrt(half_diff * half_diff + b * b)
+    lam_major = 0.5 * (a + c) + root
+    lam_minor = 0.5 * (a + c) - root
+    if lam_minor <= 0.0 or lam_major / lam_minor < cfg.min_elongation:
+        return None
+    theta = 0.5 * math.atan2(2.0 * b, a - c)
+    ct, st = math.cos(theta), math.sin(theta)
+    along = da * ct + db * st
+    if (float((wa * along ** 3).sum()) < 0.0) != (ARROW_K3 < 0.0):
+        ct, st = -ct, -st
+    length = math.sqrt(lam_major / ARROW_K2)
+
+    def to_pixel(pa_: float, pb_: float) -> tuple[float, float] | None:
+        px = pa_ * e1[0] + pb_ * e2[0] + nx
+        py = pa_ * e1[1] + pb_ * e2[1] + ny
+        pz = pa_ * e1[2] + pb_ * e2[2] + nz
+        if pz <= 1e-9:
+            return None
+        return (cx + f * py / pz, cy - f * px / pz)
+
+    centre = to_pixel(ca, cb)
+    tip = to_pixel(ca + ARROW_TIP * length * ct, cb + ARROW_TIP * length * st)
+    tail = to_pixel(ca - ARROW_TAIL * length * ct, cb - ARROW_TAIL * length * st)
+    if centre is None or tip is None or tail is None:
+        return None
+    du, dv = tip[0] - tail[0], tip[1] - tail[1]
+    # image area: the weights themselves
+    return TargetFeatures(u=centre[0], v=centre[1], length_px=math.hypot(du, dv),
+                          heading=math.atan2(du, -dv), bbox_w=float(bw), bbox_h=float(bh),
+                          area_px=float(wts.sum()), bbox_left=float(bx), bbox_top=float(by))

@@ -1,0 +1,271 @@
+"""The downward camera: renders what a pinhole camera under the body sees.
+
+Mounting and pixel convention are those of `autopilot.vision.pinhole` (optical axis body
++z, image x = body +y, image y = body -x; pixel centres at i + 0.5).  A frame is
+
+1. the floor: a fixed, seeded, periodic tile texture laid in world (north, east)
+   coordinates, warped into the image through the exact ground-to-image homography of
+   the current full attitude and position (`cv2.warpPerspective`, BORDER_WRAP so the
+   texture repeats forever);
+2. above the horizon (only at tilts beyond half the field of view), a plain wall colour;
+3. the target: a green arrow of known length, its area centroid at the target position
+   and pointing along the target heading; its outline is projected vertex by vertex
+   through the pinhole model with the full attitude and filled 4x supersampled, then
+   area-averaged, so edge pixels carry their true coverage (sub-pixel accurate moments);
+4. white noise per pixel and channel (pre-drawn, seeded).
+
+Colours: the floor is a warm grey with G == R > B (no green at all); the arrow is
+(B, G, R) = (40, 200, 40).  So "G - max(R, B)" is 0 on the floor and 160 on the arrow,
+which the extractor thresholds.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from autopilot.vision.features import ARROW_POLYGON
+from autopilot.vision.pinhole import CameraIntrinsics, ground_to_image_homography, rotation_matrix
+from sitl.sensors.failure import Failure, FailureMixin, FailureInjector, check_finite, check_quaternion, validate_ranges
+
+TARGET_BGR = (40.0, 200.0, 40.0)
+WALL_BGR = (95, 105, 105)
+DEFAULT_TARGET_LENGTH = 0.20
+_SUPERSAMPLE = 4
+
+
+def _f(default, lo, hi, doc):
+    return field(default=default, metadata={"range": (lo, hi), "doc": doc})
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """`[camera]` section of a vehicle file."""
+
+    width: int = _f(320, 16, 4096, "image width [px]")
+    height: int = _f(240, 16, 4096, "image height [px]")
+    hfov_deg: float = _f(90.0, 10.0, 170.0, "horizontal field of view [deg]")
+    rate_hz: float = _f(30.0, 1.0, 240.0, "frame rate [Hz]")
+    noise_std: float = _f(2.0, 0.0, 50.0, "pixel white noise per channel [grey levels of 255]")
+    floor_tile_m: float = _f(0.30, 0.02, 5.0, "side of a floor tile [m]")
+    floor_period_m: float = _f(3.0, 0.5, 50.0, "the floor texture repeats every this many metres")
+    texture_px_per_m: float = _f(200.0, 20.0, 1000.0, "floor texture resolution [texels/m]")
+    seed: int = _f(7, 0, 2**31 - 1, "seed of the floor texture")
+
+    def __post_init__(self):
+        validate_ranges(self)
+
+    def intrinsics(self) -> CameraIntrinsics:
+        return CameraIntrinsics(int(self.width), int(self.height), math.radians(self.hfov_deg))
+
+
+def make_floor_texture(cfg: CameraConfig, textured: bool = True) -> np.ndarray:
+    """The periodic floor texture (rows = north, columns = east), seeded by cfg.seed.
+
+    Tiles of random grey level with darker grout lines and a fine speckle; every texel has
+    G == R and B 15 levels lower (a beige-grey with no green).  A texture-less floor is
+    one uniform grey.
+    """
+    n = int(round(cfg.floor_period_m * cfg.texture_px_per_m))
+    if not textured:
+        grey = np.full((n, n), 150.0, np.float32)
+    else:
+        rng = np.random.default_rng(cfg.seed)
+        tiles = max(1, int(round(cfg.floor_period_m / cfg.floor_tile_m)))
+        levels = rng.uniform(110.0, 190.0, size=(tiles, tiles)).astype(np.float32)
+        idx = (np.arange(n) * tiles) // n
+        grey = levels[idx[:, None], idx[None, :]]
+        grout = max(1, int(round(0.01 * cfg.texture_px_per_m)))
+        edge = (np.arange(n) * tiles) % n < grout * tiles
+        grey = np.where(edge[:, None] | edge[None, :], 80.0, grey).astype(np.float32)
+        grey += rng.normal(0.0, 10.0, size=(n, n)).astype(np.float32)
+    g = np.clip(grey, 15.0, 240.0)
+    return np.dstack([g - 15.0, g, g]).round().astype(np.uint8)
+
+
+def _translate(dx: float, dy: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+
+
+def _clip_halfplane(poly, a: float, b: float, c: float):
+    """Sutherland-Hodgman: the part of a convex polygon where a u + b v + c <= 0."""
+    out = []
+    for i in range(len(poly)):
+        p0, p1 = poly[i], poly[(i + 1) % len(poly)]
+        s0 = a * p0[0] + b * p0[1] + c
+        s1 = a * p1[0] + b * p1[1] + c
+        if s0 <= 0.0:
+            out.append(p0)
+        if (s0 <= 0.0) != (s1 <= 0.0):
+            t = s0 / (s0 - s1)
+            out.append((p0[0] + t * (p1[0] - p0[0]), p0[1] + t * (p1[1] - p0[1])))
+    return out
+
+
+def _offset_polygon(poly, delta: float):
+    """Move every edge of a simple polygon inward by delta (mitred corners; delta small
+    against the edges)."""
+    n = len(poly)
+    area2 = sum(poly[i][0] * poly[(i + 1) % n][1] - poly[(i + 1) % n][0] * poly[i][1] for i in range(n))
+    sign = 1.0 if area2 > 0.0 else -1.0
+    normals = []
+    for i in range(n):
+        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
+        ln = math.hypot(x1 - x0, y1 - y0) or 1.0
+        # inward normal of edge i: left of the direction for a positive (counter-clockwise) area
+        normals.append((-sign * (y1 - y0) / ln, sign * (x1 - x0) / ln))
+    out = []
+    for i in range(n):
+        na, nb = normals[i - 1], normals[i]
+        k = 1.0 + na[0] * nb[0] + na[1] * nb[1]
+        if k < 1e-6:
+            k = 1e-6
+        out.append((poly[i][0] + delta * (na[0] + nb[0]) / k, poly[i][1] + delta * (na[1] + nb[1]) / k))
+    return out
+
+
+class CameraRenderer(FailureMixin):
+    """Renders BGR frames.  `failure` = STOP (render returns None) or FREEZE (the last frame
+    again); BIAS means nothing for a camera and is refused.
+
+    `world` supplies `target_length` [m] (default 0.20) and `floor_textured` (default True)
+    when it has them (the world file's dataclass); `cfg` the `[camera]` section.
+    """
+
+    def __init__(self, intr: CameraIntrinsics, world=None, cfg: CameraConfig | None = None,
+                 rng: np.random.Generator | None = None):
+        self.intr = intr
+        self.cfg = cfg if cfg is not None else CameraConfig(width=intr.width, height=intr.height,
+                                                            hfov_deg=math.degrees(intr.hfov))
+        self.target_length = float(getattr(world, "target_length", DEFAULT_TARGET_LENGTH))
+        check_finite("CameraRenderer target_length", self.target_length)
+        if not 0.01 <= self.target_length <= 10.0:
+            raise ValueError(f"CameraRenderer target_length must be in [0.01, 10] m, got {self.target_length!r}")
+        self.floor_textured = bool(getattr(world, "floor_textured", True))
+        self.texture = make_floor_texture(self.cfg, self.floor_textured)
+        self._ppm = self.texture.shape[0] / self.cfg.floor_period_m
+        self._period = self.cfg.floor_period_m
+        # texture continuous (col=east, row=north) -> world (n, e, 1), then OpenCV index shifts
+        a = np.array([[0.0, 1.0 / self._ppm, 0.0], [1.0 / self._ppm, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        self._tex_idx_to_ground = a @ _translate(0.5, 0.5)
+        self._img_cont_to_idx = _translate(-0.5, -0.5)
+        self.noise_scale = 1.0
+        self._rng = rng if rng is not None else np.random.default_rng(self.cfg.seed + 1)
+        self._noise = self._make_noise(8)
+        self._inject = FailureInjector(lambda img, b: img, None)
+
+    def _make_noise(self, count: int):
+        std = self.cfg.noise_std
+        if std <= 0.0:
+            return []
+        shape = (self.intr.height, self.intr.width, 3)
+        pairs = []
+        for _ in range(count):
+            n = self._rng.normal(0.0, std, size=shape)
+            pairs.append((np.clip(n, 0, 255).round().astype(np.uint8), np.clip(-n, 0, 255).round().astype(np.uint8)))
+        return pairs
+
+    @property
+    def failure(self) -> Failure:
+        return self._inject.failure
+
+    @failure.setter
+    def failure(self, value) -> None:
+        self._inject.failure = value
+        if self._inject.failure is Failure.BIAS:
+            self._inject.failure = Failure.NONE
+            raise ValueError("the camera supports failure modes NONE, STOP and FREEZE, not BIAS")
+
+    def arrow_outline_ned(self, target_pos_ned, target_heading: float) -> list[tuple[float, float, float]]:
+        """World (NED) vertices of the arrow: area centroid at the target, pointing along
+        target_heading (rad from north toward east)."""
+        tn, te, td = target_pos_ned
+        ch, sh = math.cos(target_heading), math.sin(target_heading)
+        L = self.target_length
+        return [(tn + L * (x * ch - y * sh), te + L * (x * sh + y * ch), td) for x, y in ARROW_POLYGON]
+
+    def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0) -> np.ndarray | None:
+        """One frame (H, W, 3) uint8 BGR; None while the camera is stopped."""
+        pn, pe, pd = vehicle_pos_ned
+        check_finite("CameraRenderer.render vehicle_pos_ned", pn, pe, pd)
+        q = check_quaternion(vehicle_q)
+        if self._inject.failure is Failure.STOP:
+            return None
+        if self._inject.failure is Failure.FREEZE:
+            last = self._inject.apply(None)
+            return None if last is None else last.copy()
+        intr = self.intr
+        W, H = intr.width, intr.height
+        # Floor: the texture repeats, so the vehicle can be moved by whole periods (keeps the
+        # numbers small for OpenCV's fixed-point remap).
+        per = self._period
+        pn_w, pe_w = pn - per * math.floor(pn / per), pe - per * math.floor(pe / per)
+        hg = np.array(ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0))
+        h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
+        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        self._paint_above_horizon(frame, q, pd)
+        if target_pos_ned is not None:
+            check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
+            check_finite("CameraRenderer.render target_heading", target_heading)
+            self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading)
+        if self._noise and self.noise_scale > 0.0:
+            pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
+            if self.noise_scale != 1.0:
+                pos = cv2.convertScaleAbs(pos, alpha=self.noise_scale)
+                neg = cv2.convertScaleAbs(neg, alpha=self.noise_scale)
+            cv2.add(frame, pos, dst=frame)
+            cv2.subtract(frame, neg, dst=frame)
+        return self._inject.apply(frame)
+
+    def _paint_above_horizon(self, frame: np.ndarray, q, pd: float) -> None:
+        """Where a pixel's ray does not go down to the floor, the warp means nothing: wall."""
+        intr = self.intr
+        r2 = rotation_matrix(q)[2]
+        f, cx, cy = intr.f, intr.cx, intr.cy
+        # NED-down component of the ray through (u, v): r2 . (-(v-cy)/f, (u-cx)/f, 1) = a u + b v + c
+        a, b = r2[1] / f, -r2[0] / f
+        c = r2[2] - a * cx - b * cy
+        margin = 1e-3   # rays this close to horizontal hit the floor beyond any sensible range
+        corners = [(0.0, 0.0), (float(intr.width), 0.0), (float(intr.width), float(intr.height)), (0.0, float(intr.height))]
+        if min(a * u + b * v + c for u, v in corners) > margin:
+            return
+        region = _clip_halfplane(corners, a, b, c - margin)
+        if len(region) >= 3:
+            pts = np.array([[(u - 0.5) * 16.0, (v - 0.5) * 16.0] for u, v in region], np.int32)
+            cv2.fillPoly(frame, [pts], WALL_BGR, lineType=cv2.LINE_8, shift=4)
+
+    def _draw_arrow(self, frame: np.ndarray, vpos, q, target_pos_ned, target_heading: float) -> None:
+        intr = self.intr
+        r = rotation_matrix(q)
+        pn, pe, pd = vpos
+        f, cx, cy = intr.f, intr.cx, intr.cy
+        pix = []
+        for n, e, d in self.arrow_outline_ned(target_pos_ned, target_heading):
+            dn, de, dd = n - pn, e - pe, d - pd
+            xb = r[0][0] * dn + r[1][0] * de + r[2][0] * dd
+            yb = r[0][1] * dn + r[1][1] * de + r[2][1] * dd
+            zb = r[0][2] * dn + r[1][2] * de + r[2][2] * dd
+            if zb < 0.02:      # behind or grazing the lens: nothing sensible to draw
+                return
+            pix.append((cx + f * yb / zb, cy - f * xb / zb))
+        us = [p[0] for p in pix]
+        vs = [p[1] for p in pix]
+        x0, x1 = max(0, int(math.floor(min(us)))), min(intr.width, int(math.ceil(max(us))))
+        y0, y1 = max(0, int(math.floor(min(vs)))), min(intr.height, int(math.ceil(max(vs))))
+        if x1 <= x0 or y1 <= y0:
+            return
+        ss = _SUPERSAMPLE
+        # OpenCV fills every pixel whose centre lies within half a pixel of the outline (the
+        # outline grown by half a pixel): shrink it by half a supersampled pixel first.
+        pix = _offset_polygon(pix, 0.5 / ss)
+        mask = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)
+        # supersampled index coordinates: (u - x0) * ss - 0.5, in 8-bit fixed point
+        pts = np.array([[((u - x0) * ss - 0.5) * 256.0, ((v - y0) * ss - 0.5) * 256.0] for u, v in pix])
+        cv2.fillPoly(mask, [pts.round().astype(np.int32)], 255, lineType=cv2.LINE_8, shift=8)
+        cover = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
+        roi = frame[y0:y1, x0:x1].astype(np.float32)
+        alpha = cover[:, :, None]
+        roi += alpha * (np.array(TARGET_BGR, np.float32) - roi)
+        frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
