@@ -1,0 +1,271 @@
+"""Sensor inputs: which messages a profile accepts, and validation of every sample.
+
+A sample that is stale, out of order, NaN or absurd is rejected, counted by reason in
+``InputGate.counters``, and never reaches the estimator.
+
+The lockstep handshake (BRIEF, docs/mavlink.md) lives here too, as the verdict on each IMU
+sample: a ``time_usec`` equal to the last one is a REPEAT (the SITL resent it because our
+answer was late or lost: answer with the last command, do not feed the filter again); the
+reset bit (bit 31 of ``fields_updated``) after a SITL restart is a RESET (re-initialise the
+estimator rather than reject the samples as out of order); a gap longer than IN_MAX_DT is a
+GAP (fed after an estimator re-initialisation, since one predict across it would be wrong).
+
+Profiles:
+* ``sitl``: HIL_SENSOR, HIL_OPTICAL_FLOW, DISTANCE_SENSOR, LANDING_TARGET, BATTERY_STATUS.
+* ``hardware``: the same plus HIGHRES_IMU / SCALED_IMU (as a flight-control board sends)
+  and OPTICAL_FLOW_RAD (as a flow deck sends).  In the sitl profile those are ignored and
+  counted as ``ignored_profile``.
+
+The flight clock: ``flight_usec`` is the sample time plus an offset that is raised on every
+RESET so that the autopilot's clock keeps counting up across SITL restarts (docs/mavlink.md
+Clocks).  Plain floats and ``math`` only: this runs for every sample.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+__all__ = ["Verdict", "InputLimits", "ImuSample", "FlowSample", "TargetSample", "InputGate",
+           "PROFILES", "RESET_BIT", "MAG_BITS", "IMU_BITS"]
+
+RESET_BIT = 1 << 31
+IMU_BITS = 0x3F          # bits 0-5: x/y/z acc, x/y/z gyro
+MAG_BITS = 0x1C0         # bits 6-8: x/y/z mag
+
+SITL_MESSAGES = frozenset({"HIL_SENSOR", "HIL_OPTICAL_FLOW", "DISTANCE_SENSOR", "LANDING_TARGET", "BATTERY_STATUS"})
+HARDWARE_MESSAGES = SITL_MESSAGES | {"HIGHRES_IMU", "SCALED_IMU", "OPTICAL_FLOW_RAD"}
+PROFILES = {"sitl": SITL_MESSAGES, "hardware": HARDWARE_MESSAGES}
+# Sensor messages of another profile: ignored and counted rather than silently dropped.
+_SENSOR_MESSAGES = HARDWARE_MESSAGES | {"ATTITUDE_QUATERNION", "SCALED_IMU2", "SCALED_IMU3"}
+
+MAV_SENSOR_ROTATION_PITCH_270 = 25   # DISTANCE_SENSOR orientation: looking down
+MAV_FRAME_BODY_FRD = 12
+
+
+class Verdict(IntEnum):
+    NEW = 0       # feed the estimator
+    REPEAT = 1    # same time_usec again: answer with the last command only
+    RESET = 2     # SITL restarted: re-initialise the estimator, then feed
+    GAP = 3       # in order but after a long gap: re-initialise, then feed
+    REJECT = 4    # NaN / absurd (answered with the last command, not fed)
+    OLD = 5       # out of order (older than the last sample): answered, not fed
+
+
+@dataclass(frozen=True, slots=True)
+class InputLimits:
+    stale_s: float = 0.5
+    max_dt_s: float = 0.1
+    acc_max: float = 160.0
+    gyro_max: float = 35.0
+    mag_max: float = 4.0
+
+    @classmethod
+    def from_params(cls, p) -> "InputLimits":
+        return cls(p["IN_STALE_S"], p["IN_MAX_DT"], p["IN_ACC_MAX"], p["IN_GYRO_MAX"], p["IN_MAG_MAX"])
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    t_usec: int                       # the sender's time (echoed in the handshake)
+    gyro: tuple[float, float, float]  # rad/s body FRD
+    accel: tuple[float, float, float]  # specific force m/s^2 body FRD
+    mag: tuple[float, float, float] | None  # gauss, None when not updated or refused
+
+
+@dataclass(frozen=True, slots=True)
+class FlowSample:
+    integrated_x: float
+    integrated_y: float
+    integrated_xgyro: float
+    integrated_ygyro: float
+    integration_time_s: float
+    quality: int
+    distance: float                   # m along body z, -1 when invalid
+
+
+@dataclass(frozen=True, slots=True)
+class TargetSample:
+    angle_x: float
+    angle_y: float
+    distance: float | None
+    heading_q: tuple[float, float, float, float] | None
+    size_x: float | None
+    size_y: float | None
+
+
+def _finite3(a: float, b: float, c: float) -> bool:
+    return math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
+
+
+class InputGate:
+    """Validates the sensor stream; see the module doc."""
+
+    COUNTER_NAMES = ("imu_accepted", "repeated", "out_of_order", "stale", "nan", "absurd", "reset",
+                     "gap", "ignored_profile", "flow_accepted", "range_accepted", "target_accepted",
+                     "battery_accepted", "mag_refused")
+
+    def __init__(self, profile: str = "sitl", limits: InputLimits | None = None):
+        if profile not in PROFILES:
+            raise ValueError(f"unknown input profile {profile!r} (use {' or '.join(PROFILES)})")
+        self.profile = profile
+        self.accepted = PROFILES[profile]
+        self.limits = limits or InputLimits()
+        self.counters = {k: 0 for k in self.COUNTER_NAMES}
+        self.last_t_usec: int | None = None    # sender's time of the last in-order IMU sample
+        self._last_had_reset = False
+        self._offset_usec = 0
+        self.flight_usec = 0                    # the autopilot's flight clock
+        self._period_usec = 4000                # last in-order IMU period (for the restart offset)
+
+    # --- profile
+    def wants(self, msg_type: str) -> bool:
+        """True if this profile takes the message; counts sensor messages it ignores."""
+        if msg_type in self.accepted:
+            return True
+        if msg_type in _SENSOR_MESSAGES:
+            self.counters["ignored_profile"] += 1
+        return False
+
+    @property
+    def flight_s(self) -> float:
+        return self.flight_usec * 1e-6
+
+    # --- IMU (and the lockstep handshake)
+    def imu(self, t_usec: int, acc: tuple[float, float, float], gyro: tuple[float, float, float],
+            mag: tuple[float, float, float] | None, fields_updated: int = IMU_BITS | MAG_BITS
+            ) -> tuple[Verdict, ImuSample | None]:
+        """Judge one IMU sample.  ``mag`` is ignored unless the mag bits of ``fields_updated`` are set."""
+        c = self.counters
+        reset = bool(fields_updated & RESET_BIT)
+        last = self.last_t_usec
+        if last is not None and t_usec == last:
+            c["repeated"] += 1
+            return Verdict.REPEAT, None
+        if reset and (last is None or t_usec < last or not self._last_had_reset):
+            verdict = Verdict.RESET
+        elif last is not None and t_usec < last:
+            c["out_of_order"] += 1
+            return Verdict.OLD, None
+        elif last is not None and t_usec - last > self.limits.max_dt_s * 1e6:
+            verdict = Verdict.GAP
+        else:
+            verdict = Verdict.NEW
+        # the clock moves on for every in-order sample, accepted or not
+        if verdict == Verdict.RESET:
+            if last is not None:
+                self._offset_usec = self.flight_usec + self._period_usec - t_usec
+        elif last is not None:
+            self._period_usec = min(t_usec - last, 1_000_000)
+        self.last_t_usec = t_usec
+        self._last_had_reset = reset
+        self.flight_usec = t_usec + self._offset_usec
+        ax, ay, az = acc
+        gx, gy, gz = gyro
+        if not (_finite3(ax, ay, az) and _finite3(gx, gy, gz)):
+            c["nan"] += 1
+            return Verdict.REJECT, None
+        lim = self.limits
+        if ax * ax + ay * ay + az * az > lim.acc_max * lim.acc_max or gx * gx + gy * gy + gz * gz > lim.gyro_max * lim.gyro_max:
+            c["absurd"] += 1
+            return Verdict.REJECT, None
+        if mag is not None and fields_updated & MAG_BITS == MAG_BITS:
+            mx, my, mz = mag
+            if not _finite3(mx, my, mz) or mx * mx + my * my + mz * mz > lim.mag_max * lim.mag_max \
+                    or mx * mx + my * my + mz * mz == 0.0:
+                c["mag_refused"] += 1
+                mag = None
+        else:
+            mag = None
+        if verdict == Verdict.RESET:
+            c["reset"] += 1
+        elif verdict == Verdict.GAP:
+            c["gap"] += 1
+        c["imu_accepted"] += 1
+        return verdict, ImuSample(t_usec, (gx, gy, gz), (ax, ay, az), mag)
+
+    # --- aiding sensors
+    def _stale(self, t_usec: int) -> bool:
+        """An aiding sample stamped with the sender's clock: too old (or from the future)
+        against the latest IMU sample.  A zero stamp means "not stamped"."""
+        last = self.last_t_usec
+        if not t_usec or last is None:
+            return False
+        age = (last - t_usec) * 1e-6
+        if age > self.limits.stale_s or age < -self.limits.stale_s:
+            self.counters["stale"] += 1
+            return True
+        return False
+
+    def flow(self, t_usec: int, integrated_x: float, integrated_y: float, integrated_xgyro: float,
+             integrated_ygyro: float, integration_time_us: int, quality: int, distance: float) -> FlowSample | None:
+        """HIL_OPTICAL_FLOW / OPTICAL_FLOW_RAD.  quality 0 passes (the sensor is alive; the
+        estimator ignores the reading)."""
+        c = self.counters
+        if not (_finite3(integrated_x, integrated_y, integrated_xgyro) and math.isfinite(integrated_ygyro)
+                and math.isfinite(distance)):
+            c["nan"] += 1
+            return None
+        if self._stale(t_usec):
+            return None
+        if not 0 < integration_time_us <= 500_000 or not 0 <= quality <= 255 or distance > 100.0 \
+                or max(abs(integrated_x), abs(integrated_y), abs(integrated_xgyro), abs(integrated_ygyro)) > 20.0:
+            c["absurd"] += 1
+            return None
+        c["flow_accepted"] += 1
+        return FlowSample(integrated_x, integrated_y, integrated_xgyro, integrated_ygyro,
+                          integration_time_us * 1e-6, int(quality), distance if distance > 0.0 else -1.0)
+
+    def range(self, t_boot_ms: int, current_cm: int, min_cm: int, max_cm: int, orientation: int,
+              signal_quality: int = 100) -> tuple[bool, float | None]:
+        """DISTANCE_SENSOR -> (alive, distance in m or None when this reading is invalid).
+
+        Only the downward sensor counts.  Out of its own min/max or signal quality 0 is a
+        live sensor without a reading (e.g. too close to the floor on the ground).
+        """
+        c = self.counters
+        if orientation != MAV_SENSOR_ROTATION_PITCH_270:
+            return False, None
+        if self._stale(t_boot_ms * 1000):
+            return False, None
+        if max_cm <= 0 or min_cm < 0 or min_cm > max_cm:
+            c["absurd"] += 1
+            return False, None
+        c["range_accepted"] += 1
+        if signal_quality == 0 or not min_cm <= current_cm <= max_cm:
+            return True, None
+        return True, current_cm * 0.01
+
+    def target(self, t_usec: int, angle_x: float, angle_y: float, distance: float, size_x: float, size_y: float,
+               q, position_valid: int, frame: int) -> TargetSample | None:
+        """LANDING_TARGET from the camera (BRIEF convention)."""
+        c = self.counters
+        if not (math.isfinite(angle_x) and math.isfinite(angle_y)):
+            c["nan"] += 1
+            return None
+        if self.profile == "sitl" and self._stale(t_usec):
+            return None
+        if abs(angle_x) >= 1.5 or abs(angle_y) >= 1.5:
+            c["absurd"] += 1
+            return None
+        dist = distance if math.isfinite(distance) and 0.0 < distance < 100.0 else None
+        sx = size_x if math.isfinite(size_x) and 0.0 < size_x < 3.2 else None
+        sy = size_y if math.isfinite(size_y) and 0.0 < size_y < 3.2 else None
+        heading = None
+        if position_valid and frame == MAV_FRAME_BODY_FRD and q is not None and len(q) == 4:
+            w, x, y, z = (float(v) for v in q)
+            n2 = w * w + x * x + y * y + z * z
+            if math.isfinite(n2) and 0.5 < n2 < 1.5:
+                heading = (w, x, y, z)
+        c["target_accepted"] += 1
+        return TargetSample(angle_x, angle_y, dist, heading, sx, sy)
+
+    def battery(self, voltage_mv: int, remaining_pct: int) -> tuple[float, float] | None:
+        """BATTERY_STATUS -> (voltage V or NaN, remaining % or NaN)."""
+        volts = voltage_mv * 1e-3 if 0 < voltage_mv < 65535 else math.nan
+        pct = float(remaining_pct) if 0 <= remaining_pct <= 100 else math.nan
+        if math.isnan(volts) and math.isnan(pct):
+            self.counters["absurd"] += 1
+            return None
+        self.counters["battery_accepted"] += 1
+        return volts, pct

@@ -1,0 +1,170 @@
+"""The navigator: what each flight mode asks of the control cascade (a ``ControlSetpoint``).
+
+As PX4's navigator sits between the commander (which mode) and the position controller
+(how), this module turns the mode and the estimate into setpoints, and reports the two
+events the commander waits for: the take-off height reached, and touchdown.
+
+* TAKEOFF: hold the horizontal position where the climb began, height setpoint = the
+  take-off height (the cascade ramps it at MPC_Z_VEL_MAX_UP); done within TKO_ALT_TOL.
+* HOLD: hold the point where HOLD began, from the flow-aided velocity and position;
+  when the target is in view and slower than HLD_TGT_SPD, hold over the target instead
+  (the camera then bounds the drift that flow alone accumulates).
+* TRACK: drive the target's relative position to zero at TRK_HEIGHT, with the estimated
+  target velocity as feed-forward; with TRK_FRENET = 1 the Frenet-Serret reference
+  (eqs. 9-12, autopilot.estimation.frenet.FrenetReference) sets the yaw along the target's
+  path and the roll/pitch feed-forward of its curvature; below TRK_FRENET_VMIN (frame
+  undefined) the yaw is held and the feed-forward is zero.
+* LAND: hold as in HOLD and descend at MPC_LAND_SPEED; touchdown = low climb rate, low
+  collective (a fraction of hover) and the rangefinder at its minimum, all for LND_TD_TIME.
+* STANDBY armed: motors idle (the app sends ARM_IDLE_THR without running the cascade);
+  disarmed: thrust cut.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.commander import Mode
+from autopilot.control.types import ControlInput, ControlSetpoint
+from autopilot.estimation.frenet import FrenetReference
+from autopilot.estimation.types import NavEstimate
+
+__all__ = ["NavigatorConfig", "Navigator", "control_input"]
+
+_CUT = ControlSetpoint("level", thrust_cut=True)
+
+
+@dataclass(frozen=True, slots=True)
+class NavigatorConfig:
+    takeoff_tol: float = 0.08
+    track_height: float = 1.0
+    frenet: bool = True
+    frenet_vmin: float = 0.3
+    hold_target_speed: float = 0.3
+    land_speed: float = 0.3
+    td_climb_rate: float = 0.15
+    td_thrust_frac: float = 0.7
+    td_range: float = 0.08
+    td_time: float = 0.5
+    thr_hover: float = 0.5
+    tilt_max: float = math.radians(30.0)
+    gravity: float = 9.80665
+
+    @classmethod
+    def from_params(cls, p) -> "NavigatorConfig":
+        return cls(takeoff_tol=p["TKO_ALT_TOL"], track_height=p["TRK_HEIGHT"], frenet=p["TRK_FRENET"] >= 0.5,
+                   frenet_vmin=p["TRK_FRENET_VMIN"], hold_target_speed=p["HLD_TGT_SPD"],
+                   land_speed=p["MPC_LAND_SPEED"], td_climb_rate=p["LND_TD_VZ"], td_thrust_frac=p["LND_TD_THR"],
+                   td_range=p["LND_TD_RNG"], td_time=p["LND_TD_TIME"], thr_hover=p["MPC_THR_HOVER"],
+                   tilt_max=p["MPC_TILTMAX_AIR"], gravity=p["EKF_GRAV"])
+
+
+def control_input(est: NavEstimate, target_size_px: float | None) -> ControlInput:
+    """The cascade's input from the estimate (height up positive, climb rate = -v_down)."""
+    return ControlInput(est.q, est.roll, est.pitch, est.yaw, est.rates, est.vel_ned, est.height,
+                        -est.vel_ned[2], target_size_px)
+
+
+class Navigator:
+    """Per-mode setpoints; call ``setpoint`` once per IMU sample after the commander."""
+
+    def __init__(self, cfg: NavigatorConfig | None = None):
+        self.cfg = cfg or NavigatorConfig()
+        self.frenet = FrenetReference(v_min=self.cfg.frenet_vmin, tilt_max=self.cfg.tilt_max,
+                                      gravity=self.cfg.gravity)
+        self.reset()
+
+    def configure(self, cfg: NavigatorConfig) -> None:
+        self.cfg = cfg
+        self.frenet.v_min = cfg.frenet_vmin
+        self.frenet.tilt_max = cfg.tilt_max
+        self.frenet.gravity = cfg.gravity
+
+    def reset(self) -> None:
+        self._mode: Mode | None = None
+        self._hold_ne = (0.0, 0.0)
+        self._hold_yaw = 0.0
+        self._hold_h = 1.0
+        self._over_target = False
+        self._td_since: float | None = None
+        self.takeoff_done = False
+        self.touchdown = False
+        self.last_reference = None   # the Frenet reference of the last TRACK sample (for logs)
+
+    def _capture(self, est: NavEstimate) -> None:
+        self._hold_ne = (est.pos_ned[0], est.pos_ned[1])
+        self._hold_yaw = est.yaw
+
+    def setpoint(self, mode: Mode, armed: bool, est: NavEstimate, t: float, *, takeoff_height: float,
+                 range_m: float | None, last_thrust: float | None) -> ControlSetpoint:
+        cfg = self.cfg
+        if mode != self._mode:
+            entering, previous = mode, self._mode
+            self._mode = mode
+            self._td_since = None
+            self.takeoff_done = False
+            self.touchdown = False
+            self._over_target = False
+            self._capture(est)
+            # HOLD keeps the height the vehicle was asked for, else the one it has
+            if previous == Mode.TAKEOFF:
+                self._hold_h = takeoff_height
+            elif previous == Mode.TRACK:
+                self._hold_h = cfg.track_height
+            else:
+                self._hold_h = max(0.3, est.height)
+            if entering == Mode.TRACK:
+                self.frenet.reset(est.yaw)
+        if not armed or mode == Mode.STANDBY:
+            return _CUT
+        pn, pe = est.pos_ned[0], est.pos_ned[1]
+
+        if mode == Mode.TRACK:
+            rel = est.target_rel_ne
+            tv = est.target_vel_ne
+            yaw_sp = self._hold_yaw
+            att_ff = None
+            if cfg.frenet:
+                ref = self.frenet.update(t, tv)      # eqs. 9-12
+                self.last_reference = ref
+                if ref.valid:
+                    yaw_sp = ref.yaw
+                    att_ff = (ref.roll, ref.pitch)
+                    self._hold_yaw = ref.yaw
+            return ControlSetpoint("track", pos_err_ne=(rel[0], rel[1]), vel_ff_ne=(tv[0], tv[1]),
+                                   height_sp=cfg.track_height, yaw_sp=yaw_sp, attitude_ff=att_ff)
+
+        # TAKEOFF, HOLD, LAND: a hold point, over the target when it is in view and slow
+        pos_err = (self._hold_ne[0] - pn, self._hold_ne[1] - pe)
+        if mode != Mode.TAKEOFF:
+            tv = est.target_vel_ne
+            slow = math.hypot(tv[0], tv[1]) < cfg.hold_target_speed
+            if est.target_valid and slow:
+                rel = est.target_rel_ne
+                pos_err = (rel[0], rel[1])
+                self._over_target = True
+            elif self._over_target:
+                # target left the view: hold where we are now, not where HOLD began
+                self._over_target = False
+                self._hold_ne = (pn, pe)
+                pos_err = (0.0, 0.0)
+
+        if mode == Mode.TAKEOFF:
+            if est.height >= takeoff_height - cfg.takeoff_tol:
+                self.takeoff_done = True
+            return ControlSetpoint("hold", pos_err_ne=pos_err, height_sp=takeoff_height, yaw_sp=self._hold_yaw)
+        if mode == Mode.HOLD:
+            return ControlSetpoint("hold", pos_err_ne=pos_err, height_sp=self._hold_h,
+                                   yaw_sp=self._hold_yaw)
+        # LAND
+        climb = -est.vel_ned[2]
+        thrust_low = last_thrust is not None and last_thrust < cfg.td_thrust_frac * cfg.thr_hover
+        range_low = range_m is None or range_m <= cfg.td_range
+        if abs(climb) < cfg.td_climb_rate and thrust_low and range_low and est.height < 0.3:
+            if self._td_since is None:
+                self._td_since = t
+            if t - self._td_since >= cfg.td_time:
+                self.touchdown = True
+        else:
+            self._td_since = None
+        return ControlSetpoint("hold", pos_err_ne=pos_err, descend_rate=cfg.land_speed, yaw_sp=self._hold_yaw)
