@@ -27,6 +27,8 @@ Rules applied by :func:`load_section`:
   ``tuple[T1, T2, T3]`` an array of exactly that length; tuples nest
   (``tuple[tuple[float, float], ...]`` is an array of pairs);
 * NaN and infinities are refused for every number;
+* a ``__post_init__`` of the dataclass may raise ValueError for cross-field checks; it
+  becomes a ConfigError, and "field 'x'" in its message is rewritten "field 'section.x'";
 * ``metadata={"range": (lo, hi)}`` bounds a number (inclusive), and every element of a tuple
   of numbers; ``metadata={"choices": (...)}`` restricts a value (or each element) to a set;
   ``metadata={"length": (lo, hi)}`` bounds the length of a variable-length tuple;
@@ -40,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -129,7 +132,9 @@ def load_section(table: dict[str, Any], path: str | Path, section: str, cls: typ
     except ConfigError:
         raise
     except (TypeError, ValueError) as exc:   # a __post_init__ check of the dataclass
-        raise ConfigError(f"{where}: section [{section}]: {exc}") from None
+        # Its message may say "field 'name'": make that the dotted name in this file.
+        message = re.sub(r"field '(\w+)'", lambda m: f"field '{section}.{m.group(1)}'", str(exc))
+        raise ConfigError(f"{where}: {message}") from None
 
 
 def _range_text(meta: typing.Mapping[str, Any]) -> str:

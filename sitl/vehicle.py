@@ -129,6 +129,11 @@ def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
     if motor.omega_min >= motor.omega_max:
         raise ConfigError(f"{where}: field 'motor.omega_min' must be below motor.omega_max "
                           f"({motor.omega_max}), got {motor.omega_min}")
+    ixx, iyy, izz = body.ixx, body.iyy, body.izz
+    if ixx > iyy + izz or iyy > ixx + izz or izz > ixx + iyy:
+        raise ConfigError(f"{where}: fields 'body.ixx', 'body.iyy', 'body.izz' = "
+                          f"({ixx}, {iyy}, {izz}) violate the triangle inequality of an "
+                          f"inertia tensor (each must not exceed the sum of the others)")
     try:
         airframe = AirframeConfig(
             mass=body.mass, ixx=body.ixx, iyy=body.iyy, izz=body.izz,
