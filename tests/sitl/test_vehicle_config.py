@@ -63,9 +63,9 @@ def test_quadx_uses_px4_numbering():
 
 
 def test_sections_owned_by_others_are_ignored(tmp_path):
-    path = write(tmp_path, DEFAULT_TEXT + '\n[imu]\nrate_hz = 250.0\nwhatever = "x"\n')
+    path = write(tmp_path, DEFAULT_TEXT + '\n[lidar]\nrate_hz = 250.0\nwhatever = "x"\n')
     vehicle = load_vehicle(path)
-    assert vehicle.raw["imu"]["rate_hz"] == 250.0
+    assert vehicle.raw["lidar"]["rate_hz"] == 250.0
 
 
 def test_custom_frame_with_positions(tmp_path):
