@@ -104,6 +104,8 @@ class FrameOut:
     image: Any                          # (H, W, 3) uint8 BGR (the renderer's; copy to keep)
     features: TargetFeatures | None     # the onboard extractor's output (None: no detection)
     landing_target: dict | None         # LANDING_TARGET fields (landing_target_send kwargs, no time)
+    position: tuple[float, float, float]          # vehicle NED at capture [m]
+    quaternion: tuple[float, float, float, float]  # vehicle attitude at capture
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +116,7 @@ class TruthOut:
     quaternion: tuple[float, float, float, float]
     rates: tuple[float, float, float]          # body [rad/s]
     acceleration_ned: tuple[float, float, float]
+    specific_force: tuple[float, float, float]  # body FRD [m/s^2], what an ideal accelerometer reads
     euler: tuple[float, float, float]          # roll, pitch, yaw [rad]
     target_position: tuple[float, float, float]  # NED of the arrow's area centroid [m]
     target_velocity: tuple[float, float, float]
@@ -372,12 +375,12 @@ class Simulation:
         lt = landing_target_fields(features, self.intrinsics, self.target_length) if features is not None else None
         index = self.frame_index
         self.frame_index += 1
-        return FrameOut(t, index, image, features, lt)
+        return FrameOut(t, index, image, features, lt, self.dynamics.position, q)
 
     def _truth(self, t: int) -> TruthOut:
         dyn = self.dynamics
         tgt = self.target
         tv = tgt.velocity
         return TruthOut(t, dyn.position, dyn.velocity, dyn.quaternion, dyn.rates, dyn.acceleration_ned,
-                        dyn.euler(), (tgt.north, tgt.east, 0.0), (tv[0], tv[1], 0.0), tgt.heading,
+                        dyn.specific_force, dyn.euler(), (tgt.north, tgt.east, 0.0), (tv[0], tv[1], 0.0), tgt.heading,
                         self._wind_now, dyn.landed)

@@ -1,0 +1,416 @@
+"""quad-sitl: the simulated world as a program (see docs/sitl.md).
+
+    quad-sitl [--vehicle FILE] [--world FILE] [--autopilot URL] [--control URL]
+              [--lockstep | --speed N] [--seed N] [--save-frames DIR] [--physics-rate HZ]
+
+Exit codes: 0 after SIGINT / SIGTERM (a clean stop), 2 for a bad argument, a bad vehicle or
+world file, or a port that is already taken (one line on stderr, no traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import select
+import signal
+import sys
+import time
+from pathlib import Path
+
+from mavio.link import LinkError, mavlink
+
+from sitl.config import ConfigError
+from sitl.link import AutopilotLink, ControlLink
+from sitl.lockstep import FreeRunPacer, Lockstep
+from sitl.mission import MissionPlan
+from sitl.params import SimParams
+from sitl.simulation import FrameOut, Simulation
+
+__all__ = ["main", "Runner", "FrameSaver", "build_parser"]
+
+DEFAULT_AUTOPILOT = "udpin:127.0.0.1:4560"
+DEFAULT_CONTROL = "udpin:127.0.0.1:14560"
+IDLE_WAIT_S = 0.1          # longest block in select: bounds the reaction to SIGTERM and heartbeats
+STALL_AFTER_S = 1.0        # no echo for this long (wall): the actuator stream is announced stopped
+SLOW_RESEND_S = 0.5        # ... and the sample is then resent at this interval
+CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
+
+
+def _log(text: str) -> None:
+    print(f"quad-sitl: {text}", file=sys.stderr, flush=True)
+
+
+class FrameSaver:
+    """``--save-frames DIR``: ``frame_000123.png`` per rendered frame and ``frames.csv``."""
+
+    COLUMNS = ("index", "time_s", "detected", "u_px", "v_px", "length_px", "heading_rad", "bbox_w_px",
+               "bbox_h_px", "area_px")
+
+    def __init__(self, directory: str):
+        import cv2  # only needed when saving
+
+        self._cv2 = cv2
+        self.dir = Path(directory)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            self._csv_file = open(self.dir / "frames.csv", "w", newline="", buffering=1 << 16)
+        except OSError as exc:
+            raise ConfigError(f"--save-frames {directory}: cannot write there: {exc.strerror}") from None
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(self.COLUMNS)
+        self.frames = 0
+
+    def path_for(self, index: int) -> Path:
+        return self.dir / f"frame_{index:06d}.png"
+
+    def save(self, fr: FrameOut) -> str:
+        path = self.path_for(fr.index)
+        self._cv2.imwrite(str(path), fr.image)
+        f = fr.features
+        if f is None:
+            self._csv.writerow((fr.index, f"{fr.time_usec * 1e-6:.6f}", 0, "", "", "", "", "", "", ""))
+        else:
+            self._csv.writerow((fr.index, f"{fr.time_usec * 1e-6:.6f}", 1, f"{f.u:.3f}", f"{f.v:.3f}",
+                                f"{f.length_px:.3f}", f"{f.heading:.5f}", f"{f.bbox_w:g}", f"{f.bbox_h:g}",
+                                f"{f.area_px:.2f}"))
+        self.frames += 1
+        return str(path)
+
+    def close(self) -> None:
+        if self._csv_file is not None:
+            self._csv_file.flush()
+            self._csv_file.close()
+            self._csv_file = None
+
+
+class Runner:
+    """The main loop: one simulation, its autopilot link and its control link."""
+
+    def __init__(self, sim: Simulation, ap: AutopilotLink, ctl: ControlLink, *, speed: float | None = None,
+                 saver: FrameSaver | None = None, spin_s: float = 0.0, clock=time.monotonic):
+        self.sim = sim
+        self.ap = ap
+        self.ctl = ctl
+        self.speed = speed                # None: lockstep
+        self.saver = saver
+        self.spin_s = spin_s
+        self.clock = clock
+        self.stop = False
+        p = sim.params
+        self.lockstep = Lockstep(p["SIM_LOCKSTEP_TMO"], STALL_AFTER_S, SLOW_RESEND_S)
+        p.add_listener(self._on_param)
+        self._fds = [ap.fileno(), ctl.fileno()]
+        self._tick = 0
+        self._last_echo_wall = 0.0
+        self._stream_stopped = False
+        self.wall_start = 0.0
+        self.stream_start: float | None = None   # wall time of the first autopilot HEARTBEAT
+
+    def _on_param(self, name: str, value: float) -> None:
+        if name == "SIM_LOCKSTEP_TMO":
+            self.lockstep.timeout = value
+
+    # --- messages --------------------------------------------------------------------------
+    def _poll_control(self) -> None:
+        self.ctl.poll()
+        self.ctl.heartbeats(self.clock())
+
+    def _autopilot_messages(self) -> bool:
+        """Read the autopilot link; True if the pending lockstep sample was echoed."""
+        advanced = False
+        ap = self.ap
+        for msg in ap.link.recv():
+            kind = msg.get_type()
+            if kind == "HIL_ACTUATOR_CONTROLS":
+                if not ap.heard:
+                    continue
+                now = self.clock()
+                if self.speed is None:
+                    if not advanced and self.lockstep.echo(msg.time_usec):
+                        ap.take_actuator(msg)
+                        self._echoed(now)
+                        advanced = True
+                else:
+                    ap.take_actuator(msg)
+                    self._echoed(now)
+            elif kind == "HEARTBEAT":
+                addr = getattr(msg, "_link_addr", None)
+                if not ap.heard or addr != ap.peer:
+                    ap.heard = True
+                    ap.peer = addr
+                    if self.stream_start is None:
+                        self.stream_start = self.clock()
+                    self._last_echo_wall = self.clock()
+                    self.ctl.event(f"autopilot link: heard system {msg.get_srcSystem()} at {addr[0]}:{addr[1]}"
+                                   if addr else "autopilot link: heard an autopilot")
+        return advanced
+
+    def _echoed(self, now: float) -> None:
+        self._last_echo_wall = now
+        if self._stream_stopped:
+            self._stream_stopped = False
+            self.lockstep.stalled = False
+            self.ctl.event("actuator stream resumed")
+
+    def _check_peer(self) -> None:
+        ap = self.ap
+        if ap.heard and not ap.link.live_clients():
+            ap.heard = False
+            ap.peer = None
+            self.ctl.event("autopilot link lost (silent for 5 s); waiting for a HEARTBEAT",
+                           mavlink.MAV_SEVERITY_WARNING)
+
+    def _wait(self, timeout: float) -> None:
+        """Block until a socket is readable or ``timeout`` passes (never spins when idle)."""
+        if timeout <= 0.0:
+            return
+        try:
+            select.select(self._fds, [], [], min(timeout, IDLE_WAIT_S))
+        except (OSError, ValueError, InterruptedError):
+            pass
+
+    # --- the loop ----------------------------------------------------------------------------
+    def run(self) -> None:
+        self.wall_start = self.clock()
+        if self.speed is None:
+            self._run_lockstep()
+        else:
+            self._run_free()
+
+    def _send_control(self, out) -> None:
+        """Truth, frames and LANDING_TARGET copies to the control link (and frames to disk)."""
+        ctl, saver = self.ctl, self.saver
+        if saver is None:
+            ctl.send_tick(out)
+            return
+        url = saver.save(out.frame) if out.frame is not None else ""
+        if ctl.has_clients:
+            if out.truth is not None:
+                ctl.send_truth(out.truth)
+            if out.frame is not None:
+                ctl.send_frame(out.frame, url)
+
+    def _wait_for_autopilot(self) -> None:
+        """Idle: no autopilot heard yet (or lost). Block in select, serve the control link."""
+        self._poll_control()
+        self._autopilot_messages()
+        if not self.ap.heard:
+            self._wait(IDLE_WAIT_S)
+
+    def _run_lockstep(self) -> None:
+        sim, ap, ls, clock = self.sim, self.ap, self.lockstep, self.clock
+        while not self.stop:
+            if not ap.heard:
+                self._wait_for_autopilot()
+                continue
+            if ls.pending is None:
+                out = sim.sample()
+                ap.send_tick(out)
+                if self.ctl.has_clients or self.saver is not None:
+                    self._send_control(out)
+                ls.sent(out.time_usec, clock())
+                self._tick += 1
+                if self._tick % CONTROL_POLL_TICKS == 0:
+                    self._poll_control()
+            # wait for the echo: a short spin (optional), then block in select
+            if self._autopilot_messages():
+                sim.advance(ap.controls, ap.armed)
+                continue
+            if self.spin_s > 0.0:
+                deadline = clock() + self.spin_s
+                advanced = False
+                while clock() < deadline:
+                    if self._autopilot_messages():
+                        advanced = True
+                        break
+                if advanced:
+                    sim.advance(ap.controls, ap.armed)
+                    continue
+            now = clock()
+            wait = ls.time_to_resend(now)
+            if wait > 0.0:
+                self._wait(wait)
+                if self._autopilot_messages():
+                    sim.advance(ap.controls, ap.armed)
+                    continue
+                now = clock()
+            self._poll_control()
+            if ls.check_stall(now):
+                self._stream_stopped = True
+                self.ctl.event(f"actuator stream stopped: no echo of time_usec {ls.pending} for "
+                               f"{STALL_AFTER_S:g} s; resending every {SLOW_RESEND_S:g} s",
+                               mavlink.MAV_SEVERITY_WARNING)
+            self._check_peer()
+            if ls.pending is not None and ls.time_to_resend(now) <= 0.0 and ap.heard:
+                ap.send_hil_sensor(sim.sample())
+                ls.resent(now)
+
+    def _run_free(self) -> None:
+        sim, ap, clock = self.sim, self.ap, self.clock
+        pacer = None
+        while not self.stop:
+            if not ap.heard:
+                self._wait_for_autopilot()
+                pacer = None
+                continue
+            now = clock()
+            if pacer is None:
+                pacer = FreeRunPacer(self.speed, now, sim.time_s)
+                self._last_echo_wall = now
+            wait = pacer.wait_time(sim.time_s, now)
+            if wait > 0.0:
+                self._wait(wait)
+                self._autopilot_messages()
+                self._poll_control()
+                continue
+            out = sim.sample()
+            ap.send_tick(out)
+            if self.ctl.has_clients or self.saver is not None:
+                self._send_control(out)
+            self._autopilot_messages()
+            sim.advance(ap.controls, ap.armed)
+            self._tick += 1
+            if self._tick % CONTROL_POLL_TICKS == 0:
+                self._poll_control()
+                now = clock()
+                if not self._stream_stopped and now - self._last_echo_wall > STALL_AFTER_S:
+                    self._stream_stopped = True
+                    self.ctl.event(f"actuator stream stopped: no HIL_ACTUATOR_CONTROLS for {STALL_AFTER_S:g} s; "
+                                   f"using the last command", mavlink.MAV_SEVERITY_WARNING)
+                self._check_peer()
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed needs a number > 0, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 < v <= 1000.0):
+        raise argparse.ArgumentTypeError(f"--speed must be in (0, 1000], got {text!r}")
+    return v
+
+
+def _rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--physics-rate needs a number in Hz, got {text!r}") from None
+    if not (math.isfinite(v) and 100.0 <= v <= 20000.0):
+        raise argparse.ArgumentTypeError(f"--physics-rate must be in [100, 20000] Hz, got {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed needs a whole number, got {text!r}") from None
+    if not 0 <= v <= 16777216:
+        raise argparse.ArgumentTypeError(f"--seed must be in [0, 16777216], got {text!r}")
+    return v
+
+
+def _spin(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--spin-us needs a number, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
+        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="quad-sitl", description="quadtrack simulator: the world, over MAVLink.")
+    ap.add_argument("--vehicle", metavar="FILE", help="vehicle file (default: the packaged plus100g.toml)")
+    ap.add_argument("--world", metavar="FILE", help="world file (default: the packaged worlds/default.toml)")
+    ap.add_argument("--autopilot", metavar="URL", default=DEFAULT_AUTOPILOT,
+                    help=f"autopilot link (default {DEFAULT_AUTOPILOT})")
+    ap.add_argument("--control", metavar="URL", default=DEFAULT_CONTROL,
+                    help=f"simulation-control link for ground stations (default {DEFAULT_CONTROL})")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="lockstep with the autopilot (the default)")
+    mode.add_argument("--speed", type=_speed, metavar="N", help="free-running at N x wall time (1 = real time)")
+    ap.add_argument("--seed", type=_seed, default=None, help="seed of every noise generator (default SIM_SEED = 0)")
+    ap.add_argument("--save-frames", metavar="DIR", help="write frame_000123.png per frame and frames.csv")
+    ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
+    ap.add_argument("--spin-us", type=_spin, default=0.0, metavar="US",
+                    help="lockstep: poll for the echo this long before blocking (default 0)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from sitl.vehicle import load_vehicle
+        from sitl.world import load_world
+
+        vehicle = load_vehicle(args.vehicle)
+        world = load_world(args.world)
+        if args.physics_rate is not None:
+            world = world.with_physics_rate(args.physics_rate)
+        seed = args.seed if args.seed is not None else 0
+        params = SimParams({"SIM_SEED": seed, "SIM_TGT_SPEED": world.target.speed_mps,
+                            "SIM_FLOOR_TEX": 1.0 if world.floor_textured else 0.0})
+        sim = Simulation(vehicle, world, seed, params)
+    except ConfigError as exc:
+        _log(str(exc))
+        return 2
+
+    def on_mission(plan: MissionPlan | None) -> None:
+        if plan is None:
+            sim.target.clear_path()
+            return
+        sim.target.set_path(plan.waypoints)
+        params.set("SIM_TGT_SPEED", plan.speed)   # the target's speed follows via the listener
+
+    ap_link = ctl = saver = None
+    try:
+        ap_link = AutopilotLink(args.autopilot)
+        ctl = ControlLink(args.control, params, on_mission, world.origin, log=_log)
+        if args.save_frames:
+            saver = FrameSaver(args.save_frames)
+    except LinkError as exc:   # PortInUseError included
+        _log(f"cannot start: {exc}")
+        for link in (ap_link, ctl):
+            if link is not None:
+                link.link.close()
+        return 2
+    except ConfigError as exc:
+        _log(str(exc))
+        ap_link.link.close()
+        ctl.close()
+        return 2
+
+    runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6)
+
+    def on_signal(signum, frame):
+        runner.stop = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    mode = "lockstep" if args.speed is None else f"free-running at {args.speed:g}x"
+    _log(f"{mode}, autopilot link {args.autopilot}, control {args.control}, "
+         f"vehicle {Path(vehicle.path).name}, world {Path(world.path).name}, seed {seed}")
+    try:
+        runner.run()
+    finally:
+        start = runner.stream_start if runner.stream_start is not None else runner.wall_start
+        wall = max(time.monotonic() - start, 1e-9)
+        if saver is not None:
+            saver.close()
+        try:
+            ctl.statustext(mavlink.MAV_SEVERITY_NOTICE, "quad-sitl stopping")
+        except Exception:
+            pass
+        ap_link.link.close()
+        ctl.close()
+        sim_s = sim.time_s
+        _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
+             f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

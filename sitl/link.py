@@ -1,0 +1,238 @@
+"""The simulator's two MAVLink services: the autopilot link and the simulation-control link.
+
+* :class:`AutopilotLink` (``udpin:127.0.0.1:4560`` by default, system 200, one client: the
+  latest sender) carries the lockstep stream: per IMU tick the due HIL_OPTICAL_FLOW,
+  DISTANCE_SENSOR, LANDING_TARGET and BATTERY_STATUS, then HIL_SENSOR last; it receives
+  HEARTBEAT and HIL_ACTUATOR_CONTROLS.
+* :class:`ControlLink` (``udpin:127.0.0.1:14560``, any number of clients) serves the ground
+  station: HEARTBEATs of the simulator (200) and of the ground target (201), vehicle truth
+  (HIL_STATE_QUATERNION, LOCAL_POSITION_NED from 200), target truth (LOCAL_POSITION_NED,
+  ATTITUDE from 201, through a second encoder with srcSystem 201 writing into the same
+  socket), CAMERA_IMAGE_CAPTURED per frame, a copy of each LANDING_TARGET, STATUSTEXT, the
+  ``SIM_*`` parameters and the target's mission.
+
+Encoding goes straight through the pymavlink encoder's ``*_send`` methods (no message
+objects kept); nothing is packed for the control link while it has no client.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Callable
+
+from mavio.link import Link, mavlink, open_link
+
+from sitl.mission import MissionPlan, MissionServer
+from sitl.params import ParamServer, SimParams
+from sitl.simulation import FrameOut, TickOutput, TruthOut, ned_to_geodetic
+
+__all__ = ["AutopilotLink", "ControlLink", "SIM_SYSTEM", "TARGET_SYSTEM", "chunk_statustext"]
+
+SIM_SYSTEM = 200
+TARGET_SYSTEM = 201
+_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+_G = 9.80665
+_STATUSTEXT_LEN = 50
+
+
+def chunk_statustext(text: str) -> list[bytes]:
+    """A text cut into STATUSTEXT chunks of 50 bytes (MAVLink 2 ``id``/``chunk_seq``)."""
+    raw = text.encode("utf-8", "replace")
+    if len(raw) <= _STATUSTEXT_LEN:
+        return [raw]
+    return [raw[i:i + _STATUSTEXT_LEN] for i in range(0, len(raw), _STATUSTEXT_LEN)]
+
+
+class _StatusTexter:
+    """Sends STATUSTEXT, chunked when longer than 50 bytes."""
+
+    def __init__(self):
+        self._id = 0
+
+    def send(self, mav, severity: int, text: str) -> None:
+        chunks = chunk_statustext(text)
+        if len(chunks) == 1:
+            mav.statustext_send(severity, chunks[0])
+            return
+        self._id = self._id % 65535 + 1
+        for seq, chunk in enumerate(chunks):
+            mav.statustext_send(severity, chunk, self._id, seq)
+        if len(chunks[-1]) == _STATUSTEXT_LEN:
+            mav.statustext_send(severity, b"", self._id, len(chunks))  # a terminating empty chunk
+
+
+class AutopilotLink:
+    """The SITL end of the lockstep link (one autopilot: the latest sender)."""
+
+    def __init__(self, url: str, *, tlog=None):
+        self.url = url
+        self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, max_clients=1, tlog=tlog)
+        self.mav = self.link.mav
+        self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
+        self.peer = None                   # its address
+        # latest command (free-running mode and the record of what was applied)
+        self.controls: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        self.armed = False
+        self.last_actuator_wall = 0.0
+
+    def fileno(self) -> int:
+        return self.link.fileno()
+
+    @property
+    def connected(self) -> bool:
+        return self.heard and bool(self.link.clients)
+
+    def send_tick(self, out: TickOutput) -> None:
+        """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order)."""
+        mav = self.mav
+        t = out.time_usec
+        if out.flow is not None:
+            f = out.flow.sample
+            mav.hil_optical_flow_send(t, 0, f.integration_time_us, f.integrated_x, f.integrated_y,
+                                      f.integrated_xgyro, f.integrated_ygyro, f.integrated_zgyro,
+                                      int(round(out.hil_sensor.temperature * 100.0)), f.quality, 0, f.distance)
+        if out.distance is not None:
+            r = out.distance
+            if r.distance is None:
+                current, quality = 0, 0
+            else:
+                current, quality = int(round(r.distance * 100.0)), 100
+            cov = min(254, int(round((r.std * 100.0) ** 2)))
+            mav.distance_sensor_send(t // 1000, int(round(r.min_distance * 100.0)), int(round(r.max_distance * 100.0)),
+                                     current, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                     mavlink.MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0),
+                                     quality)
+        if out.frame is not None and out.frame.landing_target is not None:
+            mav.landing_target_send(out.frame.time_usec, **out.frame.landing_target)
+        if out.battery is not None:
+            b = out.battery.status
+            mv = max(0, min(65534, b.voltage_mv))
+            mav.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                                    (mv,) + (65535,) * 9, b.current_ca, b.consumed_mah, -1, b.remaining_pct)
+        self.send_hil_sensor(out)
+
+    def send_hil_sensor(self, out: TickOutput) -> None:
+        h = out.hil_sensor
+        self.mav.hil_sensor_send(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro,
+                                 h.xmag, h.ymag, h.zmag, 0.0, 0.0, 0.0, h.temperature, h.fields_updated)
+
+    def take_actuator(self, msg) -> None:
+        """Record a HIL_ACTUATOR_CONTROLS as the latest command."""
+        self.controls = tuple(msg.controls[:4])
+        self.armed = bool(msg.mode & _ARMED)
+
+
+class ControlLink:
+    """The simulation-control service for ground stations (any number of clients)."""
+
+    def __init__(self, url: str, params: SimParams, on_mission: Callable[[MissionPlan | None], None],
+                 origin, *, tlog=None, log=None):
+        self.url = url
+        self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, tlog=tlog)
+        self.mav = self.link.mav
+        self.mav201 = mavlink.MAVLink(self.link, srcSystem=TARGET_SYSTEM, srcComponent=1)
+        self._texter = _StatusTexter()
+        self.origin = origin
+        self.log = log if log is not None else (lambda text: print(f"quad-sitl: {text}", file=sys.stderr))
+        self.params = ParamServer(params, self.mav, self.statustext, SIM_SYSTEM)
+        self.mission = MissionServer(self.mav201, on_mission, self.statustext_201, system_id=TARGET_SYSTEM)
+        self._next_heartbeat = 0.0
+
+    def fileno(self) -> int:
+        return self.link.fileno()
+
+    @property
+    def has_clients(self) -> bool:
+        return bool(self.link.clients)
+
+    # --- output ------------------------------------------------------------------------------
+    def statustext(self, severity: int, text: str) -> None:
+        if self.link.clients:
+            self._texter.send(self.mav, severity, text)
+
+    def statustext_201(self, severity: int, text: str) -> None:
+        if self.link.clients:
+            self._texter.send(self.mav201, severity, text)
+
+    def event(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """An event: STATUSTEXT to the ground stations and a line on stderr."""
+        self.log(text)
+        self.statustext(severity, text)
+
+    def heartbeats(self, now: float) -> None:
+        """HEARTBEAT of 200 and 201 at 1 Hz of wall time."""
+        if now < self._next_heartbeat:
+            return
+        self._next_heartbeat = now + 1.0
+        if not self.link.live_clients():
+            return
+        self.mav.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                mavlink.MAV_STATE_ACTIVE)
+        self.mav201.heartbeat_send(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                   mavlink.MAV_STATE_ACTIVE)
+
+    def send_tick(self, out: TickOutput) -> None:
+        if not self.link.clients:
+            return
+        if out.truth is not None:
+            self.send_truth(out.truth)
+        if out.frame is not None:
+            self.send_frame(out.frame)
+
+    def send_truth(self, tr: TruthOut) -> None:
+        mav = self.mav
+        t_ms = tr.time_usec // 1000
+        pn, pe, pd = tr.position
+        vn, ve, vd = tr.velocity
+        lat, lon, alt = ned_to_geodetic(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, pn, pe, pd)
+        wn, we, wd = tr.wind
+        airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + (vd - wd) ** 2)
+        fx, fy, fz = tr.specific_force
+        p, q, r = tr.rates
+        mav.hil_state_quaternion_send(
+            tr.time_usec, tr.quaternion, p, q, r, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000.0)), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
+            _u16(airspeed * 100.0), _u16(airspeed * 100.0),
+            _i16(fx / _G * 1000.0), _i16(fy / _G * 1000.0), _i16(fz / _G * 1000.0))
+        mav.local_position_ned_send(t_ms, pn, pe, pd, vn, ve, vd)
+        tn, te, td = tr.target_position
+        tvn, tve, tvd = tr.target_velocity
+        m2 = self.mav201
+        m2.local_position_ned_send(t_ms, tn, te, td, tvn, tve, tvd)
+        yaw = math.atan2(math.sin(tr.target_heading), math.cos(tr.target_heading))
+        m2.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+
+    def send_frame(self, fr: FrameOut, file_url: str = "") -> None:
+        mav = self.mav
+        la, lo, al = ned_to_geodetic(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, *fr.position)
+        lat, lon, alt = int(round(la * 1e7)), int(round(lo * 1e7)), int(round(al * 1000.0))
+        rel = int(round(-fr.position[2] * 1000.0))
+        mav.camera_image_captured_send(fr.time_usec // 1000, 0, 0, lat, lon, alt, rel, fr.quaternion, fr.index, 1,
+                                       file_url.encode("utf-8")[:205])
+        if fr.landing_target is not None:
+            mav.landing_target_send(fr.time_usec, **fr.landing_target)
+
+    # --- input ---------------------------------------------------------------------------------
+    def handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind.startswith("PARAM_"):
+            self.params.handle(msg)
+        elif kind.startswith("MISSION_"):
+            self.mission.handle(msg)
+
+    def poll(self) -> None:
+        """Receive and answer what the ground stations sent; mission retries."""
+        for msg in self.link.recv():
+            self.handle(msg)
+        self.mission.poll()
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))
+
+
+def _u16(v: float) -> int:
+    return max(0, min(65535, int(round(v))))
