@@ -88,9 +88,8 @@ class HorizontalControl:
             raise ValueError(f"HorizontalControl limits must be > 0, got vel_max={vel_max!r}, acc_max={acc_max!r}")
         self._vel_max = float(vel_max)
         self._acc_max = float(acc_max)
-        # per-axis output limits so the PIDs' conditional integration stops at the limit
-        self._pid_n.set_output_limits(-acc_max, acc_max)
-        self._pid_e.set_output_limits(-acc_max, acc_max)
+        # no per-axis output limits: clipping each axis would turn the demand; the vector
+        # limit is applied after, and the integrators hold while it binds (self.limited)
 
     def reset(self) -> None:
         self._pid_n.reset()
