@@ -1,0 +1,78 @@
+"""The sensor link: to the simulator (udpout to quad-sitl) or to a flight-control board.
+
+It sends our HEARTBEAT at 1 Hz of wall time (the SITL streams only once it has heard the
+autopilot), one HIL_ACTUATOR_CONTROLS per IMU sample echoing its ``time_usec``, and watches
+for sensor loss: no IMU sample for ``loss_timeout`` of wall time while we had them is
+announced as lost; the next sample announces resumption.
+"""
+from __future__ import annotations
+
+import time
+
+from mavio.link import Link, mavlink, open_link
+
+__all__ = ["SimLink"]
+
+_LOCKSTEP_FLAG = 1
+
+
+class SimLink:
+    def __init__(self, url: str, *, system: int = 1, component: int = 1, lockstep: bool = True,
+                 loss_timeout: float = 0.5, link: Link | None = None):
+        self.link = link or open_link(url, system=system, component=component)
+        self.lockstep = lockstep
+        self.loss_timeout = loss_timeout
+        self.last_sample_wall: float | None = None
+        self.lost = False
+        self.samples = 0
+        self._next_heartbeat = 0.0
+        self._zero = [0.0] * 16
+        self._controls = [0.0] * 16
+
+    def fileno(self) -> int:
+        return self.link.fileno()
+
+    def recv(self) -> list:
+        return self.link.recv()
+
+    def heartbeat_due(self, wall: float, custom_mode: int, armed: bool) -> float:
+        """Send the HEARTBEAT if due; returns the wall time of the next one."""
+        if wall >= self._next_heartbeat:
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom_mode,
+                                         mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
+            self._next_heartbeat = wall + 1.0
+        return self._next_heartbeat
+
+    def send_actuators(self, time_usec: int, motors, armed: bool) -> None:
+        """One HIL_ACTUATOR_CONTROLS: controls 0..n-1 = motors 1..n (0..1)."""
+        c = self._controls
+        for i, v in enumerate(motors):
+            c[i] = v
+        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        self.link.mav.hil_actuator_controls_send(time_usec, c, mode, _LOCKSTEP_FLAG if self.lockstep else 0)
+
+    def note_sample(self, wall: float) -> bool:
+        """An IMU sample arrived; True if this ends a loss (resumed)."""
+        self.samples += 1
+        self.last_sample_wall = wall
+        if self.lost:
+            self.lost = False
+            return True
+        return False
+
+    def check_loss(self, wall: float) -> bool:
+        """True exactly once when samples stop for ``loss_timeout`` of wall time."""
+        if self.lost or self.last_sample_wall is None:
+            return False
+        if wall - self.last_sample_wall > self.loss_timeout:
+            self.lost = True
+            return True
+        return False
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _now() -> float:
+    return time.monotonic()
