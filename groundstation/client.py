@@ -1,0 +1,458 @@
+"""A MAVLink client for the ground station over a mavio endpoint.
+
+One :class:`MavClient` per link (the autopilot's GCS link, the SITL's control link). A
+background thread receives every frame (recording it to the tlog if one is given), keeps the
+latest message of each (system, type), and sends our HEARTBEAT (MAV_TYPE_GCS) at 1 Hz: the
+first one goes out before anything else, so a ``udpin`` server starts serving us at once.
+
+Request/response helpers (commands with COMMAND_ACK, the parameter protocol, the mission
+upload) block the caller with timeouts and retries and raise :class:`GcsError` with a
+message an operator can act on.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import struct
+import threading
+import time
+from dataclasses import dataclass
+
+from mavio.link import LinkError, mavlink, open_link
+
+__all__ = [
+    "GcsError", "NoVehicleError", "CommandDenied", "MavClient", "mode_name", "mode_custom",
+    "MODES", "GCS_SYSTEM", "GCS_COMPONENT", "AUTOPILOT_SYSTEM", "SIM_SYSTEM", "TARGET_SYSTEM",
+    "ParamValue", "PREARM_BIT",
+]
+
+GCS_SYSTEM, GCS_COMPONENT = 255, 190
+AUTOPILOT_SYSTEM, SIM_SYSTEM, TARGET_SYSTEM = 1, 200, 201
+
+# PX4 custom_mode numbering (BRIEF): custom_mode = main << 16 | sub << 24, main 4 = AUTO.
+PX4_MAIN_AUTO = 4
+MODES = {"STANDBY": 1, "TAKEOFF": 2, "HOLD": 3, "LAND": 6, "TRACK": 8}  # name -> AUTO sub mode
+_SUB_TO_NAME = {sub: name for name, sub in MODES.items()}
+PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+
+def mode_custom(name: str) -> int:
+    return PX4_MAIN_AUTO << 16 | MODES[name] << 24
+
+
+def mode_name(custom_mode: int) -> str:
+    """Our mode name for a PX4 custom_mode; anything else is ``UNKNOWN(n)``."""
+    custom_mode = int(custom_mode)
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    if main == PX4_MAIN_AUTO and custom_mode & 0xFFFF == 0 and sub in _SUB_TO_NAME:
+        return _SUB_TO_NAME[sub]
+    return f"UNKNOWN({custom_mode})"
+
+
+class GcsError(Exception):
+    """A ground-station operation failed; the message says why."""
+
+
+class NoVehicleError(GcsError):
+    pass
+
+
+class CommandDenied(GcsError):
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    name: str
+    value: float
+    index: int
+    count: int
+
+
+_RESULT_NAMES = {v.name: k for k, v in mavlink.enums["MAV_RESULT"].items()}
+_RESULT_BY_VALUE = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
+_MISSION_RESULT = {k: v.name for k, v in mavlink.enums["MAV_MISSION_RESULT"].items()}
+_CMD_NAMES = {k: v.name for k, v in mavlink.enums["MAV_CMD"].items()}
+
+
+def result_name(result: int) -> str:
+    return _RESULT_BY_VALUE.get(result, str(result)).replace("MAV_RESULT_", "")
+
+
+def mission_result_name(result: int) -> str:
+    return _MISSION_RESULT.get(result, str(result)).replace("MAV_MISSION_", "")
+
+
+def command_name(cmd: int) -> str:
+    return _CMD_NAMES.get(cmd, str(cmd)).replace("MAV_CMD_", "")
+
+
+def _f32(value: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+class MavClient:
+    """Ground-station side of one MAVLink link."""
+
+    HEARTBEAT_PERIOD = 1.0
+
+    def __init__(self, url: str, *, tlog=None, name: str = "vehicle"):
+        self.url = url
+        self.name = name
+        try:
+            self.link = open_link(url, system=GCS_SYSTEM, component=GCS_COMPONENT, tlog=tlog)
+        except LinkError as exc:
+            raise GcsError(str(exc)) from None
+        self._send_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._listeners: list[tuple[object, queue.Queue]] = []
+        self.latest: dict[tuple[int, str], object] = {}
+        self.heard: dict[int, float] = {}  # system -> wall time of its last heartbeat
+        self.statustexts: collections.deque = collections.deque(maxlen=50)
+        self.rx_count = 0
+        self._seq: dict[tuple[int, int], int] = {}
+        self.lost_frames = 0
+        self.received_frames = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"mav-{name}", daemon=True)
+        self._next_heartbeat = 0.0
+        self._send_heartbeat()
+        self._thread.start()
+
+    # --- I/O thread --------------------------------------------------------------------------
+    def _send_heartbeat(self) -> None:
+        with self._send_lock:
+            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mavlink.MAV_STATE_ACTIVE)
+        self._next_heartbeat = time.monotonic() + self.HEARTBEAT_PERIOD
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msgs = self.link.recv(timeout=0.05)
+            except Exception:  # a closed socket during shutdown
+                if self._stop.is_set():
+                    break
+                msgs = []
+            for msg in msgs:
+                self._handle(msg)
+            if time.monotonic() >= self._next_heartbeat and not self._stop.is_set():
+                try:
+                    self._send_heartbeat()
+                except Exception:
+                    pass
+
+    def _handle(self, msg) -> None:
+        mtype = msg.get_type()
+        system = msg.get_srcSystem()
+        component = msg.get_srcComponent()
+        key = (system, component)
+        seq = msg.get_seq()
+        last = self._seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:  # a larger "gap" is a restart or reordering, not loss
+                self.lost_frames += gap
+        self._seq[key] = seq
+        self.received_frames += 1
+        with self._state_lock:
+            self.latest[(system, mtype)] = msg
+            if mtype == "HEARTBEAT":
+                self.heard[system] = time.monotonic()
+            elif mtype == "STATUSTEXT":
+                self.statustexts.append((time.monotonic(), system, msg.text))
+            listeners = list(self._listeners)
+        for predicate, q in listeners:
+            try:
+                if predicate(msg):
+                    q.put(msg)
+            except Exception:
+                pass
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=1.0)
+        self.link.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- sending -------------------------------------------------------------------------------
+    def send(self, msg) -> None:
+        with self._send_lock:
+            self.link.send(msg)
+
+    def send_fn(self, name: str, *args, **kwargs) -> None:
+        with self._send_lock:
+            getattr(self.link.mav, name + "_send")(*args, **kwargs)
+
+    # --- waiting -------------------------------------------------------------------------------
+    def listen(self, predicate):
+        """Register a listener; returns a queue that receives every message matching it."""
+        q: queue.Queue = queue.Queue()
+        with self._state_lock:
+            self._listeners.append((predicate, q))
+        return q
+
+    def unlisten(self, q) -> None:
+        with self._state_lock:
+            self._listeners = [(p, x) for p, x in self._listeners if x is not q]
+
+    def wait_for(self, predicate, timeout: float):
+        """The first message matching ``predicate`` within ``timeout`` s, else None."""
+        q = self.listen(predicate)
+        try:
+            return q.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+        finally:
+            self.unlisten(q)
+
+    def wait_state(self, check, timeout: float, period: float = 0.05):
+        """Poll ``check()`` (over the latest messages) until it returns a truthy value."""
+        deadline = time.monotonic() + timeout
+        while True:
+            value = check()
+            if value:
+                return value
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(period)
+
+    def get(self, system: int, mtype: str):
+        with self._state_lock:
+            return self.latest.get((system, mtype))
+
+    def alive(self, system: int, within: float = 3.0) -> bool:
+        t = self.heard.get(system)
+        return t is not None and time.monotonic() - t <= within
+
+    def wait_heartbeat(self, system: int, timeout: float = 3.0, what: str | None = None):
+        if self.wait_state(lambda: self.alive(system, timeout + 1.0), timeout) is None:
+            who = what or f"system {system}"
+            raise NoVehicleError(f"no {who} on {self.url}: no HEARTBEAT from system {system} within {timeout:g} s")
+        return self.get(system, "HEARTBEAT")
+
+    def texts_since(self, t0: float, system: int | None = None) -> list[str]:
+        with self._state_lock:
+            return [text for t, s, text in self.statustexts if t >= t0 and (system is None or s == system)]
+
+    # --- vehicle state helpers -----------------------------------------------------------------
+    def mode(self, system: int = AUTOPILOT_SYSTEM) -> str | None:
+        hb = self.get(system, "HEARTBEAT")
+        return None if hb is None else mode_name(hb.custom_mode)
+
+    def armed(self, system: int = AUTOPILOT_SYSTEM) -> bool | None:
+        hb = self.get(system, "HEARTBEAT")
+        return None if hb is None else bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def prearm_ok(self, system: int = AUTOPILOT_SYSTEM) -> bool | None:
+        st = self.get(system, "SYS_STATUS")
+        if st is None:
+            return None
+        return bool(st.onboard_control_sensors_health & PREARM_BIT) and bool(st.onboard_control_sensors_present & PREARM_BIT)
+
+    # --- commands ------------------------------------------------------------------------------
+    def command(self, command: int, params=(), *, system: int = AUTOPILOT_SYSTEM, component: int = 1,
+                timeout: float = 1.0, retries: int = 3, in_progress_timeout: float = 10.0) -> int:
+        """COMMAND_LONG with unused params NaN; waits for the COMMAND_ACK (retrying with
+        ``confirmation`` counting up). Returns MAV_RESULT_ACCEPTED or raises CommandDenied /
+        GcsError (timeout) with the STATUSTEXT reason when one arrived."""
+        p = [float(x) for x in params] + [math.nan] * (7 - len(params))
+        t0 = time.monotonic()
+        q = self.listen(lambda m: m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == system
+                        and m.command == command)
+        try:
+            ack = None
+            for attempt in range(retries + 1):
+                self.send_fn("command_long", system, component, command, attempt, *p)
+                try:
+                    ack = q.get(timeout=timeout)
+                except queue.Empty:
+                    continue
+                deadline = time.monotonic() + in_progress_timeout
+                while ack.result == mavlink.MAV_RESULT_IN_PROGRESS and time.monotonic() < deadline:
+                    try:
+                        ack = q.get(timeout=deadline - time.monotonic())
+                    except queue.Empty:
+                        break
+                break
+        finally:
+            self.unlisten(q)
+        name = command_name(command)
+        if ack is None:
+            raise GcsError(f"{name}: no COMMAND_ACK from system {system} after {retries + 1} tries "
+                           f"({timeout:g} s each)")
+        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+            time.sleep(0.15)  # the reason's STATUSTEXT may follow the ACK
+            reason = self._reason(t0, system)
+            raise CommandDenied(f"{name} {result_name(ack.result)}" + (f": {reason}" if reason else ""))
+        return ack.result
+
+    def _reason(self, t0: float, system: int) -> str:
+        texts = self.texts_since(t0, system)
+        return "; ".join(texts[-2:])
+
+    # --- parameters ----------------------------------------------------------------------------
+    @staticmethod
+    def _param_id(msg) -> str:
+        pid = msg.param_id
+        if isinstance(pid, bytes):
+            pid = pid.decode("ascii", "replace")
+        return pid.rstrip("\x00")
+
+    def param_get(self, name: str, *, system: int = AUTOPILOT_SYSTEM, component: int = 1,
+                  timeout: float = 0.7, retries: int = 3) -> ParamValue:
+        name = self._check_name(name)
+        q = self.listen(lambda m: m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == system
+                        and self._param_id(m) == name)
+        t0 = time.monotonic()
+        try:
+            for _ in range(retries + 1):
+                self.send_fn("param_request_read", system, component, name.encode(), -1)
+                try:
+                    m = q.get(timeout=timeout)
+                    return ParamValue(name, float(m.param_value), m.param_index, m.param_count)
+                except queue.Empty:
+                    continue
+        finally:
+            self.unlisten(q)
+        self._require_peer(system)
+        reason = self._reason(t0, system)
+        raise GcsError(f"unknown parameter {name} (no PARAM_VALUE from system {system})"
+                       + (f": {reason}" if reason else ""))
+
+    def param_set(self, name: str, value: float, *, system: int = AUTOPILOT_SYSTEM, component: int = 1,
+                  timeout: float = 0.7, retries: int = 3) -> ParamValue:
+        """PARAM_SET (REAL32); returns the PARAM_VALUE that came back. Raises GcsError when the
+        value did not change (refused; with the STATUSTEXT reason) or nothing answered."""
+        name = self._check_name(name)
+        value = float(value)
+        q = self.listen(lambda m: m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == system
+                        and self._param_id(m) == name)
+        t0 = time.monotonic()
+        reply = None
+        try:
+            for _ in range(retries + 1):
+                self.send_fn("param_set", system, component, name.encode(), value,
+                             mavlink.MAV_PARAM_TYPE_REAL32)
+                try:
+                    reply = q.get(timeout=timeout)
+                    break
+                except queue.Empty:
+                    continue
+        finally:
+            self.unlisten(q)
+        if reply is None:
+            self._require_peer(system)
+            reason = self._reason(t0, system)
+            raise GcsError(f"unknown parameter {name} (no PARAM_VALUE from system {system})"
+                           + (f": {reason}" if reason else ""))
+        got = float(reply.param_value)
+        same = (math.isnan(got) and math.isnan(value)) or got == _f32(value) or (
+            math.isfinite(got) and math.isfinite(value) and abs(got - value) <= 1e-6 * max(1.0, abs(value)))
+        if not same:
+            time.sleep(0.15)
+            reason = self._reason(t0, system)
+            raise GcsError(f"{name} refused: still {got:g}, asked {value:g}" + (f" ({reason})" if reason else ""))
+        return ParamValue(name, got, reply.param_index, reply.param_count)
+
+    def param_list(self, *, system: int = AUTOPILOT_SYSTEM, component: int = 1,
+                   timeout: float = 5.0) -> dict[str, float]:
+        """PARAM_REQUEST_LIST, then PARAM_REQUEST_READ by index for whatever did not arrive."""
+        q = self.listen(lambda m: m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == system)
+        values: dict[int, tuple[str, float]] = {}
+        count = None
+        deadline = time.monotonic() + timeout
+        try:
+            self.send_fn("param_request_list", system, component)
+            quiet_until = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                try:
+                    m = q.get(timeout=0.1)
+                    count = m.param_count
+                    if 0 <= m.param_index < 65535:
+                        values[m.param_index] = (self._param_id(m), float(m.param_value))
+                    quiet_until = time.monotonic() + 0.3
+                    if count is not None and len(values) >= count:
+                        break
+                except queue.Empty:
+                    if time.monotonic() < quiet_until:
+                        continue
+                    if count is None:
+                        self.send_fn("param_request_list", system, component)
+                        quiet_until = time.monotonic() + 1.0
+                        continue
+                    for index in sorted(set(range(count)) - set(values))[:20]:
+                        self.send_fn("param_request_read", system, component, b"", index)
+                    quiet_until = time.monotonic() + 0.3
+        finally:
+            self.unlisten(q)
+        if count is None:
+            self._require_peer(system)
+            raise GcsError(f"no PARAM_VALUE from system {system} within {timeout:g} s")
+        if len(values) < count:
+            raise GcsError(f"parameter list incomplete: {len(values)} of {count} after {timeout:g} s")
+        return {name: value for _, (name, value) in sorted(values.items())}
+
+    def _check_name(self, name: str) -> str:
+        if not name or len(name) > 16 or not name.isascii():
+            raise GcsError(f"bad parameter name {name!r} (1-16 ASCII characters)")
+        return name
+
+    def _require_peer(self, system: int) -> None:
+        if not self.alive(system, 5.0):
+            raise NoVehicleError(f"no system {system} on {self.url}: no HEARTBEAT")
+
+    # --- mission upload ------------------------------------------------------------------------
+    def upload_mission(self, items, *, system: int = TARGET_SYSTEM, component: int = 1,
+                       timeout: float = 1.0, retries: int = 5) -> tuple[int, str]:
+        """MISSION_COUNT -> MISSION_REQUEST_INT (or MISSION_REQUEST) per seq -> MISSION_ITEM_INT
+        -> MISSION_ACK. Returns (MAV_MISSION_RESULT, the STATUSTEXT that came with it)."""
+        count = len(items)
+        q = self.listen(lambda m: m.get_srcSystem() == system and m.get_type() in
+                        ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
+        t0 = time.monotonic()
+        mission_type = mavlink.MAV_MISSION_TYPE_MISSION
+        try:
+            self.send_fn("mission_count", system, component, count, mission_type)
+            last_sent = None
+            tries = 0
+            while True:
+                try:
+                    m = q.get(timeout=timeout)
+                except queue.Empty:
+                    tries += 1
+                    if tries > retries:
+                        self._require_peer(system)
+                        raise GcsError(f"mission upload to system {system} timed out "
+                                       f"({'no request' if last_sent is None else f'after item {last_sent}'})")
+                    if last_sent is None:
+                        self.send_fn("mission_count", system, component, count, mission_type)
+                    else:
+                        self._send_item(items[last_sent], system, component, mission_type)
+                    continue
+                tries = 0
+                if m.get_type() == "MISSION_ACK":
+                    time.sleep(0.1)  # the summary STATUSTEXT follows the ACK
+                    text = "; ".join(self.texts_since(t0, system)[-2:])
+                    return int(m.type), text
+                seq = int(m.seq)
+                if not 0 <= seq < count:
+                    raise GcsError(f"system {system} asked for mission item {seq} of {count}")
+                self._send_item(items[seq], system, component, mission_type)
+                last_sent = seq
+        finally:
+            self.unlisten(q)
+
+    def _send_item(self, it, system, component, mission_type) -> None:
+        self.send_fn("mission_item_int", system, component, it.seq, it.frame, it.command, it.current,
+                     it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z,
+                     mission_type)
