@@ -1,0 +1,191 @@
+"""Acceptance tests of the camera renderer together with the onboard extractor.
+
+The reference values are computed here from the mounting and pinhole math of the BRIEF
+(image x = body +y, image y = body -x, f = (W/2)/tan(hfov/2), principal point at the image
+centre in the continuous pixel convention), with numpy and the paper's eq. 1, not with the
+code under test.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.vision.extractor import extract_target, greenness
+from autopilot.vision.features import ARROW_TAIL, ARROW_TIP
+from autopilot.vision.landing_target import landing_target_fields
+from autopilot.vision.pinhole import down_in_body, ground_point, pixel_to_body_ray
+from sitl.camera import CameraConfig, CameraRenderer
+from sitl.sensors.failure import Failure
+
+W, H, F = 320, 240, 160.0
+L = 0.20
+
+
+def quat_from_euler(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def dcm(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - sr * cy],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def project(point_ned, vehicle_ned, euler):
+    x, y, z = dcm(*euler).T @ (np.asarray(point_ned, float) - np.asarray(vehicle_ned, float))
+    return np.array([W / 2 + F * y / z, H / 2 - F * x / z])
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    cfg = CameraConfig()
+    return CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(1))
+
+
+POSES = [  # roll, pitch, yaw [deg], target north, east [m], target heading [deg]
+    (0, 0, 0, 0.0, 0.0, 0),
+    (0, 0, 0, 0.21, -0.33, 135),
+    (20, 0, 0, 0.0, 0.2, 30),
+    (-20, 0, 40, 0.1, -0.3, -100),
+    (0, 20, 0, 0.25, 0.0, 200),
+    (0, -20, -70, -0.2, 0.1, 75),
+    (20, 20, 15, 0.3, 0.25, -45),
+    (-20, 20, 100, -0.25, 0.15, 160),
+    (20, -20, -30, -0.1, 0.3, 10),
+]
+
+
+@pytest.mark.parametrize("pose", POSES)
+def test_target_projection_size_and_heading(renderer, pose):
+    roll, pitch, yaw = (math.radians(a) for a in pose[:3])
+    tn, te, th = pose[3], pose[4], math.radians(pose[5])
+    vehicle = (0.0, 0.0, -1.0)
+    q = quat_from_euler(roll, pitch, yaw)
+    img = renderer.render(vehicle, q, (tn, te, 0.0), th)
+    feat = extract_target(img, intr=renderer.intr, down_body=down_in_body(q))
+    assert feat is not None
+    uv = project((tn, te, 0.0), vehicle, (roll, pitch, yaw))
+    assert math.hypot(feat.u - uv[0], feat.v - uv[1]) < 0.5
+    tip = project((tn + L * ARROW_TIP * math.cos(th), te + L * ARROW_TIP * math.sin(th), 0.0), vehicle, (roll, pitch, yaw))
+    tail = project((tn - L * ARROW_TAIL * math.cos(th), te - L * ARROW_TAIL * math.sin(th), 0.0), vehicle,
+                   (roll, pitch, yaw))
+    length = float(np.hypot(*(tip - tail)))
+    assert feat.length_px == pytest.approx(length, rel=0.02)
+    heading = math.atan2(tip[0] - tail[0], -(tip[1] - tail[1]))
+    err = (feat.heading - heading + math.pi) % (2 * math.pi) - math.pi
+    assert abs(math.degrees(err)) < 2.0
+
+
+def test_level_view_without_attitude_is_exact(renderer):
+    q = quat_from_euler(0, 0, 0.4)
+    img = renderer.render((1.0, -2.0, -1.3), q, (1.2, -1.9, 0.0), 1.0)
+    feat = extract_target(img)
+    uv = project((1.2, -1.9, 0.0), (1.0, -2.0, -1.3), (0, 0, 0.4))
+    assert math.hypot(feat.u - uv[0], feat.v - uv[1]) < 0.5
+
+
+def test_image_orientation_nose_up_right_is_plus_y(renderer):
+    ahead = extract_target(renderer.render((0, 0, -1.0), quat_from_euler(0, 0, 0), (0.3, 0.0, 0.0), 0.0))
+    right = extract_target(renderer.render((0, 0, -1.0), quat_from_euler(0, 0, 0), (0.0, 0.3, 0.0), math.pi / 2))
+    assert ahead.v < H / 2 - 40 and abs(ahead.u - W / 2) < 1 and abs(ahead.heading) < 0.03
+    assert right.u > W / 2 + 40 and abs(right.v - H / 2) < 1 and abs(right.heading - math.pi / 2) < 0.03
+
+
+@pytest.mark.parametrize("target", [(0.0, 0.97, 0.0), (0.73, 0.0, 0.0), (0.0, 3.0, 0.0), (-5.0, 0.0, 0.0)])
+def test_partly_or_wholly_out_of_view_gives_no_detection(renderer, target):
+    # at 1 m the view spans +-1.0 m east and +-0.75 m north: these straddle or miss it
+    img = renderer.render((0, 0, -1.0), quat_from_euler(0, 0, 0), target, 0.0)
+    assert extract_target(img) is None
+
+
+def test_no_target_and_floor_has_no_green(renderer):
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        q = quat_from_euler(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-3, 3))
+        img = renderer.render((*rng.uniform(-20, 20, 2), -rng.uniform(0.3, 3.0)), q, None)
+        assert extract_target(img) is None
+        assert int(greenness(img).max()) < 40
+
+
+def test_pixel_to_ground_recovers_the_target(renderer):
+    for roll, pitch, yaw, tn, te in [(0.35, 0.0, 0.5, 0.3, -0.2), (-0.2, 0.3, 2.0, -0.1, 0.35), (0.35, 0.35, -1.0, 0.0, 0.0)]:
+        q = quat_from_euler(roll, pitch, yaw)
+        vehicle = (2.0, 1.0, -1.0)
+        img = renderer.render(vehicle, q, (2.0 + tn, 1.0 + te, 0.0), 0.7)
+        feat = extract_target(img, intr=renderer.intr, down_body=down_in_body(q))
+        dn, de = ground_point(pixel_to_body_ray(renderer.intr, feat.u, feat.v), q, 1.0)
+        assert math.hypot(dn - tn, de - te) < 0.01
+
+
+def test_landing_target_fields_match_their_definitions(renderer):
+    q = quat_from_euler(0, 0, 0)
+    tn, te, heading = 0.25, -0.35, math.radians(60)
+    img = renderer.render((0, 0, -1.0), q, (tn, te, 0.0), heading)
+    feat = extract_target(img)
+    lt = landing_target_fields(feat, renderer.intr, L)
+    assert lt["angle_x"] == pytest.approx(math.atan((feat.u - W / 2) / F))
+    assert lt["angle_y"] == pytest.approx(math.atan((feat.v - H / 2) / F))
+    # body position of the target, level at 1 m: (north, east, 1); depth f L / eps
+    assert lt["z"] == pytest.approx(1.0, rel=0.02)
+    assert lt["x"] == pytest.approx(tn, abs=0.01) and lt["y"] == pytest.approx(te, abs=0.01)
+    assert lt["distance"] == pytest.approx(math.sqrt(tn ** 2 + te ** 2 + 1.0), rel=0.02)
+    # body line of sight (-tan angle_y, tan angle_x, 1) points at the target
+    assert -math.tan(lt["angle_y"]) == pytest.approx(tn, abs=0.005)
+    assert math.tan(lt["angle_x"]) == pytest.approx(te, abs=0.005)
+    w, x, y, z = lt["q"]
+    assert (x, y) == (0.0, 0.0) and 2 * math.atan2(z, w) == pytest.approx(heading, abs=math.radians(2))
+    # the box subtends about the arrow's extent
+    assert lt["size_x"] == pytest.approx(math.atan((feat.bbox_left + feat.bbox_w - W / 2) / F)
+                                         - math.atan((feat.bbox_left - W / 2) / F))
+    assert lt["frame"] == 12 and lt["type"] == 3 and lt["position_valid"] == 1
+
+
+def test_floor_texture_is_seeded(renderer):
+    cfg = CameraConfig()
+    a = CameraRenderer(cfg.intrinsics(), None, cfg).texture
+    b = CameraRenderer(cfg.intrinsics(), None, CameraConfig(seed=8)).texture
+    assert np.array_equal(a, renderer.texture) and not np.array_equal(a, b)
+    plain = CameraRenderer(cfg.intrinsics(), type("W", (), {"floor_textured": False})(), cfg).texture
+    assert plain.reshape(-1, 3).std(axis=0).max() == 0.0
+
+
+def test_floor_moves_with_the_vehicle(renderer):
+    cfg = CameraConfig(noise_std=0.0)
+    r = CameraRenderer(cfg.intrinsics(), None, cfg)
+    q = quat_from_euler(0, 0, 0)
+    a = r.render((0.0, 0.0, -1.0), q).astype(int)
+    b = r.render((0.1, 0.0, -1.0), q).astype(int)          # 0.1 m north = 16 px down the image
+    assert np.abs(a[40:200] - b[40:200]).mean() > 5
+    assert np.abs(a[24:200] - b[40:216]).mean() < 3
+    periodic = r.render((cfg.floor_period_m, 0.0, -1.0), q).astype(int)
+    assert np.abs(a - periodic).mean() < 1.0
+
+
+def test_horizon_is_painted_and_nothing_breaks(renderer):
+    img = renderer.render((0, 0, -1.0), quat_from_euler(math.radians(70), 0, 0), (0.0, 0.0, 0.0), 0.0)
+    assert img.shape == (H, W, 3)
+    # rolled right by 70 deg, the left of the image looks up above the horizon: uniform wall
+    assert img[:, :20].reshape(-1, 3).std(axis=0).max() < 3.0
+
+
+def test_camera_failures(renderer):
+    cfg = CameraConfig()
+    r = CameraRenderer(cfg.intrinsics(), None, cfg)
+    q = quat_from_euler(0, 0, 0)
+    first = r.render((0, 0, -1.0), q, (0, 0, 0), 0.0)
+    r.failure = Failure.FREEZE
+    frozen = r.render((0.5, 0, -1.0), q, (0, 0, 0), 1.0)
+    assert np.array_equal(first, frozen)
+    r.failure = Failure.STOP
+    assert r.render((0, 0, -1.0), q, (0, 0, 0), 0.0) is None
+    with pytest.raises(ValueError):
+        r.failure = Failure.BIAS
+    r.failure = Failure.NONE
+    assert r.render((0, 0, -1.0), q) is not None
+    with pytest.raises(ValueError):
+        r.render((float("nan"), 0, -1.0), q)
