@@ -273,6 +273,7 @@ class Multirotor:
         self._pitch_arm = tuple(rot.x for rot in cfg.rotors)
         self._yaw_ratio = tuple(-rot.spin * cfg.k_torque / cfg.k_thrust for rot in cfg.rotors)
         self._weight = cfg.mass * self.gravity
+        self._healthy = (1.0,) * n
         self._decay_dt = -1.0          # dt of the cached motor-lag decay factors
         self._decay_half = self._decay_full = 0.0
         self.reset()
@@ -313,17 +314,18 @@ class Multirotor:
         self._landed = self._pd >= 0.0
         if self._landed:
             self._rest_on_ground()
-        self._update_outputs(*self._rotor_loads(self._w, (1.0,) * self._n))
+        self._update_outputs(*self._rotor_loads(self._w, self._healthy))
 
     # ------------------------------------------------------------------ stepping
     def step(self, dt: float, commands: Sequence[float],
              wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
-             thrust_scale: Sequence[float] = (1.0, 1.0, 1.0, 1.0),
+             thrust_scale: Sequence[float] | None = None,
              voltage_ratio: float = 1.0) -> None:
         """Advance by ``dt`` seconds with the motor ``commands`` (0..1) held over the step.
 
         ``wind_ned`` is the air's velocity [m/s, NED]; ``thrust_scale[i]`` scales rotor i's
-        thrust and torque (failure injection, 1 = healthy); ``voltage_ratio`` is the battery
+        thrust and torque (failure injection, 1 = healthy, None = all healthy);
+        ``voltage_ratio`` is the battery
         voltage over ``cfg.voltage_ref`` and scales the achievable rotor speed.
         """
         if not (dt > 0.0 and dt < 1.0):
@@ -331,7 +333,9 @@ class Multirotor:
         n = self._n
         if len(commands) != n:
             raise ValueError(f"expected {n} motor commands, got {len(commands)}")
-        if len(thrust_scale) != n:
+        if thrust_scale is None:
+            thrust_scale = self._healthy
+        elif len(thrust_scale) != n:
             raise ValueError(f"expected {n} thrust scales, got {len(thrust_scale)}")
         wn, we, wd = wind_ned
         if not math.isfinite(wn + we + wd):
@@ -370,6 +374,8 @@ class Multirotor:
             w1 = sp + dw * e_full
             speeds[i] = w1
             scale = thrust_scale[i]
+            if scale != scale:
+                raise ValueError(f"thrust scale {i + 1} is NaN")
             c = k_t * (scale if scale > 0.0 else 0.0)
             ra, pa, ya = self._roll_arm[i], self._pitch_arm[i], self._yaw_ratio[i]
             f = c * w0 * w0

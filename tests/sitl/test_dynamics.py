@@ -235,6 +235,28 @@ def test_drag_opposes_air_relative_motion(plus):
     vehicle.step(DT, (cmd,) * 4)
     assert vehicle.specific_force[0] < 0.0              # decelerating: body x force < 0
     assert vehicle.acceleration_ned[0] < 0.0
+    # The documented drag law: D_x = -(c_lin + k_rot sum w + c_quad |u|) u.
+    u = vehicle.velocity[0]
+    expected = -(plus.drag_linear[0] + plus.drag_rotor[0] * sum(vehicle.motor_speeds)
+                 + plus.drag_quadratic[0] * abs(u)) * u / plus.mass
+    assert vehicle.specific_force[0] == pytest.approx(expected, rel=1e-9)
+    # Air moving with the vehicle: no drag at all.
+    vehicle.step(DT, (cmd,) * 4, wind_ned=vehicle.velocity)
+    assert vehicle.specific_force[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_custom_hexarotor_hovers(plus):
+    # A six-rotor custom frame: the dynamics are not tied to four motors.
+    arm = 0.08
+    rotors = tuple(RotorConfig(arm * math.cos(k * math.pi / 3), arm * math.sin(k * math.pi / 3),
+                               1 if k % 2 == 0 else -1) for k in range(6))
+    hexa = dataclasses.replace(plus, rotors=rotors, frame="custom", mass=0.2)
+    vehicle, cmd = hovering(hexa, height=1.0)
+    for _ in range(2000):
+        vehicle.step(DT, (cmd,) * 6)
+    assert vehicle.position == pytest.approx((0.0, 0.0, -1.0), abs=1e-9)
+    assert vehicle.rates == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+    assert vehicle.total_current(3.8) > 0.0
 
 
 # ----------------------------------------------------------------------------- ground
@@ -307,6 +329,8 @@ def test_bad_inputs_are_clear_errors(plus):
     vehicle = Multirotor(plus)
     with pytest.raises(ValueError, match="NaN"):
         vehicle.step(DT, (0.5, math.nan, 0.5, 0.5))
+    with pytest.raises(ValueError, match="thrust scale 2"):
+        vehicle.step(DT, (0.5,) * 4, thrust_scale=(1.0, math.nan, 1.0, 1.0))
     with pytest.raises(ValueError, match="4 motor commands"):
         vehicle.step(DT, (0.5, 0.5, 0.5))
     with pytest.raises(ValueError, match="dt"):
