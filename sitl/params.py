@@ -14,12 +14,13 @@ answered with its unchanged PARAM_VALUE and a STATUSTEXT saying why.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from mavio.link import mavlink
 
-__all__ = ["ParamSpec", "PARAM_TABLE", "ParamError", "SimParams", "ParamServer", "param_table_markdown"]
+__all__ = ["ParamSpec", "PARAM_TABLE", "ParamError", "SimParams", "ParamServer", "param_table_markdown", "real32"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +78,15 @@ class ParamError(ValueError):
     """A parameter that does not exist or a value it cannot take."""
 
 
+_F32 = struct.Struct("<f")
+
+
+def real32(value: float) -> float:
+    """``value`` as MAVLink REAL32 carries it (values and bounds are compared in REAL32, so a
+    ground station that sends a bound, e.g. 0.001, rounded to float32 is not refused)."""
+    return _F32.unpack(_F32.pack(value))[0]
+
+
 def _check_value(spec: ParamSpec, value) -> float:
     try:
         v = float(value)
@@ -84,7 +94,11 @@ def _check_value(spec: ParamSpec, value) -> float:
         raise ParamError(f"{spec.name}: not a number: {value!r}") from None
     if not math.isfinite(v):
         raise ParamError(f"{spec.name}: refused {v!r} (NaN or infinite)")
-    if not spec.lo <= v <= spec.hi:
+    try:
+        v = real32(v)
+    except OverflowError:
+        raise ParamError(f"{spec.name}: {v:g} out of range [{spec.lo:g}, {spec.hi:g}]") from None
+    if not real32(spec.lo) <= v <= real32(spec.hi):
         raise ParamError(f"{spec.name}: {v:g} out of range [{spec.lo:g}, {spec.hi:g}]")
     if spec.integer and v != int(v):
         raise ParamError(f"{spec.name}: must be a whole number, got {v:g}")
@@ -97,7 +111,7 @@ class SimParams:
     def __init__(self, overrides: dict[str, float] | None = None, table: Iterable[ParamSpec] = PARAM_TABLE):
         self.specs: tuple[ParamSpec, ...] = tuple(table)
         self._index = {s.name: i for i, s in enumerate(self.specs)}
-        self._values = {s.name: s.default for s in self.specs}
+        self._values = {s.name: real32(s.default) for s in self.specs}
         self._listeners: list[Callable[[str, float], None]] = []
         for name, value in (overrides or {}).items():
             self.set(name, value)
