@@ -104,11 +104,10 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("IN_ACC_MAX", 160.0, 20.0, 1000.0, "accelerometer readings beyond this norm are absurd [m/s^2]"),
     _own("IN_GYRO_MAX", 35.0, 5.0, 100.0, "gyro readings beyond this norm are absurd [rad/s]"),
     _own("IN_MAG_MAX", 4.0, 0.5, 20.0, "magnetometer readings beyond this norm are absurd [gauss]"),
-    _own("SIM_LOSS_TMO", 0.5, 0.1, 10.0, "no HIL_SENSOR for this long (wall clock) announces sensor loss [s]"),
     # --- frame and camera
     _own("CA_FRAME", 0.0, 0.0, 1.0, "mixer frame: 0 plus (paper Fig. 2), 1 x (PX4 numbering)", True),
     _own("CA_ARM_LEN", 0.05, 0.01, 1.0, "rotor arm length, centre to hub [m]"),
-    _own("CA_YAW_RATIO", 0.0125, 0.0001, 0.1, "rotor reaction torque per thrust k_Q/k_T [m]"),
+    _own("CA_YAW_RATIO", 0.0086, 0.0001, 0.1, "rotor reaction torque per thrust k_Q/k_T [m]"),
     _own("CAM_WIDTH", 320.0, 16.0, 4096.0, "camera image width [px]", True),
     _own("CAM_HEIGHT", 240.0, 16.0, 4096.0, "camera image height [px]", True),
     _own("CAM_HFOV", math.radians(90.0), math.radians(10.0), math.radians(170.0), "camera horizontal field of view [rad]"),
@@ -262,8 +261,16 @@ class ParamTable:
         and keeps the old value."""
         d = self.definition(name)
         v32 = self.check(d.name, value)
-        if self._values[d.name] != v32:
+        old = self._values[d.name]
+        if old != v32:
             self._values[d.name] = v32
+            if d.group in ("ekf", "control"):
+                # cross-field rules of the owners' dataclasses (e.g. MPC_THR_MIN < MPC_THR_MAX)
+                try:
+                    self.ekf_params() if d.group == "ekf" else self.control_params()
+                except ValueError as exc:
+                    self._values[d.name] = old
+                    raise ParamError(f"{d.name}: {value:g} refused: {exc}") from None
             self.version += 1
             for listener in self._listeners:
                 listener(d.name, v32)
@@ -323,11 +330,14 @@ class ParamTable:
                 raise ParamFileError(f"{path}:{lineno}: {name}: value {text!r} is not a number") from None
             try:
                 canon = self.definition(name).name
-                staged.append((canon, self.check(canon, value)))
+                staged.append((lineno, canon, self.check(canon, value)))
             except ParamError as exc:
                 raise ParamFileError(f"{path}:{lineno}: {exc}") from None
-        for name, value in staged:
-            self.set(name, value)
+        for lineno, name, value in staged:
+            try:
+                self.set(name, value)
+            except ParamError as exc:
+                raise ParamFileError(f"{path}:{lineno}: {exc}") from None
         return len(staged)
 
     def format_file(self) -> str:

@@ -1,0 +1,638 @@
+"""quad-autopilot: the onboard program, composed PX4-style.
+
+    sim link -> inputs (validation, lockstep verdicts) -> estimator (EKF) -> commander
+      (modes, arming, failsafes) -> navigator (per-mode setpoints) -> cascade (PID loops,
+      mixer) -> HIL_ACTUATOR_CONTROLS echo
+    ground-station links <-> services (telemetry, commands, parameters, MAVFTP NAK)
+
+One thread, one ``select`` over every link.  Each HIL_SENSOR (in order, validated) drives
+one predict, the aiding updates of the messages that arrived before it, the commander, the
+navigator and the cascade, and is answered by exactly one HIL_ACTUATOR_CONTROLS echoing its
+``time_usec``.  Telemetry, heartbeats and the wall-clock checks run between samples.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import signal
+import sys
+import time
+
+from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode, PrearmInputs, Severity,
+                                 mode_from_px4, prearm_failures)
+from autopilot.control import Cascade, Mixer, frame_rotors
+from autopilot.estimation import Ekf
+from autopilot.inputs import InputGate, InputLimits, Verdict
+from autopilot.navigator import Navigator, NavigatorConfig, control_input
+from autopilot.params import ParamError, ParamFileError, ParamTable, to_float32
+from autopilot.services import commands as cmds
+from autopilot.services.ftp import nak_payload
+from autopilot.services.param_service import ParamService
+from autopilot.services.sim_link import SimLink
+from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
+from autopilot.vision.pinhole import CameraIntrinsics
+from mavio.link import LinkError, mavlink, open_link
+
+__all__ = ["Autopilot", "main", "DEFAULT_SIM", "DEFAULT_GCS"]
+
+DEFAULT_SIM = "udpout:127.0.0.1:4560"
+DEFAULT_GCS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "udpin:127.0.0.1:14580")
+SYSTEM_ID, COMPONENT_ID = 1, 1
+TARGET_SYSTEM_ID = 201
+FORCE_MAGIC = 21196
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MAV_CMD_GET_HOME_POSITION = 410
+
+_S = mavlink
+_SENSOR_IMU = _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+_SENSOR_MAG = _S.MAV_SYS_STATUS_SENSOR_3D_MAG
+_SENSOR_FLOW = _S.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
+_SENSOR_RANGE = _S.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+_SENSOR_VISION = _S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+_SENSOR_AHRS = _S.MAV_SYS_STATUS_AHRS
+_SENSOR_CONTROL = (_S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | _S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | _S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_SENSOR_BATTERY = _S.MAV_SYS_STATUS_SENSOR_BATTERY
+_INF = math.inf
+
+
+class Autopilot:
+    """The whole onboard program; ``run()`` until ``stop()`` (or a signal)."""
+
+    def __init__(self, params: ParamTable, *, sim_url: str = DEFAULT_SIM, gcs_urls=DEFAULT_GCS,
+                 profile: str = "sitl", params_path: str | None = None,
+                 origin: tuple[float, float, float] | None = None, log=sys.stderr):
+        self.params = params
+        self.params_path = params_path
+        self.profile = profile
+        self.log = log
+        self._origin_override = origin
+        p = params
+        # links first: a taken port is an error before anything else happens
+        self.gcs_links = []
+        self.sim = SimLink(sim_url, system=SYSTEM_ID, component=COMPONENT_ID, lockstep=(profile == "sitl"),
+                           loss_timeout=p["FS_IMU_TMO"])
+        try:
+            for url in gcs_urls:
+                self.gcs_links.append(open_link(url, system=SYSTEM_ID, component=COMPONENT_ID))
+        except LinkError:
+            self.close()
+            raise
+        self.mav = self.gcs_links[0].mav if self.gcs_links else self.sim.link.mav
+
+        # flight stack
+        self.gate = InputGate(profile, InputLimits.from_params(p))
+        self.ekf = Ekf(p.ekf_params(), camera=self._camera(), target_length_m=p["TGT_LENGTH"])
+        self.commander = Commander(CommanderConfig.from_params(p))
+        self.navigator = Navigator(NavigatorConfig.from_params(p))
+        self.cascade = Cascade(p.control_params(), self._mixer(), gravity=p["EKF_GRAV"])
+        self._frame_pending = False
+
+        # state seen by telemetry (the VehicleView of services.telemetry)
+        self.estimate = None
+        self.time_usec = 0
+        self.time_boot_ms = 0
+        self.battery_v = math.nan
+        self.battery_pct = math.nan
+        self.sensors_ok = 0
+        self.prearm_ok = False
+        self.origin = self._origin()
+
+        # sensor bookkeeping on the flight clock (seconds)
+        self._t_range = -_INF
+        self._t_flow = -_INF
+        self._t_target = -_INF
+        self._range_m: float | None = None
+        self._target_size_px: float | None = None
+        self._pending_flow = []
+        self._pending_range: float | None = None
+        self._after_ack = None
+        self._pending_target = []
+        self._last_motors: tuple[float, ...] = (0.0,) * 4
+        self._imu_dt_avg = 0.0
+        self._last_gyro_norm = _INF
+        self._last_accel_norm = 0.0
+        self._last_thrust: float | None = None
+
+        # ground stations (wall clock)
+        self._gcs_heard_wall: float | None = None
+        self._statustext_id = 0
+        self._announce_queue: list[tuple[int, str]] = []
+        self.telemetry = Telemetry(self.mav, self)
+        self.tclock = TelemetryClock()
+        rates = {MSG["HEARTBEAT"]: 1.0}
+        rates.update({msgid: p[name] for msgid, name in STREAM_PARAMS.items()})
+        self.scheduler = StreamScheduler(rates)
+        self.param_service = ParamService(p, self.mav, self.announce)
+        self.handlers = self._command_handlers()
+        self.counters = {"commands": 0, "acks": 0, "samples": 0, "ftp_nak": 0}
+        p.on_change(self._param_changed)
+        self._stop = False
+
+    # ------------------------------------------------------------------ configuration
+    def _camera(self) -> CameraIntrinsics:
+        p = self.params
+        return CameraIntrinsics(int(p["CAM_WIDTH"]), int(p["CAM_HEIGHT"]), p["CAM_HFOV"])
+
+    def _mixer(self) -> Mixer:
+        p = self.params
+        frame = "x" if p["CA_FRAME"] >= 0.5 else "plus"
+        return Mixer.from_geometry(frame_rotors(frame, p["CA_ARM_LEN"]), p["CA_YAW_RATIO"])
+
+    def _origin(self) -> tuple[float, float, float]:
+        if self._origin_override is not None:
+            return self._origin_override
+        out = []
+        for name in ("ORIGIN_LAT", "ORIGIN_LON", "ORIGIN_ALT"):
+            d = self.params.definition(name)
+            v = self.params[name]
+            # the REAL32 value of the default stands for the exact default
+            out.append(d.default if v == to_float32(d.default) else v)
+        return tuple(out)
+
+    def _param_changed(self, name: str, value: float) -> None:
+        p = self.params
+        d = p.definition(name)
+        if d.group == "ekf":
+            self.ekf.params = p.ekf_params()
+        elif d.group == "control":
+            self.cascade.set_params(p.control_params())
+        if name.startswith("CAM_") or name == "TGT_LENGTH":
+            self.ekf.camera = self._camera()
+            self.ekf.target_length_m = p["TGT_LENGTH"]
+            self.cascade.set_params(p.control_params())
+        if name.startswith("CA_"):
+            if self.commander.armed:
+                self._frame_pending = True
+                self.announce(Severity.NOTICE, f"{name} applies at the next disarm")
+            else:
+                self.cascade.mixer = self._mixer()
+        if name.startswith("ORIGIN_"):
+            self._origin_override = None
+            self.origin = self._origin()
+        if name in ("FS_IMU_TMO",):
+            self.sim.loss_timeout = value
+        if name.startswith("IN_"):
+            self.gate.limits = InputLimits.from_params(p)
+        for msgid, pname in STREAM_PARAMS.items():
+            if pname == name:
+                self.scheduler.set_default(msgid, value)
+        self.commander.configure(CommanderConfig.from_params(p))
+        self.navigator.configure(NavigatorConfig.from_params(p))
+
+    # ------------------------------------------------------------------ announcements
+    def announce(self, severity: int, text: str) -> None:
+        self._announce_queue.append((int(severity), text))
+
+    def _flush_announcements(self) -> None:
+        msgs = self.commander.drain_messages()
+        if self._announce_queue:
+            msgs = self._announce_queue + msgs
+            self._announce_queue = []
+        for severity, text in msgs:
+            if self.log is not None:
+                print(f"[{self.time_boot_ms / 1000.0:9.3f}] {text}", file=self.log, flush=True)
+            self._statustext_id = (self._statustext_id % 65535) + 1
+            for m in statustext_chunks(self.mav, severity, text, self._statustext_id):
+                self._broadcast(m)
+
+    def _broadcast(self, msg) -> None:
+        for link in self.gcs_links:
+            link.send(msg)
+
+    # ------------------------------------------------------------------ the sensor path
+    def _on_sim_message(self, msg, wall: float) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" or kind == "BAD_DATA":
+            return
+        gate = self.gate
+        if not gate.wants(kind):
+            return
+        if kind == "HIL_SENSOR":
+            self._on_imu(msg.time_usec, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
+                         (msg.xmag, msg.ymag, msg.zmag), msg.fields_updated, wall)
+        elif kind == "HIL_OPTICAL_FLOW" or kind == "OPTICAL_FLOW_RAD":
+            s = gate.flow(msg.time_usec, msg.integrated_x, msg.integrated_y, msg.integrated_xgyro,
+                          msg.integrated_ygyro, msg.integration_time_us, msg.quality, msg.distance)
+            if s is not None:
+                self._pending_flow.append(s)
+        elif kind == "DISTANCE_SENSOR":
+            alive, dist = gate.range(msg.time_boot_ms, msg.current_distance, msg.min_distance,
+                                     msg.max_distance, msg.orientation, getattr(msg, "signal_quality", 100))
+            if alive:
+                self._t_range = gate.flight_s
+                self._range_m = dist
+                if dist is not None:
+                    self._pending_range = dist
+        elif kind == "LANDING_TARGET":
+            s = gate.target(msg.time_usec, msg.angle_x, msg.angle_y, msg.distance, msg.size_x, msg.size_y,
+                            msg.q, msg.position_valid, msg.frame)
+            if s is not None:
+                self._pending_target.append(s)
+        elif kind == "BATTERY_STATUS":
+            b = gate.battery(msg.voltages[0], msg.battery_remaining)
+            if b is not None:
+                self.battery_v, self.battery_pct = b
+        elif kind == "HIGHRES_IMU":
+            self._on_imu(msg.time_usec, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
+                         (msg.xmag, msg.ymag, msg.zmag), msg.fields_updated & 0x1FF, wall)
+        elif kind == "SCALED_IMU":
+            g = 9.80665e-3
+            self._on_imu(msg.time_boot_ms * 1000, (msg.xacc * g, msg.yacc * g, msg.zacc * g),
+                         (msg.xgyro * 1e-3, msg.ygyro * 1e-3, msg.zgyro * 1e-3),
+                         (msg.xmag * 1e-3, msg.ymag * 1e-3, msg.zmag * 1e-3), 0x1FF, wall)
+
+    def _on_imu(self, t_usec: int, acc, gyro, mag, fields_updated: int, wall: float) -> None:
+        gate = self.gate
+        prev_t = gate.last_t_usec
+        verdict, sample = gate.imu(t_usec, acc, gyro, mag, fields_updated)
+        if self.sim.note_sample(wall):
+            self.commander.on_imu_restored()
+            self.announce(Severity.NOTICE, "sensor link: samples resumed")
+        if sample is None:
+            # REPEAT / OLD / REJECT: the handshake still wants an answer, the filter nothing
+            self.sim.send_actuators(t_usec, self._last_motors, self.commander.armed)
+            return
+        self.counters["samples"] += 1
+        dt = 0.004
+        if verdict == Verdict.RESET or verdict == Verdict.GAP:
+            self.ekf.reset()
+            self.cascade.reset()
+            self._pending_flow.clear()
+            self._pending_range = None
+            self._imu_dt_avg = 0.0
+            self._t_range = self._t_flow = self._t_target = -_INF
+            self.announce(Severity.NOTICE if verdict == Verdict.RESET else Severity.WARNING,
+                          "estimator re-initialised: " + ("simulator restarted" if verdict == Verdict.RESET
+                                                          else "gap in the IMU samples"))
+        elif prev_t is not None:
+            dt = (t_usec - prev_t) * 1e-6
+            self._imu_dt_avg = dt if self._imu_dt_avg == 0.0 else self._imu_dt_avg + 0.02 * (dt - self._imu_dt_avg)
+        t = gate.flight_s
+        self.time_usec = gate.flight_usec
+        self.time_boot_ms = gate.flight_usec // 1000
+        gx, gy, gz = sample.gyro
+        ax, ay, az = sample.accel
+        self._last_gyro_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
+        self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
+
+        ekf = self.ekf
+        ekf.predict(t_usec, sample.gyro, sample.accel)
+        if sample.mag is not None:
+            ekf.update_mag(sample.mag)
+        if self._pending_range is not None:
+            ekf.update_range(self._pending_range)
+            self._pending_range = None
+        if self._pending_flow:
+            for s in self._pending_flow:
+                ekf.update_flow(s.integrated_x, s.integrated_y, s.integrated_xgyro, s.integrated_ygyro,
+                                s.integration_time_s, s.quality, s.distance)
+            self._pending_flow.clear()
+            self._t_flow = t
+        if self._pending_target:
+            for s in self._pending_target:
+                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y) \
+                        and s.distance is not None:
+                    # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
+                    tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
+                    depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)
+                    self._target_size_px = self.cascade.params.TRK_FOCAL_PX * self.cascade.params.TRK_TGT_LEN / depth
+                    self._t_target = t
+            self._pending_target.clear()
+        est = ekf.output()
+        self.estimate = est
+
+        com = self.commander
+        nav = self.navigator
+        com.update(FlightInputs(t, t - self._t_range, t - self._t_flow, est.healthy, est.target_valid,
+                                self.battery_pct, self._gcs_lost(wall), nav.takeoff_done, nav.touchdown))
+        if self._frame_pending and not com.armed:
+            self._frame_pending = False
+            self.cascade.mixer = self._mixer()
+        mode, armed = com.mode, com.armed
+        sp = nav.setpoint(mode, armed, est, t, takeoff_height=com.takeoff_height, range_m=self._range_m,
+                          last_thrust=self._last_thrust)
+        if not armed:
+            motors = (0.0,) * self.cascade.mixer.n
+            self.cascade.reset()
+            self._last_thrust = None
+        elif mode == Mode.STANDBY:
+            idle = self.params["ARM_IDLE_THR"]
+            motors = (idle,) * self.cascade.mixer.n
+            self.cascade.reset()
+            self._last_thrust = None
+        else:
+            size = self._target_size_px if t - self._t_target < 0.1 else None
+            motors, status = self.cascade.update(min(max(dt, 1e-4), 0.05), control_input(est, size), sp)
+            self._last_thrust = status.thrust_sp if status is not None else None
+        self._last_motors = motors
+        self.sim.send_actuators(t_usec, motors, armed)
+
+    # ------------------------------------------------------------------ checks
+    def _gcs_lost(self, wall: float) -> bool:
+        heard = self._gcs_heard_wall
+        return heard is not None and wall - heard > self.params["FS_GCS_TMO"]
+
+    def prearm_failures(self) -> tuple[str, ...]:
+        t = self.gate.flight_s
+        est = self.estimate
+        rate = 1.0 / self._imu_dt_avg if self._imu_dt_avg > 0.0 else 0.0
+        if self.sim.lost or self.gate.last_t_usec is None:
+            rate = 0.0
+        return prearm_failures(PrearmInputs(rate, t - self._t_range, t - self._t_flow,
+                                            bool(est is not None and est.converged and est.healthy),
+                                            self.battery_pct, self._last_gyro_norm, self._last_accel_norm),
+                               self.commander.cfg)
+
+    def _update_health(self) -> None:
+        t = self.gate.flight_s
+        ok = _SENSOR_CONTROL
+        if not self.sim.lost and self.gate.last_t_usec is not None:
+            ok |= _SENSOR_IMU | _SENSOR_MAG
+        if t - self._t_flow <= self.params["FS_FLOW_TMO"]:
+            ok |= _SENSOR_FLOW
+        if t - self._t_range <= self.params["FS_RNG_TMO"]:
+            ok |= _SENSOR_RANGE
+        if self.estimate is not None and self.estimate.target_valid:
+            ok |= _SENSOR_VISION
+        if self.estimate is not None and self.estimate.healthy:
+            ok |= _SENSOR_AHRS
+        if not (self.battery_pct < self.params["FS_BAT_PCT"]):
+            ok |= _SENSOR_BATTERY
+        self.sensors_ok = ok
+        self.prearm_ok = not self.commander.armed and not self.prearm_failures()
+
+    # ------------------------------------------------------------------ ground stations
+    def _reply(self, link, msg, request) -> None:
+        addr = getattr(request, "_link_addr", None)
+        if link.endpoint.kind == "udpin" and addr is not None:
+            link.send_to(msg, addr)
+        else:
+            link.send(msg)
+
+    def _on_gcs_message(self, link, msg, wall: float) -> None:
+        if msg.get_srcSystem() == SYSTEM_ID:
+            return
+        kind = msg.get_type()
+        self._gcs_heard_wall = wall
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, SYSTEM_ID):
+            return
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            cmd = cmds.from_long(msg) if kind == "COMMAND_LONG" else cmds.from_int(msg)
+            self.counters["commands"] += 1
+            result, reason = cmds.dispatch(cmd, self.handlers)
+            if result != cmds.RESULT_ACCEPTED and reason and not reason.startswith("~"):
+                self.announce(Severity.WARNING if result == cmds.RESULT_DENIED else Severity.INFO, reason)
+            ack = self.mav.command_ack_encode(cmd.command, result, 0, 0, cmd.source_system, cmd.source_component)
+            self._reply(link, ack, msg)
+            self.counters["acks"] += 1
+            follow = getattr(self, "_after_ack", None)
+            if follow is not None:
+                self._after_ack = None
+                for m in follow:
+                    self._reply(link, m, msg)
+        elif kind.startswith("PARAM_"):
+            out, broadcast = self.param_service.handle(msg)
+            for m in out:
+                if broadcast:
+                    self._broadcast(m)
+                else:
+                    self._reply(link, m, msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self.counters["ftp_nak"] += 1
+            nak = self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                         nak_payload(msg.payload))
+            self._reply(link, nak, msg)
+
+    # ------------------------------------------------------------------ commands
+    def _command_handlers(self) -> dict:
+        C = _S
+        return {
+            C.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            C.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            C.MAV_CMD_NAV_LAND: lambda c: self._decision(self.commander.set_mode(Mode.LAND)),
+            C.MAV_CMD_NAV_LOITER_UNLIM: lambda c: self._decision(self.commander.set_mode(Mode.HOLD)),
+            C.MAV_CMD_DO_FOLLOW: self._cmd_follow,
+            C.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            C.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+            C.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda c: self._send_after_ack(MSG["AUTOPILOT_VERSION"]),
+            MAV_CMD_GET_HOME_POSITION: lambda c: self._send_after_ack(MSG["HOME_POSITION"]),
+            C.MAV_CMD_PREFLIGHT_STORAGE: self._cmd_storage,
+        }
+
+    @staticmethod
+    def _decision(d) -> tuple[int, str]:
+        # the commander announced the refusal already ("~" = do not announce again)
+        return (cmds.RESULT_ACCEPTED, "") if d.accepted else (cmds.RESULT_DENIED, "~" + d.reason)
+
+    def _target_valid(self) -> bool:
+        return self.estimate is not None and self.estimate.target_valid
+
+    def _cmd_arm(self, c: cmds.Command):
+        arm = c.p(1)
+        force = c.p(2) == FORCE_MAGIC
+        if arm == 1.0:
+            failures = () if self.commander.armed else self.prearm_failures()
+            return self._decision(self.commander.arm(failures, force=force))
+        if arm == 0.0:
+            return self._decision(self.commander.disarm(force=force))
+        return cmds.RESULT_DENIED, f"arm/disarm: param1 must be 0 or 1, got {arm:g}"
+
+    def _cmd_takeoff(self, c: cmds.Command):
+        alt = c.p(7)
+        height = None if math.isnan(alt) else alt - self.origin[2]   # AMSL -> above the start
+        return self._decision(self.commander.takeoff(height))
+
+    def _cmd_follow(self, c: cmds.Command):
+        sysid = c.p(1)
+        if sysid == 0.0:
+            return self._decision(self.commander.set_mode(Mode.HOLD))
+        if sysid == TARGET_SYSTEM_ID:
+            return self._decision(self.commander.set_mode(Mode.TRACK, target_valid=self._target_valid()))
+        return cmds.RESULT_DENIED, f"follow: system {sysid:g} is not the target ({TARGET_SYSTEM_ID})"
+
+    def _cmd_set_mode(self, c: cmds.Command):
+        base, main, sub = c.p(1), c.p(2), c.p(3)
+        if math.isnan(base) or not int(base) & _S.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return cmds.RESULT_DENIED, "set mode: only custom modes (param1 = 1)"
+        main_i = 0 if math.isnan(main) else int(main)
+        sub_i = 0 if math.isnan(sub) else int(sub)
+        mode = mode_from_px4(main_i, sub_i)
+        if mode is None:
+            return cmds.RESULT_DENIED, f"set mode: PX4 mode {main_i}.{sub_i} not supported (AUTO 4.1/2/3/6/8)"
+        return self._decision(self.commander.set_mode(mode, target_valid=self._target_valid()))
+
+    def _cmd_message_interval(self, c: cmds.Command):
+        msgid, interval = c.p(1), c.p(2)
+        if math.isnan(msgid) or math.isnan(interval):
+            return cmds.RESULT_DENIED, "message interval: message id and interval needed"
+        if not self.scheduler.set_interval_us(int(msgid), interval):
+            return cmds.RESULT_DENIED, f"message interval: {int(msgid)} is not a stream"
+        return cmds.RESULT_ACCEPTED, ""
+
+    def _send_after_ack(self, msgid: int):
+        msg = self.telemetry.build(msgid)
+        if msg is None:
+            return cmds.RESULT_DENIED, f"message {msgid} not available"
+        self._after_ack = [msg]
+        return cmds.RESULT_ACCEPTED, ""
+
+    def _cmd_request_message(self, c: cmds.Command):
+        msgid = c.p(1)
+        if math.isnan(msgid) or not self.telemetry.supports(int(msgid)):
+            return cmds.RESULT_DENIED, f"request message: {msgid:g} not supported"
+        return self._send_after_ack(int(msgid))
+
+    def _cmd_storage(self, c: cmds.Command):
+        action = c.p(1)
+        if action == 1.0:
+            if not self.params_path:
+                return cmds.RESULT_FAILED, "save parameters: no --params FILE to save to"
+            try:
+                self.params.save_file(self.params_path)
+            except OSError as exc:
+                return cmds.RESULT_FAILED, f"save parameters: {exc}"
+            self.announce(Severity.INFO, f"parameters saved to {os.path.basename(self.params_path)}")
+            return cmds.RESULT_ACCEPTED, ""
+        if action == 0.0:
+            if not self.params_path:
+                return cmds.RESULT_FAILED, "load parameters: no --params FILE"
+            if self.commander.armed:
+                return cmds.RESULT_DENIED, "load parameters: armed"
+            try:
+                self.params.load_file(self.params_path)
+            except ParamFileError as exc:
+                return cmds.RESULT_FAILED, str(exc)
+            return cmds.RESULT_ACCEPTED, ""
+        if action == 2.0:
+            if self.commander.armed:
+                return cmds.RESULT_DENIED, "reset parameters: armed"
+            self.params.reset_defaults()
+            return cmds.RESULT_ACCEPTED, ""
+        return cmds.RESULT_UNSUPPORTED, f"storage: action {action:g} not supported"
+
+    # ------------------------------------------------------------------ loop
+    def _periodic(self, wall: float) -> None:
+        if self.sim.check_loss(wall):
+            self.announce(Severity.CRITICAL, "sensor link: no IMU samples (simulator or board lost)")
+            self.commander.on_imu_lost()
+            self._last_motors = (0.0,) * self.cascade.mixer.n
+        self.sim.heartbeat_due(wall, self.commander.custom_mode, self.commander.armed)
+        now = self.tclock.tick(self.gate.flight_s, wall)
+        due = self.scheduler.due(now)
+        if due:
+            if MSG["SYS_STATUS"] in due:
+                self._update_health()
+            for msgid in due:
+                msg = self.telemetry.build(msgid)
+                if msg is not None:
+                    self._broadcast(msg)
+        self._flush_announcements()
+
+    def step(self, timeout: float = 0.02) -> None:
+        """One iteration: wait for data (at most ``timeout``), handle it, run the periodic work."""
+        links = [self.sim.link] + self.gcs_links
+        fds = [l.fileno() for l in links]
+        try:
+            readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
+        except InterruptedError:
+            readable = []
+        wall = time.monotonic()
+        if readable:
+            if fds[0] in readable:
+                for msg in self.sim.recv():
+                    self._on_sim_message(msg, wall)
+            for link, fd in zip(self.gcs_links, fds[1:]):
+                if fd in readable:
+                    for msg in link.recv():
+                        self._on_gcs_message(link, msg, wall)
+        self._periodic(wall)
+
+    def run(self) -> None:
+        self.announce(Severity.INFO, f"quad-autopilot up: sim {self.sim.link.url}, "
+                                     f"{len(self.gcs_links)} ground-station link(s), profile {self.profile}")
+        while not self._stop:
+            self.step()
+
+    def stop(self, *_args) -> None:
+        self._stop = True
+
+    def close(self) -> None:
+        self.sim.close()
+        for link in self.gcs_links:
+            link.close()
+
+
+# ---------------------------------------------------------------------- command line
+def _parse_origin(text: str) -> tuple[float, float, float]:
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--origin {text!r}: expected LAT,LON[,ALT] in degrees and metres") from None
+    if len(parts) == 2:
+        parts.append(0.0)
+    if len(parts) != 3 or not all(math.isfinite(v) for v in parts) or not -90 <= parts[0] <= 90 \
+            or not -180 <= parts[1] <= 180:
+        raise argparse.ArgumentTypeError(f"--origin {text!r}: expected LAT,LON[,ALT] with |LAT| <= 90, |LON| <= 180")
+    return parts[0], parts[1], parts[2]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="quad-autopilot",
+                                 description="quadtrack onboard software: EKF, Frenet references, PID cascade, "
+                                             "modes, failsafes and MAVLink services (not PX4; speaks its modes).")
+    ap.add_argument("--sim", metavar="URL", default=DEFAULT_SIM,
+                    help=f"sensor link to the simulator or board (default {DEFAULT_SIM})")
+    ap.add_argument("--gcs", metavar="URL", action="append", default=None,
+                    help="ground-station link; repeat for several (replaces the default list "
+                         + ", ".join(DEFAULT_GCS) + ")")
+    ap.add_argument("--params", metavar="FILE", default=None,
+                    help="parameter file (NAME VALUE per line, # comments) loaded at start and saved on "
+                         "PREFLIGHT_STORAGE; created on the first save if it does not exist")
+    ap.add_argument("--profile", choices=("sitl", "hardware"), default="sitl",
+                    help="input profile: sitl (HIL_* messages, lockstep) or hardware (also HIGHRES_IMU / "
+                         "SCALED_IMU / OPTICAL_FLOW_RAD)")
+    ap.add_argument("--origin", metavar="LAT,LON[,ALT]", type=_parse_origin, default=None,
+                    help="NED origin for GLOBAL_POSITION_INT / HOME_POSITION (default the ORIGIN_* parameters: "
+                         "47.397742,8.545594,0)")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    params = ParamTable()
+    if args.params and os.path.exists(args.params):
+        try:
+            params.load_file(args.params)
+        except ParamFileError as exc:
+            print(f"quad-autopilot: {exc}", file=sys.stderr)
+            return 2
+    if args.origin is not None:
+        for name, v in zip(("ORIGIN_LAT", "ORIGIN_LON", "ORIGIN_ALT"), args.origin):
+            try:
+                params.set(name, v)
+            except ParamError as exc:
+                print(f"quad-autopilot: --origin: {exc}", file=sys.stderr)
+                return 2
+    try:
+        ap = Autopilot(params, sim_url=args.sim, gcs_urls=tuple(args.gcs) if args.gcs else DEFAULT_GCS,
+                       profile=args.profile, params_path=args.params, origin=args.origin)
+    except LinkError as exc:
+        print(f"quad-autopilot: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGINT, ap.stop)
+    signal.signal(signal.SIGTERM, ap.stop)
+    try:
+        ap.run()
+    finally:
+        ap.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
