@@ -1,8 +1,7 @@
 """Closed-loop flights of the Cascade on true state (no estimator, no sensors).
 
-The physics is ``sitl.dynamics.Multirotor`` loaded from the default vehicle file when
-that module is present; until then (and only then) a small rigid-body model below with
-the same interface stands in.  1 kHz physics, 250 Hz control, and the motor command
+The physics is ``sitl.dynamics.Multirotor`` loaded from the vehicle files
+(sitl/vehicles/plus100g.toml, quadx100g.toml).  1 kHz physics, 250 Hz control, and the motor command
 computed from sample k is applied from sample k+1 on (one-sample delay, as in lockstep).
 """
 from __future__ import annotations
@@ -13,106 +12,24 @@ from pathlib import Path
 import pytest
 
 from autopilot.control import (Cascade, ControlInput, ControlParams, ControlSetpoint, Mixer, frame_rotors,
-                               quat_from_euler, quat_to_euler)
+                               quat_to_euler)
+from sitl.dynamics import Multirotor
+from sitl.vehicle import DEFAULT_VEHICLE, load_vehicle
 
 GRAVITY = 9.80665
 PHYSICS_DT = 0.001
 CONTROL_EVERY = 4          # 250 Hz
 
 
-# ---------------------------------------------------------------------------------------------
-# the stand-in physics (used only when sitl.dynamics is not there)
-class _RigidQuad:
-    """6-DoF rigid body, first-order motors with the project's command map, linear drag, flat floor."""
-
-    def __init__(self, rotors, mass=0.1, inertia=(6e-5, 6e-5, 1.1e-4), thrust_to_weight=2.0,
-                 yaw_ratio=0.006, motor_tau=0.03, drag=0.05):
-        self.rotors = rotors
-        self.wind_ned = (0.0, 0.0, 0.0)
-        self.mass = mass
-        self.ixx, self.iyy, self.izz = inertia
-        self.t_max = thrust_to_weight * mass * GRAVITY / len(rotors)
-        self.omega_max = 3000.0
-        self.k_t = self.t_max / self.omega_max ** 2
-        self.k_q = yaw_ratio * self.k_t
-        self.motor_tau = motor_tau
-        self.drag = drag
-        self.reset()
-
-    def reset(self, pn=0.0, pe=0.0, pd=0.0, yaw=0.0):
-        self.position = (pn, pe, pd)
-        self.velocity = (0.0, 0.0, 0.0)
-        self.quaternion = quat_from_euler(0.0, 0.0, yaw)
-        self.rates = (0.0, 0.0, 0.0)
-        self.motor_speeds = tuple(0.0 for _ in self.rotors)
-        self.landed = True
-
-    def step(self, dt, commands, wind_ned=(0.0, 0.0, 0.0)):
-        omegas = []
-        for w, cmd in zip(self.motor_speeds, commands):
-            w_sp = self.omega_max * math.sqrt(min(1.0, max(0.0, cmd)))
-            omegas.append(w + (w_sp - w) * (1.0 - math.exp(-dt / self.motor_tau)))
-        self.motor_speeds = tuple(omegas)
-        thrust = 0.0
-        tx = ty = tz = 0.0
-        for (x, y, spin), w in zip(self.rotors, omegas):
-            t = self.k_t * w * w
-            thrust += t
-            tx += -y * t
-            ty += x * t
-            tz += -spin * self.k_q * w * w
-        p, q, r = self.rates
-        # J w' = tau - w x (J w)
-        dp = (tx - (q * r * (self.izz - self.iyy))) / self.ixx
-        dq = (ty - (p * r * (self.ixx - self.izz))) / self.iyy
-        dr = (tz - (p * q * (self.iyy - self.ixx))) / self.izz
-        w0, x0, y0, z0 = self.quaternion
-        w1 = w0 + 0.5 * dt * (-x0 * p - y0 * q - z0 * r)
-        x1 = x0 + 0.5 * dt * (w0 * p + y0 * r - z0 * q)
-        y1 = y0 + 0.5 * dt * (w0 * q - x0 * r + z0 * p)
-        z1 = z0 + 0.5 * dt * (w0 * r + x0 * q - y0 * p)
-        n = math.sqrt(w1 * w1 + x1 * x1 + y1 * y1 + z1 * z1)
-        self.quaternion = (w1 / n, x1 / n, y1 / n, z1 / n)
-        w, x, y, z = self.quaternion
-        bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
-        f = thrust / self.mass
-        vn, ve, vd = self.velocity
-        an = -bz[0] * f - self.drag / self.mass * (vn - wind_ned[0])
-        ae = -bz[1] * f - self.drag / self.mass * (ve - wind_ned[1])
-        ad = GRAVITY - bz[2] * f - self.drag / self.mass * (vd - wind_ned[2])
-        self.rates = (p + dp * dt, q + dq * dt, r + dr * dt)
-        vn, ve, vd = vn + an * dt, ve + ae * dt, vd + ad * dt
-        pn, pe, pd = self.position
-        pn, pe, pd = pn + vn * dt, pe + ve * dt, pd + vd * dt
-        if pd >= 0.0 and vd >= 0.0:           # on the floor: no sinking, friction holds it
-            pd, vn, ve, vd = 0.0, 0.0, 0.0, 0.0
-            self.rates = (0.0, 0.0, 0.0)
-            roll, pitch, yaw = quat_to_euler(self.quaternion)
-            self.quaternion = quat_from_euler(0.0, 0.0, yaw)
-            self.landed = True
-        else:
-            self.landed = False
-        self.position = (pn, pe, pd)
-        self.velocity = (vn, ve, vd)
-
-
 def make_vehicle(frame="plus"):
-    """(physics, rotors, hover command, k_Q/k_T, description) of the frame's default vehicle.
-
-    The real simulator when its module and vehicle file are committed; the stand-in otherwise.
-    """
-    try:
-        from sitl import vehicle as vehicle_files
-        from sitl.dynamics import Multirotor
-    except ImportError:
-        vehicle_files = None
+    """(physics, rotors, hover command, k_Q/k_T, description) of the frame's default vehicle file."""
     name = "quadx100g.toml" if frame == "x" else "plus100g.toml"
-    path = Path(vehicle_files.DEFAULT_VEHICLE).with_name(name) if vehicle_files is not None else None
-    if path is None or not path.exists():
-        rotors = frame_rotors(frame, 0.05)
-        return _RigidQuad(rotors), rotors, 0.5, 0.006, "stand-in rigid body"
-    cfg = vehicle_files.load_vehicle(path).airframe
+    cfg = load_vehicle(Path(DEFAULT_VEHICLE).with_name(name)).airframe
     rotors = tuple((r.x, r.y, r.spin) for r in cfg.rotors)
+    # the autopilot's own airframe description must agree with the simulated vehicle
+    arm = math.hypot(rotors[0][0], rotors[0][1])
+    for mine, sims in zip(frame_rotors(frame, arm), rotors):
+        assert mine == pytest.approx(sims, abs=1e-12), f"{name}: rotor {mine} != {sims}"
     hover = cfg.mass * GRAVITY / cfg.max_thrust
     return Multirotor(cfg), rotors, hover, cfg.k_torque / cfg.k_thrust, f"sitl.dynamics.Multirotor {name}"
 
