@@ -27,12 +27,27 @@ from .types import HORIZONTAL_MODES, ControlInput, ControlParams, ControlSetpoin
 __all__ = ["Cascade"]
 
 GRAVITY = 9.80665
+_CUT_STATUS = ControlStatus((0.0, 0.0), (0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0,
+                            (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False, None)
+
+
+def _finite_input(dt: float, inp: ControlInput, sp: ControlSetpoint) -> bool:
+    isfinite = math.isfinite
+    if not (dt > 0.0 and isfinite(dt)):
+        return False
+    values = (*inp.q, inp.roll, inp.pitch, inp.yaw, *inp.rates, *inp.vel_ned, inp.height, inp.climb_rate,
+              *sp.pos_err_ne, *sp.vel_ff_ne, *sp.acc_ff_ne, sp.yaw_sp)
+    for v in values:
+        if not isfinite(v):
+            return False
+    if sp.attitude_ff is not None and not (isfinite(sp.attitude_ff[0]) and isfinite(sp.attitude_ff[1])):
+        return False
+    return True
 
 
 class Cascade:
-    def __init__(self, params: ControlParams | None = None, mixer: Mixer | None = None, *,
-                 gravity: float = GRAVITY) -> None:
-        if mixer is None:
+    def __init__(self, params: ControlParams, mixer: Mixer, *, gravity: float = GRAVITY) -> None:
+        if not isinstance(mixer, Mixer):
             raise ValueError("Cascade needs the airframe's Mixer (Mixer.from_geometry(frame_rotors(...)))")
         self.mixer = mixer
         self.gravity = gravity
@@ -45,6 +60,8 @@ class Cascade:
         self._mixer_saturated = False
         self._tilt_limited = False
         self._zero = (0.0,) * mixer.n
+        self._last_motors = self._zero
+        self.rejected = 0          # samples whose input was not finite (the last command was held)
         self.status: ControlStatus | None = None
 
     def set_params(self, p: ControlParams) -> None:
@@ -74,17 +91,27 @@ class Cascade:
         self.altitude.reset()
         self._mixer_saturated = False
         self._tilt_limited = False
+        self._last_motors = self._zero
         self.status = None
 
-    def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus | None]:
-        """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints."""
+    def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus]:
+        """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints.
+
+        A sample with a non-finite input (or dt <= 0) changes no state and returns the last
+        command: one bad estimate must neither stop the motors nor poison the integrators.
+        """
         if sp.thrust_cut:
             self.reset()
-            return self._zero, None
+            status = _CUT_STATUS
+            self.status = status
+            return self._zero, status
+        if not _finite_input(dt, inp, sp):
+            self.rejected += 1
+            return self._last_motors, self.status if self.status is not None else _CUT_STATUS
         if sp.horizontal not in HORIZONTAL_MODES:
             raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
         p = self.params
-        # on the ground before lift-off (collective at its floor last sample) nothing integrates
+        # collective at its floor on the last sample (on the ground): the horizontal I holds
         last = self.status
         grounded = last is not None and last.thrust_sp <= p.MPC_THR_MIN + 1e-9
 
@@ -128,4 +155,5 @@ class Cascade:
                                att.q, thrust, rates_sp, torque, mix_status.saturated,
                                self.altitude.vision_height)
         self.status = status
+        self._last_motors = motors
         return motors, status

@@ -280,7 +280,7 @@ def test_cascade_north_error_pitches_down_through_the_front_motor():
 def test_cascade_thrust_cut_and_level_mode():
     c = Cascade(ControlParams(), Mixer.from_geometry(frame_rotors("x", 0.05), 0.006))
     motors, status = c.update(DT, _hover_input(), ControlSetpoint("hold", thrust_cut=True))
-    assert motors == (0.0,) * 4 and status is None
+    assert motors == (0.0,) * 4 and status.thrust_sp == 0.0
     _m, status = c.update(DT, _hover_input(), ControlSetpoint("level", pos_err_ne=(5.0, 5.0), height_sp=1.0))
     assert status.acc_sp_ne == (0.0, 0.0) and status.roll_sp == 0.0 and status.pitch_sp == 0.0
     with pytest.raises(ValueError, match="horizontal"):
@@ -300,3 +300,14 @@ def test_control_package_imports_nothing_of_sitl_or_groundstation():
             for name in names:
                 top = name.split(".")[0]
                 assert top not in ("sitl", "groundstation", "mavio", "pymavlink"), f"{path.name} imports {name}"
+
+
+@pytest.mark.parametrize("bad", [dict(height=math.nan), dict(rates=(0.0, math.inf, 0.0)), dict(q=(math.nan, 0, 0, 0))])
+def test_cascade_holds_the_last_command_on_a_bad_sample(bad):
+    c = Cascade(ControlParams(), Mixer.from_geometry(frame_rotors("plus", 0.05), 0.006))
+    sp = ControlSetpoint("hold", pos_err_ne=(0.2, 0.0), height_sp=1.0)
+    good, status = c.update(DT, _hover_input(), sp)
+    again, status_bad = c.update(DT, _hover_input(**bad), sp)
+    assert again == good and status_bad is status and c.rejected == 1
+    assert all(math.isfinite(v) for v in c.update(DT, _hover_input(), sp)[0])
+    assert c.update(0.0, _hover_input(), sp)[0] == c.update(-1.0, _hover_input(), sp)[0]
