@@ -297,8 +297,34 @@ class MavClient:
         return ack.result
 
     def _reason(self, t0: float, system: int) -> str:
-        texts = self.texts_since(t0, system)
+        texts = list(dict.fromkeys(self.texts_since(t0, system)))  # retries repeat the same refusal
         return "; ".join(texts[-2:])
+
+    def _param_reply(self, system: int, name: str):
+        """A queue of the PARAM_VALUEs of ``name`` and of STATUSTEXTs that mention it (a refusal)."""
+        return self.listen(lambda m: m.get_srcSystem() == system and (
+            (m.get_type() == "PARAM_VALUE" and self._param_id(m) == name)
+            or (m.get_type() == "STATUSTEXT" and name in m.text)))
+
+    @staticmethod
+    def _next_param_value(q, timeout: float):
+        """The next PARAM_VALUE from ``q`` within ``timeout``; None after a STATUSTEXT or timeout.
+        A STATUSTEXT naming the parameter that comes with no PARAM_VALUE (unknown name)
+        ends the wait early: a short grace lets a PARAM_VALUE that follows it arrive."""
+        deadline = time.monotonic() + timeout
+        text_seen = False
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None, text_seen
+            try:
+                m = q.get(timeout=remaining)
+            except queue.Empty:
+                return None, text_seen
+            if m.get_type() == "PARAM_VALUE":
+                return m, text_seen
+            text_seen = True
+            deadline = min(deadline, time.monotonic() + 0.2)
 
     # --- parameters ----------------------------------------------------------------------------
     @staticmethod
@@ -311,17 +337,16 @@ class MavClient:
     def param_get(self, name: str, *, system: int = AUTOPILOT_SYSTEM, component: int = 1,
                   timeout: float = 0.7, retries: int = 3) -> ParamValue:
         name = self._check_name(name)
-        q = self.listen(lambda m: m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == system
-                        and self._param_id(m) == name)
+        q = self._param_reply(system, name)
         t0 = time.monotonic()
         try:
             for _ in range(retries + 1):
                 self.send_fn("param_request_read", system, component, name.encode(), -1)
-                try:
-                    m = q.get(timeout=timeout)
+                m, refused = self._next_param_value(q, timeout)
+                if m is not None:
                     return ParamValue(name, float(m.param_value), m.param_index, m.param_count)
-                except queue.Empty:
-                    continue
+                if refused:
+                    break
         finally:
             self.unlisten(q)
         self._require_peer(system)
@@ -335,19 +360,16 @@ class MavClient:
         value did not change (refused; with the STATUSTEXT reason) or nothing answered."""
         name = self._check_name(name)
         value = float(value)
-        q = self.listen(lambda m: m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == system
-                        and self._param_id(m) == name)
+        q = self._param_reply(system, name)
         t0 = time.monotonic()
         reply = None
         try:
             for _ in range(retries + 1):
                 self.send_fn("param_set", system, component, name.encode(), value,
                              mavlink.MAV_PARAM_TYPE_REAL32)
-                try:
-                    reply = q.get(timeout=timeout)
+                reply, refused = self._next_param_value(q, timeout)
+                if reply is not None or refused:
                     break
-                except queue.Empty:
-                    continue
         finally:
             self.unlisten(q)
         if reply is None:

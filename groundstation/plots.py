@@ -141,7 +141,8 @@ def make_plots(run_dir: str, data: metrics.RunData, scenario: dict, footprint_ev
             ax.axhline(0.0, color="k", lw=0.5)
             ax.set_ylabel(label)
             ax.grid(True, alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=8)
+        if track:
+            axes[0].legend(loc="upper right", fontsize=8)
     wind = scenario.get("wind_ne_mps", [0, 0])
     axes[0].set_title(f"Response with wind {wind[0]} m/s north, {wind[1]} m/s east "
                       f"(gust {scenario.get('gust_mps', 0)} m/s RMS)")

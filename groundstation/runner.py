@@ -31,7 +31,7 @@ from . import metrics, trajectory
 from .client import AUTOPILOT_SYSTEM, SIM_SYSTEM, TARGET_SYSTEM, CommandDenied, GcsError, MavClient
 from .commands import Result, upload_target
 
-__all__ = ["run_flight", "recompute_report", "redraw", "free_udp_port", "load_run", "ChildProcess"]
+__all__ = ["run_flight", "recompute_report", "redraw", "free_udp_port", "free_udp_ports", "load_run", "ChildProcess"]
 
 STARTUP_TIMEOUT_S = 30.0      # imports (numpy, OpenCV, filterpy) take a few seconds on a cold machine
 PREARM_TIMEOUT_S = 60.0
@@ -43,11 +43,24 @@ class Interrupted(Exception):
     pass
 
 
+def free_udp_ports(count: int) -> list[int]:
+    """``count`` distinct UDP ports free right now on 127.0.0.1 (all bound to port 0 at once,
+    so the kernel cannot hand out one twice). Another process may still take one before the
+    child binds it: the runner then retries with new ports."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_udp_port() -> int:
-    """A UDP port free right now on 127.0.0.1 (bind to port 0; the kernel picks)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_udp_ports(1)[0]
 
 
 def _program(console_script: str, module: str) -> list[str]:
@@ -157,7 +170,7 @@ class _Flight:
     def start(self) -> None:
         last_error = ""
         for attempt in range(PORT_ATTEMPTS):
-            ports = {"sim_ap": free_udp_port(), "control": free_udp_port(), "gcs": free_udp_port()}
+            ports = dict(zip(("sim_ap", "control", "gcs"), free_udp_ports(3)))
             sitl_cmd = _program("quad-sitl", "sitl.app") + [
                 "--autopilot", f"udpin:127.0.0.1:{ports['sim_ap']}",
                 "--control", f"udpin:127.0.0.1:{ports['control']}", "--seed", str(self.args.seed)]

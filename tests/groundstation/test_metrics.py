@@ -1,0 +1,89 @@
+"""report.json figures from tlogs of a synthetic run with known errors."""
+import math
+
+import numpy as np
+import pytest
+
+from groundstation import metrics
+from groundstation.runner import load_run
+
+from .synthetic import write_run
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    write_run(str(d))
+    return load_run(str(d))
+
+
+def test_mode_timeline_uses_the_acks_for_exact_boundaries(run):
+    track = metrics.phase_intervals(run.modes, "TRACK", t_end=10.0)
+    assert track == [(pytest.approx(2.0, abs=0.021), pytest.approx(8.0, abs=0.021))]
+
+
+def test_report_figures_match_the_constructed_errors(run):
+    rep = metrics.compute_report(run, altitude_sp=1.0)
+    tr = rep["tracking"]
+    assert tr["rms_m"] == pytest.approx(0.1, abs=1e-4)
+    assert tr["max_m"] == pytest.approx(0.1, abs=1e-4)
+    # frames every 34 ms in [2, 8); the 0.7 s gap holds about 21 of them
+    frames_in = tr["frames"]
+    assert 170 <= frames_in <= 178
+    missing = frames_in - tr["frames_detected"]
+    assert 19 <= missing <= 22
+    assert tr["in_view_pct"] == pytest.approx(100.0 * tr["frames_detected"] / frames_in, abs=0.01)
+    assert tr["loss_events"] == 1
+    assert rep["altitude"]["rms_err_m"] == pytest.approx(0.05, abs=1e-4)
+    est = rep["estimation"]
+    assert est["attitude_rms_deg"] == pytest.approx(2.0, abs=1e-3)
+    assert est["height_rms_m"] == pytest.approx(0.05, abs=1e-4)
+    assert est["rel_pos_rms_m"] == pytest.approx(0.05, abs=1e-4)
+    tim = rep["timing"]
+    assert tim["sim_s"] == pytest.approx(10.0, abs=0.03)
+    assert tim["rtf"] == pytest.approx(10.0, rel=0.01)
+    assert tim["track_s"] == pytest.approx(6.0, abs=0.05)
+
+
+def test_params_are_taken_from_param_values(run):
+    assert run.params[1]["CAM_WIDTH"] == 320.0
+
+
+def test_short_gaps_are_not_loss_events(tmp_path):
+    write_run(str(tmp_path), gap=(4.0, 4.3))
+    rep = metrics.compute_report(load_run(str(tmp_path)), 1.0)
+    assert rep["tracking"]["loss_events"] == 0
+    assert rep["tracking"]["in_view_pct"] < 100.0
+
+
+def test_loss_event_at_the_end_of_the_phase_counts():
+    ft = np.arange(0.0, 2.0, 0.1)
+    det = ft < 1.2
+    assert metrics.loss_events(ft, det, [(0.0, 2.0)]) == 1
+    assert metrics.loss_events(ft, np.ones_like(det), [(0.0, 2.0)]) == 0
+    assert metrics.loss_events(ft, np.zeros_like(det), [(0.0, 2.0)]) == 1
+
+
+def test_tracking_error_interpolates_the_target():
+    truth = np.array([[0.0, 0.0, 0.0, -1.0], [0.5, 0.5, 0.0, -1.0], [1.0, 1.0, 0.0, -1.0]])
+    target = np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.4, 0.0]])  # east offset grows to 0.4
+    t, err = metrics.tracking_error(truth, target, [(0.0, 2.0)])
+    assert err == pytest.approx([0.0, 0.2, 0.4])
+
+
+def test_quaternion_angle_and_euler():
+    q1 = metrics.euler_to_quat(0.0, 0.0, 0.0)
+    q2 = metrics.euler_to_quat(0.0, math.radians(10), 0.0)
+    assert math.degrees(metrics.quat_angle(q1, q2)) == pytest.approx(10.0)
+    q3 = [-c for c in q2]  # same rotation
+    assert metrics.quat_angle(q2, q3) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_unknown_custom_mode_is_named():
+    assert metrics._mode(12345) == "UNKNOWN(12345)"
+
+
+def test_empty_run_gives_none_not_a_crash():
+    rep = metrics.compute_report(metrics.RunData(), 1.0)
+    assert rep["tracking"]["rms_m"] is None and rep["tracking"]["in_view_pct"] is None
+    assert rep["timing"]["rtf"] is None
