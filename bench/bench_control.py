@@ -9,7 +9,6 @@ does (~300), and one numpy 3x3 matmul.  Figures only; nothing is asserted.
 from __future__ import annotations
 
 import math
-import statistics
 import time
 
 import numpy as np
