@@ -104,7 +104,7 @@ class Cascade:
             self.reset()
             status = _CUT_STATUS
             self.status = status
-            return self._zero, status
+            return (0.0,) * self.mixer.n, status    # the mixer may be swapped (frame parameter)
         if not _finite_input(dt, inp, sp):
             self.rejected += 1
             return self._last_motors, self.status if self.status is not None else _CUT_STATUS
