@@ -132,6 +132,19 @@ class Autopilot:
         p.on_change(self._param_changed)
         self._stop = False
 
+    # ------------------------------------------------------------------ VehicleView for telemetry
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def custom_mode(self) -> int:
+        return self.commander.custom_mode
+
+    @property
+    def landed_state(self) -> int:
+        return int(self.commander.landed_state)
+
     # ------------------------------------------------------------------ configuration
     def _camera(self) -> CameraIntrinsics:
         p = self.params
