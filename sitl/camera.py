@@ -62,7 +62,9 @@ class CameraConfig:
 
 
 def make_floor_texture(cfg: CameraConfig, textured: bool = True) -> np.ndarray:
-    """The periodic floor texture (rows = north, columns = east), seeded by cfg.seed.
+    """The periodic floor texture (rows = north, columns = east), seeded by cfg.seed: two
+    periods by two, so that a view around a vehicle placed in the middle stays inside it
+    (OpenCV's wrapped-border path is about 1.5x slower than the in-range one).
 
     Tiles of random grey level with darker grout lines and a fine speckle; every texel has
     G == R and B 15 levels lower (a beige-grey with no green).  A texture-less floor is
@@ -82,7 +84,8 @@ def make_floor_texture(cfg: CameraConfig, textured: bool = True) -> np.ndarray:
         grey = np.where(edge[:, None] | edge[None, :], 80.0, grey).astype(np.float32)
         grey += rng.normal(0.0, 10.0, size=(n, n)).astype(np.float32)
     g = np.clip(grey, 15.0, 240.0)
-    return np.dstack([g - 15.0, g, g]).round().astype(np.uint8)
+    one = np.dstack([g - 15.0, g, g]).round().astype(np.uint8)
+    return np.ascontiguousarray(np.tile(one, (2, 2, 1)))
 
 
 def _translate(dx: float, dy: float) -> np.ndarray:
@@ -145,7 +148,7 @@ class CameraRenderer(FailureMixin):
             raise ValueError(f"CameraRenderer target_length must be in [0.01, 10] m, got {self.target_length!r}")
         self.floor_textured = bool(getattr(world, "floor_textured", True))
         self.texture = make_floor_texture(self.cfg, self.floor_textured)
-        self._ppm = self.texture.shape[0] / self.cfg.floor_period_m
+        self._ppm = int(round(self.cfg.floor_period_m * self.cfg.texture_px_per_m)) / self.cfg.floor_period_m
         self._period = self.cfg.floor_period_m
         # texture continuous (col=east, row=north) -> world (n, e, 1), then OpenCV index shifts
         a = np.array([[0.0, 1.0 / self._ppm, 0.0], [1.0 / self._ppm, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -198,10 +201,12 @@ class CameraRenderer(FailureMixin):
             return None if last is None else last.copy()
         intr = self.intr
         W, H = intr.width, intr.height
-        # Floor: the texture repeats, so the vehicle can be moved by whole periods (keeps the
-        # numbers small for OpenCV's fixed-point remap).
+        # Floor: the texture repeats, so the vehicle can be moved by whole periods, into the
+        # middle of the 2 x 2-period texture (BORDER_WRAP still covers larger views).
         per = self._period
         pn_w, pe_w = pn - per * math.floor(pn / per), pe - per * math.floor(pe / per)
+        pn_w += per if pn_w < 0.5 * per else 0.0
+        pe_w += per if pe_w < 0.5 * per else 0.0
         hg = np.array(ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0))
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
         frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
