@@ -112,6 +112,7 @@ class MavClient:
         self.latest: dict[tuple[int, str], object] = {}
         self.heard: dict[int, float] = {}  # system -> wall time of its last heartbeat
         self.statustexts: collections.deque = collections.deque(maxlen=50)
+        self._chunks: dict[int, tuple[int, dict[int, str]]] = {}
         self.rx_count = 0
         self._seq: dict[tuple[int, int], int] = {}
         self.lost_frames = 0
@@ -163,7 +164,9 @@ class MavClient:
             if mtype == "HEARTBEAT":
                 self.heard[system] = time.monotonic()
             elif mtype == "STATUSTEXT":
-                self.statustexts.append((time.monotonic(), system, msg.text))
+                text = self._reassemble(system, msg)
+                if text is not None:
+                    self.statustexts.append((time.monotonic(), system, text))
             listeners = list(self._listeners)
         for predicate, q in listeners:
             try:
@@ -171,6 +174,27 @@ class MavClient:
                     q.put(msg)
             except Exception:
                 pass
+
+    def _reassemble(self, system: int, msg) -> str | None:
+        """MAVLink 2 STATUSTEXT chunks (same ``id``, ``chunk_seq`` 0, 1, ...) joined into one
+        text; a chunk shorter than 50 characters (or an empty one) ends the text."""
+        text = msg.text
+        chunk_id = getattr(msg, "id", 0)
+        if not chunk_id:
+            return text
+        pending = self._chunks.get(system)
+        flushed = None
+        if pending is not None and pending[0] != chunk_id:
+            flushed = "".join(pending[1][k] for k in sorted(pending[1]))  # never terminated
+            self.statustexts.append((time.monotonic(), system, flushed))
+            pending = None
+        if pending is None:
+            pending = self._chunks[system] = (chunk_id, {})
+        pending[1][int(getattr(msg, "chunk_seq", 0))] = text
+        if len(text) < 50:
+            del self._chunks[system]
+            return "".join(pending[1][k] for k in sorted(pending[1]))
+        return None
 
     def close(self) -> None:
         self._stop.set()

@@ -188,6 +188,9 @@ class _Flight:
                 self._wait_alive(self.sim, SIM_SYSTEM, "quad-sitl")
                 self._wait_alive(self.vehicle, AUTOPILOT_SYSTEM, "quad-autopilot")
                 self.ports = ports
+                _dump(os.path.join(self.run_dir, "processes.json"),
+                      {"ports": ports, "children": [{"name": c.name, "pid": c.pid, "cmd": c.cmd}
+                                                    for c in self.children]})
                 return
             except _PortTaken as exc:
                 last_error = str(exc)
