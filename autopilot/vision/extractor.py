@@ -11,11 +11,17 @@ Algorithm (docs/sensors-and-camera.md has the reasoning and limits):
 4. soft weights w = min(g / g_full, 1) on the blob dilated by one pixel (g_full = the
    median greenness of the blob's interior), so partly covered edge pixels count for their
    coverage: the moments are then sub-pixel accurate;
-5. from the weighted moments: centroid (u, v) (+0.5: continuous pixel convention);
-   principal axis angle from the second central moments; length
-   eps = sqrt(lambda_major / ARROW_K2) (the arrow's axial variance is K2 L^2);
-   the head is told from the tail by the sign of the third moment along the axis
-   (the wide head puts the mass forward and leaves the thin shaft as a long tail behind).
+5. moments on the floor plane: each pixel centre (index + 0.5, the continuous convention)
+   is carried along its ray to the plane n . P = 1 (n = the floor normal in the body frame,
+   `down_body`; (0, 0, 1) when not given) and weighted by its area there, 1 / (n . r)^3;
+   from these moments: centroid, principal axis, length L = sqrt(lambda_major / ARROW_K2)
+   (the arrow's axial variance is K2 L^2), and the head told from the tail by the sign of
+   the third axial moment (the wide head puts the mass forward and leaves the thin shaft
+   as a long tail behind);
+6. the plane centroid, tip and tail are projected back into the image: (u, v), the
+   tip-to-tail length in pixels (epsilon of eq. 14) and the image heading.  On the plane
+   the perspective bias of image moments (up to 1.5 px at 20 degrees of roll and pitch for
+   the 0.2 m arrow at 1 m) is gone; with the default normal the result is exact when level.
 """
 from __future__ import annotations
 

@@ -33,7 +33,7 @@ def depth_from_size(intr: CameraIntrinsics, length_px: float, target_length_m: f
         raise ValueError(f"target length in the image must be > 0 px, got {length_px!r}")
     if not (math.isfinite(target_length_m) and target_length_m > 0.0):
         raise ValueError(f"target_length_m must be > 0, got {target_length_m!r}")
-    return intr.f * target_length_m / length_px
+    return intr.f * target_length_m / length_px   # eq. 14, first line
 
 
 def landing_target_fields(features: TargetFeatures, intr: CameraIntrinsics, target_length_m: float) -> dict:

@@ -115,7 +115,7 @@ def ground_point(ray_body, quaternion: Quaternion, height_agl: float) -> tuple[f
     rn, re, rd = body_to_ned(quaternion, ray_body)
     if rd <= 1e-9:
         return None
-    t = height_agl / rd
+    t = height_agl / rd          # eq. 7, exact: scale the NED ray to reach the floor
     return (t * rn, t * re)
 
 
