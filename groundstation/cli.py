@@ -155,13 +155,13 @@ def main(argv=None) -> int:
         _emit(args, False, str(exc), {})
         return 1
     _emit(args, result.ok, result.message, result.data)
-    return 0 if result.ok else 1
+    return 0 if result.ok else int(result.data.get("exit_code", 1))
 
 
 def _emit(args, ok: bool, message: str, data: dict) -> None:
     if args.json:
         payload = {"ok": ok, "command": args.command, "message": message}
-        payload.update({k: v for k, v in data.items() if k != "quiet"})
+        payload.update({k: v for k, v in data.items() if k not in ("quiet", "exit_code")})
         print(json.dumps(payload, default=str), flush=True)
         return
     if data.get("quiet") and ok:

@@ -326,7 +326,7 @@ class _Flight:
         bar = None
         if progress:
             from tqdm import tqdm
-            bar = tqdm(total=a.duration, unit="sim s", desc="tracking", leave=True,
+            bar = tqdm(total=a.duration, unit="sim s", desc="tracking", leave=True, mininterval=0.5,
                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
         t0 = self.t_track_start
         last_mode = "TRACK"
@@ -344,8 +344,7 @@ class _Flight:
                                        + self._state())
                 self.t_flown = max(0.0, t - t0)
                 if bar is not None:
-                    bar.n = min(a.duration, self.t_flown)
-                    bar.refresh()
+                    bar.update(min(a.duration, self.t_flown) - bar.n)
                 return self.t_flown >= a.duration
             self.wait_until(done, wall_budget, "tracking flight")
         finally:
@@ -374,7 +373,10 @@ def run_flight(args) -> Result:
     with open(os.path.join(run_dir, "run.json"), "w", encoding="utf-8") as fh:
         json.dump(run_info, fh, indent=2)
     progress = not args.no_progress and not args.json
+    # SIGINT and SIGTERM both end the flight through the finally below. SIGINT explicitly:
+    # a process started in the background by a non-interactive shell inherits it ignored.
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    old_int = signal.signal(signal.SIGINT, _raise_interrupt)
     flight = _Flight(args, run_dir)
     error = None
     status = "ok"
@@ -395,6 +397,7 @@ def run_flight(args) -> Result:
             flight.close()
         finally:
             signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
     wall_total = time.monotonic() - wall0
     report = _write_report(run_dir, run_info, status, error, flight.notes, wall_total)
     files = []
@@ -407,7 +410,8 @@ def run_flight(args) -> Result:
     if files:
         text += "\nplots:  " + "\n        ".join(files)
     if status == "interrupted":
-        return Result(False, f"interrupted; children stopped; tlogs in {run_dir}", {"run_dir": run_dir, "report": report})
+        return Result(False, f"interrupted; children stopped; tlogs in {run_dir}",
+                      {"run_dir": run_dir, "report": report, "exit_code": 130})
     if error:
         return Result(False, f"{error}\n{text}", {"run_dir": run_dir, "report": report, "files": files})
     return Result(True, text, {"run_dir": run_dir, "report": report, "files": files})
