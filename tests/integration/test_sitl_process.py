@@ -46,6 +46,12 @@ class Peer:
         self.inbox.extend(msgs)
         return msgs
 
+    def settle(self, quiet: float = 0.15, limit: float = 3.0) -> None:
+        """Read until nothing has arrived for ``quiet`` seconds (a burst has fully landed)."""
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline and self.drain(quiet):
+            pass
+
     def wait_for(self, pred, timeout: float):
         """The first message (arriving from now on) with pred(msg); None after timeout."""
         deadline = time.monotonic() + timeout
@@ -173,7 +179,7 @@ def test_control_link_truth_target_and_landing_target_copies_and_wind_param(star
         ap.heartbeat()
         # Climb for 1.6 s of simulated time with the motors armed: the target below comes into view.
         lockstep(ap, 400, CLIMB, True, gcs)
-        gcs.drain(0.2)
+        gcs.settle()
         by = {}
         for m in gcs.inbox:
             by.setdefault((m.get_srcSystem(), m.get_type()), []).append(m)
@@ -206,7 +212,7 @@ def test_control_link_truth_target_and_landing_target_copies_and_wind_param(star
         val = gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_WIND_E", 2.0)
         assert val is not None and val.param_value == 2.0
         lockstep(ap, 125, CLIMB, True, gcs)
-        gcs.drain(0.2)
+        gcs.settle()
         pos = [m for m in gcs.inbox if m.get_srcSystem() == 200 and m.get_type() == "LOCAL_POSITION_NED"]
         assert pos[-1].vy > 0.05 and pos[-1].y > 0.0
         # Out of range: refused, value unchanged, with a reason.
@@ -214,7 +220,7 @@ def test_control_link_truth_target_and_landing_target_copies_and_wind_param(star
         gcs.mav.param_set_send(200, 1, b"SIM_WIND_E", 100.0, mavlink.MAV_PARAM_TYPE_REAL32)
         val = gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_WIND_E", 2.0)
         assert val is not None and val.param_value == 2.0
-        gcs.drain(0.2)
+        gcs.settle()
         texts = [m.text for m in gcs.inbox if m.get_type() == "STATUSTEXT"]
         assert any("refused" in t and "SIM_WIND_E" in t for t in texts), texts
     finally:
@@ -256,13 +262,13 @@ def test_mission_upload_moves_the_target_and_a_malformed_one_is_refused(start_pr
         # Malformed first (DO_JUMP not forever): refused with a reason, the target stays still.
         ack = _upload(gcs, _mission(0.5, [(0.0, 0.0), (2.0, 0.0)], jump_p2=3.0))
         assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM2 and ack.get_srcSystem() == 201
-        gcs.drain(0.1)
+        gcs.settle()
         texts = [m.text for m in gcs.inbox if m.get_type() == "STATUSTEXT"]
         assert any("refused" in t for t in texts), texts
 
         ap.heartbeat()
         lockstep(ap, 50, gcs=gcs)
-        gcs.drain(0.1)
+        gcs.settle()
         tgt = [m for m in gcs.inbox if m.get_srcSystem() == 201 and m.get_type() == "LOCAL_POSITION_NED"]
         assert tgt and all(m.x == 0.0 and m.y == 0.0 for m in tgt)
 
@@ -271,12 +277,12 @@ def test_mission_upload_moves_the_target_and_a_malformed_one_is_refused(start_pr
         gcs.inbox.clear()
         ack = _upload(gcs, _mission(0.5, square))
         assert ack.type == mavlink.MAV_MISSION_ACCEPTED
-        gcs.drain(0.1)
+        gcs.settle()
         texts = [m.text for m in gcs.inbox if m.get_type() == "STATUSTEXT"]
         assert "target: 4 waypoints, 8.00 m loop, 0.5 m/s" in texts
         gcs.inbox.clear()
         lockstep(ap, 1250, gcs=gcs)     # 5 s: 2 m north, then 0.5 m east
-        gcs.drain(0.2)
+        gcs.settle()
         tgt = [m for m in gcs.inbox if m.get_srcSystem() == 201 and m.get_type() == "LOCAL_POSITION_NED"]
         path = sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(tgt, tgt[1:]))
         dt = (tgt[-1].time_boot_ms - tgt[0].time_boot_ms) / 1000.0
