@@ -406,7 +406,10 @@ class Commander:
         if gcs_lost and not self._gcs_was_lost:
             self.last_failsafe = "gcs"
             if self.mode in (Mode.TAKEOFF, Mode.TRACK, Mode.HOLD):
-                self._enter(Mode.HOLD, "failsafe: ground-station link lost", Severity.CRITICAL)
+                if self.mode == Mode.HOLD:
+                    self.announce(Severity.CRITICAL, "failsafe: ground-station link lost (holding)")
+                else:
+                    self._enter(Mode.HOLD, "failsafe: ground-station link lost", Severity.CRITICAL)
                 self._gcs_hold_since = t
             else:
                 self.announce(Severity.CRITICAL, f"ground-station link lost ({self.mode.name} continues)")
