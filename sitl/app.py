@@ -4,7 +4,8 @@
               [--lockstep | --speed N] [--seed N] [--save-frames DIR] [--physics-rate HZ]
 
 Exit codes: 0 after SIGINT / SIGTERM (a clean stop), 2 for a bad argument, a bad vehicle or
-world file, or a port that is already taken (one line on stderr, no traceback).
+world file, or a port that is already taken (one line on stderr, no traceback), 1 for an
+internal error (with its traceback).
 """
 from __future__ import annotations
 
@@ -213,10 +214,8 @@ class Runner:
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:
                     self._poll_control()
-            # wait for the echo: a short spin (optional), then block in select
-            if self._autopilot_messages():
-                sim.advance(ap.controls, ap.armed)
-                continue
+            # Wait for the echo: an optional short spin, then block in select (the echo needs
+            # the autopilot's whole tick, so polling at once without a spin would only cost).
             if self.spin_s > 0.0:
                 deadline = clock() + self.spin_s
                 advanced = False
@@ -393,8 +392,15 @@ def main(argv: list[str] | None = None) -> int:
     mode = "lockstep" if args.speed is None else f"free-running at {args.speed:g}x"
     _log(f"{mode}, autopilot link {args.autopilot}, control {args.control}, "
          f"vehicle {Path(vehicle.path).name}, world {Path(world.path).name}, seed {seed}")
+    code = 0
     try:
         runner.run()
+    except Exception:   # a bug, not a user error: say so, with the traceback, and exit 1
+        import traceback
+
+        _log("internal error, stopping:")
+        traceback.print_exc()
+        code = 1
     finally:
         start = runner.stream_start if runner.stream_start is not None else runner.wall_start
         wall = max(time.monotonic() - start, 1e-9)
@@ -409,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         sim_s = sim.time_s
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
-    return 0
+    return code
 
 
 if __name__ == "__main__":
