@@ -73,12 +73,18 @@ class StreamScheduler:
         self.default_hz = dict(rates_hz)
         self.interval: dict[int, float] = {}
         self.next_due: dict[int, float] = {}
+        self._now = 0.0
         for msgid, hz in rates_hz.items():
             self._set_hz(msgid, hz)
 
     def _set_hz(self, msgid: int, hz: float) -> None:
-        self.interval[msgid] = 1.0 / hz if hz > 0.0 else 0.0
-        self.next_due.setdefault(msgid, 0.0)
+        self._set(msgid, 1.0 / hz if hz > 0.0 else 0.0)
+
+    def _set(self, msgid: int, interval: float) -> None:
+        self.interval[msgid] = interval
+        # a faster rate takes effect now, not after the old (longer) interval
+        due = self.next_due.get(msgid, 0.0)
+        self.next_due[msgid] = min(due, self._now + interval) if interval > 0.0 else due
 
     def set_default(self, msgid: int, hz: float) -> None:
         self.default_hz[msgid] = hz
@@ -93,10 +99,11 @@ class StreamScheduler:
         elif interval_us == 0:
             self._set_hz(msgid, self.default_hz[msgid])
         else:
-            self.interval[msgid] = interval_us * 1e-6
+            self._set(msgid, interval_us * 1e-6)
         return True
 
     def due(self, now: float) -> list[int]:
+        self._now = now
         out = []
         for msgid, interval in self.interval.items():
             if interval > 0.0 and now >= self.next_due[msgid]:

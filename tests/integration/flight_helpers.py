@@ -34,6 +34,7 @@ class Station:
                      "MISSION_REQUEST", "MISSION_ACK", "FILE_TRANSFER_PROTOCOL", "AUTOPILOT_VERSION",
                      "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS"}
         self._next_hb = 0.0
+        self._chunks: dict[tuple[int, int], int] = {}
         self.last_heartbeat_sent = 0.0
 
     def pump(self, duration: float = 0.0) -> None:
@@ -48,7 +49,17 @@ class Station:
                 kind = m.get_type()
                 self.latest[(m.get_srcSystem(), kind)] = m
                 if kind == "STATUSTEXT":
-                    self.texts.append((now, m.get_srcSystem(), m.text))
+                    # MAVLink 2 chunks (same id, chunk_seq 0, 1, ...) are joined into one text
+                    chunk_id = getattr(m, "id", 0)
+                    key = (m.get_srcSystem(), chunk_id)
+                    if chunk_id and m.chunk_seq > 0 and key in self._chunks:
+                        i = self._chunks[key]
+                        w, sysid, text = self.texts[i]
+                        self.texts[i] = (w, sysid, text + m.text)
+                    else:
+                        self.texts.append((now, m.get_srcSystem(), m.text))
+                        if chunk_id:
+                            self._chunks[key] = len(self.texts) - 1
                 if kind in self.keep:
                     self.log.append((now, m))
             if time.monotonic() >= end:
