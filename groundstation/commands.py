@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 from mavio.link import mavlink
 from mavio.tlog import TlogWriter
 
-from .client import (AUTOPILOT_SYSTEM, MODES, PX4_MAIN_AUTO, SIM_SYSTEM, TARGET_SYSTEM, CommandDenied,
+from .client import (AUTOPILOT_SYSTEM, MODES, PX4_MAIN_AUTO, SIM_SYSTEM, TARGET_SYSTEM,
                      GcsError, MavClient, mission_result_name, mode_name)
 from . import trajectory
 
@@ -120,7 +121,7 @@ def cmd_watch(args) -> Result:
                 seen_texts = len(texts)
                 if args.json:
                     snap["statustext"] = [t for _, _, t in new]
-                    print(__import__("json").dumps(snap), flush=True)
+                    print(json.dumps(snap), flush=True)
                 elif interactive:
                     out = "\r\x1b[2K" + format_status(snap)
                     for _, system, text in new:

@@ -1,6 +1,5 @@
 """CLI argument errors, mode names, param files, and failures without a vehicle."""
 import json
-import math
 import time
 
 import pytest

@@ -3,7 +3,6 @@ redrawing from the tlogs, and an interrupted run leaving no child behind."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import time
