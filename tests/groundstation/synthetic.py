@@ -38,7 +38,7 @@ def target_at(t):
 
 
 def write_run(run_dir, *, offset=(0.1, 0.0), height=1.05, roll_err_deg=2.0, est_height_err=0.05,
-              rel_err=(0.03, 0.04, 0.0), gap=(4.0, 4.7), t_track=(2.0, 8.0), t_end=10.0, rtf=10.0):
+              rel_err=(0.03, 0.04, 0.0), gap=(4.0, 4.7), t_track=(2.0, 8.0), t_end=10.0, rtf=10.0, heartbeat_phase_ms=0):
     """sim.tlog + autopilot.tlog. TRACK from t_track[0] (COMMAND_ACK of DO_FOLLOW) to
     t_track[1] (ACK of NAV_LAND); no detections inside ``gap``."""
     os.makedirs(run_dir, exist_ok=True)
@@ -72,15 +72,15 @@ def write_run(run_dir, *, offset=(0.1, 0.0), height=1.05, roll_err_deg=2.0, est_
             ap.landing_target_send(ms * 1000, 0, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, 0, 0, 1, 0, 0,
                                    tn - vn + rel_err[0], te - ve + rel_err[1], 0.0 - vd + rel_err[2],
                                    [1, 0, 0, 0], 0, 1)
-        if ms % 1000 == 0:
-            if abs(t - t_track[0]) < 1e-9:
-                gcs.command_long_send(1, 1, 32, 0, 201, 0, 0, 0, 0, 0, 0)
-                ap.command_ack_send(32, 0)
-                mode = TRACK_CUSTOM
-            if abs(t - t_track[1]) < 1e-9:
-                gcs.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
-                ap.command_ack_send(21, 0)
-                mode = LAND_CUSTOM
+        if ms == round(t_track[0] * 1000):
+            gcs.command_long_send(1, 1, 32, 0, 201, 0, 0, 0, 0, 0, 0)
+            ap.command_ack_send(32, 0)
+            mode = TRACK_CUSTOM
+        if ms == round(t_track[1] * 1000):
+            gcs.command_long_send(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
+            ap.command_ack_send(21, 0)
+            mode = LAND_CUSTOM
+        if ms % 1000 == heartbeat_phase_ms:
             ap.heartbeat_send(2, 12, 1 | 128, mode, 4)
         if ms % 34 == 0:  # ~30 Hz frames
             sim.camera_image_captured_send(ms, 0, 0, 0, 0, 0, 0, [1, 0, 0, 0], frame_index, 1, b"")

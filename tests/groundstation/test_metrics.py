@@ -49,6 +49,16 @@ def test_params_are_taken_from_param_values(run):
     assert run.params[1]["CAM_WIDTH"] == 320.0
 
 
+def test_phase_boundaries_come_from_the_acks_not_the_1hz_heartbeat(tmp_path):
+    # heartbeats at x.5 s; the ACKs of DO_FOLLOW and NAV_LAND at 2.2 and 7.7 s
+    write_run(str(tmp_path), t_track=(2.2, 7.7), heartbeat_phase_ms=500)
+    run = load_run(str(tmp_path))
+    assert metrics.phase_intervals(run.modes, "TRACK", 10.0) == [(pytest.approx(2.2, abs=0.021),
+                                                                 pytest.approx(7.7, abs=0.021))]
+    timeline = metrics.mode_timeline(run.modes)
+    assert [m for _, m in timeline] == ["STANDBY", "TRACK", "LAND"]
+
+
 def test_short_gaps_are_not_loss_events(tmp_path):
     write_run(str(tmp_path), gap=(4.0, 4.3))
     rep = metrics.compute_report(load_run(str(tmp_path)), 1.0)
