@@ -301,6 +301,44 @@ def test_mission_upload_moves_the_target_and_a_malformed_one_is_refused(start_pr
         gcs.close()
 
 
+def test_stopped_actuator_stream_is_announced_and_a_restarted_autopilot_takes_over(start_process):
+    proc, ap_port, ctl_port = start_sitl(start_process)
+    ap = Peer(ap_port, 1, 1)
+    gcs = Peer(ctl_port, 255, 190)
+    try:
+        gcs.heartbeat(gcs=True)
+        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0)
+        ap.heartbeat()
+        times = lockstep(ap, 30, gcs=gcs)
+        pending = times[-1] + 4000
+        ap.drain(0.0)
+        # The autopilot falls silent: announced after 1 s, resends slow down to 0.5 s.
+        text = gcs.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "actuator stream stopped" in m.text, 3.0)
+        assert text is not None
+        assert {m.time_usec for m in ap.drain(0.0) if is_sensor(m)} == {pending}   # the fast resends so far
+        arrivals = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.6:
+            arrivals += [(time.monotonic(), m.time_usec) for m in ap.drain(0.05) if is_sensor(m)]
+        assert {t for _, t in arrivals} == {pending}
+        gaps = [b[0] - a[0] for a, b in zip(arrivals, arrivals[1:])]
+        assert gaps and all(0.35 < g < 0.8 for g in gaps), gaps
+        # A restarted autopilot (a new socket, a new address) takes the stream over.
+        ap.close()
+        ap = Peer(ap_port, 1, 1)
+        ap.heartbeat()
+        s = ap.wait_for(is_sensor, 2.0)
+        assert s is not None and s.time_usec == pending
+        more = lockstep(ap, 10, gcs=gcs)
+        assert more[0] == pending and more[-1] == pending + 9 * 4000
+        gcs.settle()
+        texts = [m.text for m in gcs.inbox if m.get_type() == "STATUSTEXT"]
+        assert any("resumed" in t for t in texts), texts
+    finally:
+        ap.close()
+        gcs.close()
+
+
 def test_second_instance_on_the_same_ports_refuses_and_sigterm_is_quick(start_process):
     proc, ap_port, ctl_port = start_sitl(start_process)
     second = start_process(console_command("quad-sitl", "sitl.app") + [
