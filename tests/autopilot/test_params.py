@@ -187,3 +187,13 @@ def test_markdown_table_lists_every_parameter():
     md = markdown_table(t)
     for d in t.defs:
         assert f"`{d.name}`" in md
+
+
+def test_docs_parameter_table_is_generated_from_the_code():
+    from pathlib import Path
+
+    from autopilot.params import DOC_BEGIN, DOC_END
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "autopilot.md").read_text()
+    generated = doc.split(DOC_BEGIN, 1)[1].split(DOC_END, 1)[0].strip()
+    assert generated == markdown_table().strip(), "run: python -m autopilot.params --doc docs/autopilot.md"
