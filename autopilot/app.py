@@ -130,6 +130,7 @@ class Autopilot:
         self.handlers = self._command_handlers()
         self.counters = {"commands": 0, "acks": 0, "samples": 0, "ftp_nak": 0}
         p.on_change(self._param_changed)
+        self._errors_seen: set = set()
         self._stop = False
 
     # ------------------------------------------------------------------ VehicleView for telemetry
@@ -559,12 +560,28 @@ class Autopilot:
         if readable:
             if fds[0] in readable:
                 for msg in self.sim.recv():
-                    self._on_sim_message(msg, wall)
+                    try:
+                        self._on_sim_message(msg, wall)
+                    except Exception as exc:
+                        self._internal_error("sensor path", msg, exc)
             for link, fd in zip(self.gcs_links, fds[1:]):
                 if fd in readable:
                     for msg in link.recv():
-                        self._on_gcs_message(link, msg, wall)
+                        try:
+                            self._on_gcs_message(link, msg, wall)
+                        except Exception as exc:
+                            self._internal_error("ground-station message", msg, exc)
         self._periodic(wall)
+
+    def _internal_error(self, where: str, msg, exc: Exception) -> None:
+        """A bug or a hostile message must not stop the autopilot: count it, say it once per kind."""
+        key = (where, type(exc).__name__, msg.get_type())
+        self.counters["errors"] = self.counters.get("errors", 0) + 1
+        if key not in self._errors_seen:
+            self._errors_seen.add(key)
+            import traceback
+            traceback.print_exc(file=sys.stderr)
+            self.announce(Severity.ERROR, f"internal error in {where} ({msg.get_type()}): {type(exc).__name__}: {exc}")
 
     def run(self) -> None:
         self.announce(Severity.INFO, f"quad-autopilot up: sim {self.sim.link.url}, "
