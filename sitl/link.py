@@ -135,8 +135,8 @@ class ControlLink:
         self.origin = origin
         self.log = log if log is not None else (lambda text: print(f"quad-sitl: {text}", file=sys.stderr))
         self.params = ParamServer(params, self.mav, self.statustext, SIM_SYSTEM)
-        # Mission texts come from 200 like every event (docs/mavlink.md); the replies from 201.
-        self.mission = MissionServer(self.mav201, on_mission, self.statustext, system_id=TARGET_SYSTEM)
+        # The mission's texts (accepted / refused, why) come from its owner, 201, with its replies.
+        self.mission = MissionServer(self.mav201, on_mission, self.statustext_201, system_id=TARGET_SYSTEM)
         self._next_heartbeat = 0.0
 
     def fileno(self) -> int:
@@ -150,6 +150,10 @@ class ControlLink:
     def statustext(self, severity: int, text: str) -> None:
         if self.link.clients:
             self._texter.send(self.mav, severity, text)
+
+    def statustext_201(self, severity: int, text: str) -> None:
+        if self.link.clients:
+            self._texter.send(self.mav201, severity, text)
 
     def event(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         """An event: STATUSTEXT to the ground stations and a line on stderr."""
