@@ -62,17 +62,19 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
 
     # 3. hold 10 s within 5 cm over the static target, from the SITL truth
     rig.wait_sim(2.0, 20.0)                     # settle after the switch to HOLD
+    since = time.monotonic()
+    rig.wait_sim(10.0, 30.0)
     errors, heights = [], []
-    t_end = rig.sim_time() + 10.0
-    last_t = -1
-    while rig.sim_time() < t_end:
-        rig.pump(0.02)
-        v, tgt = rig.vehicle_truth(), rig.target_truth()
-        if v is not None and tgt is not None and v.time_boot_ms != last_t:
-            last_t = v.time_boot_ms
-            errors.append(math.hypot(v.x - tgt.x, v.y - tgt.y))
-            heights.append(-v.z)
-    assert len(errors) > 50
+    target = rig.target_truth()
+    for m in rig.sim.messages("LOCAL_POSITION_NED", None, since):
+        if m.get_srcSystem() == TARGET:
+            target = m
+        elif m.get_srcSystem() == SIM and target is not None:
+            errors.append(math.hypot(m.x - target.x, m.y - target.y))
+            heights.append(-m.z)
+    assert len(errors) > 400          # 50 Hz truth over 10 s
+    print(f"hold: {len(errors)} truth samples, max {max(errors) * 100:.1f} cm, "
+          f"rms {math.sqrt(sum(e * e for e in errors) / len(errors)) * 100:.1f} cm, mean height {sum(heights) / len(heights):.3f} m")
     assert max(errors) <= 0.05, f"hold error max {max(errors):.3f} m"
     assert abs(sum(heights) / len(heights) - 1.0) < 0.1
 
@@ -89,6 +91,9 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
     detections = rig.sim.messages("LANDING_TARGET", SIM, since)
     assert len(frames) > 100
     in_view = len(detections) / len(frames)
+    rel = [math.hypot(m.x, m.y) for m in detections if m.frame == M.MAV_FRAME_BODY_FRD]
+    print(f"track: {len(frames)} frames, target in view {100 * in_view:.1f}%, "
+          f"horizontal offset in the camera rms {math.sqrt(sum(r * r for r in rel) / max(1, len(rel))) * 100:.1f} cm")
     assert in_view >= 0.95, f"target in view in {100 * in_view:.1f}% of the frames"
     assert rig.mode() == TRACK
     est = g.messages("LANDING_TARGET", AP, since)
