@@ -7,8 +7,6 @@ announced as lost; the next sample announces resumption.
 """
 from __future__ import annotations
 
-import time
-
 from mavio.link import Link, mavlink, open_link
 
 __all__ = ["SimLink"]
@@ -72,7 +70,3 @@ class SimLink:
 
     def close(self) -> None:
         self.link.close()
-
-
-def _now() -> float:
-    return time.monotonic()

@@ -230,8 +230,6 @@ class Telemetry:
             flags |= (mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_VELOCITY_VERT
                       | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_VERT_AGL
                       | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL)
-        else:
-            flags |= mavlink.ESTIMATOR_ACCEL_ERROR if not e.aligned else 0
         tr = e.test_ratios
         return self.mav.estimator_status_encode(self.view.time_usec, flags, tr.vel_ratio, tr.pos_horiz_ratio,
                                                 tr.pos_vert_ratio, tr.mag_ratio, tr.hagl_ratio, tr.tas_ratio,
