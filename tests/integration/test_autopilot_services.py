@@ -227,3 +227,26 @@ def test_signals_end_it_within_two_seconds(start_process, sig):
     code = proc.popen.wait(5.0)
     assert time.monotonic() - start < 2.0
     assert code == 0
+
+
+@pytest.mark.parametrize("profile", ["hardware", "sitl"])
+def test_hardware_profile_takes_highres_imu_and_sitl_ignores_it(start_process, profile):
+    sim_port, gcs_port = free_udp_ports(2)
+    start_process(AP_CMD + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
+                            "--profile", profile], name="quad-autopilot")
+    board = open_link(f"udpin:127.0.0.1:{sim_port}", system=1, component=2, max_clients=1)
+    try:
+        deadline = time.monotonic() + 15.0
+        while not board.has_peer and time.monotonic() < deadline:
+            board.recv(0.1)
+        assert board.has_peer
+        board.mav.highres_imu_send(4000, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 25.0, 0x1FF)
+        got, end = [], time.monotonic() + 1.0
+        while time.monotonic() < end and not got:
+            got = [m for m in board.recv(0.05) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        if profile == "hardware":
+            assert [m.time_usec for m in got] == [4000] and got[0].flags == 0   # no lockstep with a board
+        else:
+            assert got == []
+    finally:
+        board.close()
