@@ -32,6 +32,7 @@ import numpy as np
 from autopilot.vision.extractor import extract_target
 from autopilot.vision.features import TargetFeatures
 from autopilot.vision.landing_target import landing_target_fields
+from autopilot.vision.pinhole import down_in_body
 from sitl.battery import Battery, BatteryStatus
 from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture
 from sitl.config import ConfigError, load_section
@@ -367,7 +368,11 @@ class Simulation:
         image = self.camera.render(self.dynamics.position, q, (tgt.north, tgt.east, 0.0), tgt.heading)
         if image is None:
             return None  # camera stopped: no frame at all
-        features = extract_target(image)
+        # The extractor takes its moments on the floor plane given the floor's normal in the
+        # body frame (removes the perspective bias of tilted views). A real camera node gets it
+        # from its attitude estimate; here the true attitude stands in (a 2 degree error would
+        # move the ~1 px correction by ~0.1 px).
+        features = extract_target(image, intr=self.intrinsics, down_body=down_in_body(q))
         if features is not None and self.camera_bias_on and self.camera_bias_px != 0.0:
             b = self.camera_bias_px
             features = dataclasses.replace(features, u=features.u + b, v=features.v + b,

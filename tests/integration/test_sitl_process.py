@@ -360,9 +360,30 @@ def test_second_instance_on_the_same_ports_refuses_and_sigterm_is_quick(start_pr
         ap.close()
 
 
-def test_sigint_while_idle_is_quick(start_process):
-    proc, _, _ = start_sitl(start_process)
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs Linux /proc for CPU times")
+def test_idle_and_stalled_loops_do_not_spin_and_sigint_is_quick(start_process):
+    proc, ap_port, _ = start_sitl(start_process)
     time.sleep(0.3)
+    # Waiting for an autopilot: blocked in select.
+    c0 = _cpu_seconds(proc.pid)
+    time.sleep(1.0)
+    assert _cpu_seconds(proc.pid) - c0 < 0.2
+    # Streaming to an autopilot that never answers: resends, but no busy wait.
+    ap = Peer(ap_port, 1, 1)
+    try:
+        ap.heartbeat()
+        assert ap.wait_for(is_sensor, 5.0) is not None
+        c0 = _cpu_seconds(proc.pid)
+        time.sleep(1.0)
+        assert _cpu_seconds(proc.pid) - c0 < 0.2
+    finally:
+        ap.close()
     t0 = time.monotonic()
     proc.popen.send_signal(signal.SIGINT)
     assert proc.popen.wait(2.0) == 0 and time.monotonic() - t0 < 2.0
