@@ -71,7 +71,7 @@ class AutopilotLink:
         self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
         self.peer = None                   # its address
         # latest command (free-running mode and the record of what was applied)
-        self.controls: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        self.controls: tuple[float, ...] = (0.0,) * 16   # controls[i] = motor i+1 (all 16 kept)
         self.armed = False
         self.last_actuator_wall = 0.0
 
@@ -118,7 +118,7 @@ class AutopilotLink:
 
     def take_actuator(self, msg) -> None:
         """Record a HIL_ACTUATOR_CONTROLS as the latest command."""
-        self.controls = tuple(msg.controls[:4])
+        self.controls = tuple(msg.controls)
         self.armed = bool(msg.mode & _ARMED)
 
 
