@@ -186,11 +186,7 @@ class Runner:
             ctl.send_tick(out)
             return
         url = saver.save(out.frame) if out.frame is not None else ""
-        if ctl.has_clients:
-            if out.truth is not None:
-                ctl.send_truth(out.truth)
-            if out.frame is not None:
-                ctl.send_frame(out.frame, url)
+        ctl.send_tick(out, url)
 
     def _wait_for_autopilot(self) -> None:
         """Idle: no autopilot heard yet (or lost). Block in select, serve the control link."""

@@ -43,6 +43,20 @@ def chunk_statustext(text: str) -> list[bytes]:
     return [raw[i:i + _STATUSTEXT_LEN] for i in range(0, len(raw), _STATUSTEXT_LEN)]
 
 
+class _FrameBatch:
+    """Collects the frames of one tick so they leave in one datagram: one send (and one wake-up
+    of the receiver) instead of one per message. MAVLink over UDP allows several frames in a
+    datagram; every receiver here parses whole buffers (``mavio.link``)."""
+
+    __slots__ = ("buf",)
+
+    def __init__(self):
+        self.buf = bytearray()
+
+    def write(self, frame) -> None:
+        self.buf += frame
+
+
 class _StatusTexter:
     """Sends STATUSTEXT, chunked when longer than 50 bytes."""
 
@@ -74,6 +88,7 @@ class AutopilotLink:
         self.controls: tuple[float, ...] = (0.0,) * 16   # controls[i] = motor i+1 (all 16 kept)
         self.armed = False
         self.last_actuator_wall = 0.0
+        self._batch = _FrameBatch()
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -83,7 +98,18 @@ class AutopilotLink:
         return self.heard and bool(self.link.clients)
 
     def send_tick(self, out: TickOutput) -> None:
-        """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order)."""
+        """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order), in one datagram."""
+        mav = self.mav
+        batch = self._batch
+        mav.file = batch
+        try:
+            self._encode_tick(out)
+        finally:
+            mav.file = self.link
+        self.link.write(batch.buf)
+        batch.buf.clear()
+
+    def _encode_tick(self, out: TickOutput) -> None:
         mav = self.mav
         t = out.time_usec
         if out.flow is not None:
@@ -138,6 +164,7 @@ class ControlLink:
         # The mission's texts (accepted / refused, why) come from its owner, 201, with its replies.
         self.mission = MissionServer(self.mav201, on_mission, self.statustext_201, system_id=TARGET_SYSTEM)
         self._next_heartbeat = 0.0
+        self._batch = _FrameBatch()
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -172,13 +199,21 @@ class ControlLink:
         self.mav201.heartbeat_send(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                    mavlink.MAV_STATE_ACTIVE)
 
-    def send_tick(self, out: TickOutput) -> None:
-        if not self.link.clients:
+    def send_tick(self, out: TickOutput, file_url: str = "") -> None:
+        """Truth and frame messages due at this tick, in one datagram per client."""
+        if not self.link.clients or (out.truth is None and out.frame is None):
             return
-        if out.truth is not None:
-            self.send_truth(out.truth)
-        if out.frame is not None:
-            self.send_frame(out.frame)
+        batch = self._batch
+        self.mav.file = self.mav201.file = batch
+        try:
+            if out.truth is not None:
+                self.send_truth(out.truth)
+            if out.frame is not None:
+                self.send_frame(out.frame, file_url)
+        finally:
+            self.mav.file = self.mav201.file = self.link
+        self.link.write(batch.buf)
+        batch.buf.clear()
 
     def send_truth(self, tr: TruthOut) -> None:
         mav = self.mav
