@@ -385,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    for note in sim.config_notes:
+        _log(note)
     mode = "lockstep" if args.speed is None else f"free-running at {args.speed:g}x"
     _log(f"{mode}, autopilot link {args.autopilot}, control {args.control}, "
          f"vehicle {Path(vehicle.path).name}, world {Path(world.path).name}, seed {seed}")

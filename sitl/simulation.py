@@ -146,13 +146,15 @@ def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float, n: float, e
     return lat, lon, alt0_m - d
 
 
-def _section(vehicle, section: str, cls, rate_hz: float):
-    """A sensor section of the vehicle file (defaults when the file has none), its rate
-    replaced by the world's schedule so the noise-per-sample conversion matches it."""
+def _section(vehicle, section: str, cls, rate_hz: float, notes: list[str]):
+    """A sensor section of the vehicle file (defaults when the file has none, noted in
+    ``notes``), its rate replaced by the world's schedule (the vehicle files say so) so the
+    noise-per-sample conversion matches the rate the samples really come at."""
     if section in vehicle.raw:
         cfg = load_section(vehicle.raw, vehicle.path, section, cls, kind="vehicle file")
     else:
         cfg = cls()
+        notes.append(f"vehicle file {vehicle.path}: no [{section}] section, using its defaults")
     if rate_hz is not None and "rate_hz" in {f.name for f in dataclasses.fields(cls)}:
         try:
             cfg = dataclasses.replace(cfg, rate_hz=float(rate_hz))
@@ -195,17 +197,19 @@ class Simulation:
         gravity = world.gravity
         self.field_ned = world.magnetic_field_ned
 
+        self.config_notes: list[str] = []   # what the app should tell the user about the files
+        notes = self.config_notes
         streams = np.random.SeedSequence(self.seed).spawn(6)
         gens = [np.random.default_rng(s) for s in streams]
         self.dynamics = Multirotor(vehicle.airframe, gravity)
         self.battery = Battery(vehicle.battery)
         self.wind = WindModel(rng=gens[0])
-        self.imu = Imu(_section(vehicle, "imu", ImuConfig, rates.imu_hz), gens[1])
-        self.mag = Magnetometer(_section(vehicle, "mag", MagConfig, rates.imu_hz), gens[2])
-        self.rangefinder = Rangefinder(_section(vehicle, "rangefinder", RangefinderConfig, rates.rangefinder_hz),
+        self.imu = Imu(_section(vehicle, "imu", ImuConfig, rates.imu_hz, notes), gens[1])
+        self.mag = Magnetometer(_section(vehicle, "mag", MagConfig, None, notes), gens[2])
+        self.rangefinder = Rangefinder(_section(vehicle, "rangefinder", RangefinderConfig, rates.rangefinder_hz, notes),
                                        gens[3])
-        self.flow = OpticalFlow(_section(vehicle, "flow", FlowConfig, rates.flow_hz), gens[4])
-        cam_cfg = _section(vehicle, "camera", CameraConfig, rates.camera_hz)
+        self.flow = OpticalFlow(_section(vehicle, "flow", FlowConfig, rates.flow_hz, notes), gens[4])
+        cam_cfg = _section(vehicle, "camera", CameraConfig, rates.camera_hz, notes)
         self.intrinsics = cam_cfg.intrinsics()
         self.camera = CameraRenderer(self.intrinsics, world, cam_cfg, rng=gens[5])
         self.target_length = world.target_length
