@@ -201,7 +201,8 @@ class Runner:
             if not ap.heard:
                 self._wait_for_autopilot()
                 continue
-            if ls.pending is None:
+            fresh = ls.pending is None
+            if fresh:
                 out = sim.sample()
                 ap.send_tick(out)
                 if self.ctl.has_clients or self.saver is not None:
@@ -210,9 +211,9 @@ class Runner:
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:
                     self._poll_control()
-            # Wait for the echo: an optional short spin, then block in select (the echo needs
-            # the autopilot's whole tick, so polling at once without a spin would only cost).
-            if self.spin_s > 0.0:
+            # Wait for the echo: right after a new sample a short spin (--spin-us; it saves the
+            # VM's sleep/wake-up when the autopilot answers fast), then block in select.
+            if fresh and self.spin_s > 0.0:
                 deadline = clock() + self.spin_s
                 advanced = False
                 while clock() < deadline:
