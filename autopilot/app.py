@@ -32,6 +32,7 @@ from autopilot.services.ftp import nak_payload
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SimLink
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
+from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import LinkError, mavlink, open_link
 
@@ -132,6 +133,9 @@ class Autopilot:
         p.on_change(self._param_changed)
         self._errors_seen: set = set()
         self._stop = False
+        # receive-to-send time of every new sample (printed on exit; docs/performance.md)
+        self.compute_times = LatencyHistogram()
+        self._t_rx_ns = 0
 
     # ------------------------------------------------------------------ VehicleView for telemetry
     @property
@@ -344,6 +348,7 @@ class Autopilot:
             self._last_thrust = status.thrust_sp if status is not None else None
         self._last_motors = motors
         self.sim.send_actuators(t_usec, motors, armed)
+        self.compute_times.add(time.perf_counter_ns() - self._t_rx_ns)
 
     # ------------------------------------------------------------------ checks
     def _gcs_lost(self, wall: float) -> bool:
@@ -556,6 +561,7 @@ class Autopilot:
             readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
         except InterruptedError:
             readable = []
+        self._t_rx_ns = time.perf_counter_ns()
         wall = time.monotonic()
         if readable:
             if fds[0] in readable:
@@ -661,6 +667,11 @@ def main(argv=None) -> int:
         ap.run()
     finally:
         ap.close()
+        import resource
+
+        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
+        print(f"quad-autopilot: per-sample compute (receive to send): {ap.compute_times.summary()}; "
+              f"peak RSS {rss_mb:.0f} MB", file=sys.stderr, flush=True)
     return 0
 
 

@@ -18,6 +18,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from time import perf_counter
 
 from mavio.link import LinkError, mavlink
 
@@ -107,6 +108,8 @@ class Runner:
         self._stream_stopped = False
         self.wall_start = 0.0
         self.stream_start: float | None = None   # wall time of the first autopilot HEARTBEAT
+        # where the loop's time goes (seconds of perf_counter; printed on exit, docs/performance.md)
+        self.cost_sample = self.cost_link = self.cost_physics = 0.0
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "SIM_LOCKSTEP_TMO":
@@ -203,10 +206,14 @@ class Runner:
                 continue
             fresh = ls.pending is None
             if fresh:
+                t0 = perf_counter()
                 out = sim.sample()
+                t1 = perf_counter()
                 ap.send_tick(out)
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
+                self.cost_link += perf_counter() - t1
+                self.cost_sample += t1 - t0
                 ls.sent(out.time_usec, clock())
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:
@@ -221,14 +228,14 @@ class Runner:
                         advanced = True
                         break
                 if advanced:
-                    sim.advance(ap.controls, ap.armed)
+                    self._advance()
                     continue
             now = clock()
             wait = ls.time_to_resend(now)
             if wait > 0.0:
                 self._wait(wait)
                 if self._autopilot_messages():
-                    sim.advance(ap.controls, ap.armed)
+                    self._advance()
                     continue
                 now = clock()
             self._poll_control()
@@ -241,6 +248,22 @@ class Runner:
             if ls.pending is not None and ls.time_to_resend(now) <= 0.0 and ap.heard:
                 ap.send_hil_sensor(sim.sample())
                 ls.resent(now)
+
+    def _advance(self) -> None:
+        t0 = perf_counter()
+        self.sim.advance(self.ap.controls, self.ap.armed)
+        self.cost_physics += perf_counter() - t0
+
+    def cost_summary(self) -> str:
+        """Milliseconds of the loop's own compute per simulated second, by part."""
+        sim_s = self.sim.time_s
+        if sim_s <= 0.0:
+            return "no simulated time"
+        cam = self.sim.camera_s
+        ms = 1e3 / sim_s
+        return (f"physics {self.cost_physics * ms:.1f} ms, sensors {(self.cost_sample - cam) * ms:.1f} ms, "
+                f"camera {cam * ms:.1f} ms ({self.sim.frame_index} frames), link {self.cost_link * ms:.1f} ms "
+                f"per simulated s")
 
     def _run_free(self) -> None:
         sim, ap, clock = self.sim, self.ap, self.clock
@@ -275,6 +298,12 @@ class Runner:
                     self.ctl.event(f"actuator stream stopped: no HIL_ACTUATOR_CONTROLS for {STALL_AFTER_S:g} s; "
                                    f"using the last command", mavlink.MAV_SEVERITY_WARNING)
                 self._check_peer()
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
 
 
 def _speed(text: str) -> float:
@@ -414,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         sim_s = sim.time_s
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
+        _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB")
     return code
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from time import perf_counter
 from typing import Any, Sequence
 
 import numpy as np
@@ -225,6 +226,7 @@ class Simulation:
 
         self.time_usec = 0
         self.frame_index = 0
+        self.camera_s = 0.0          # perf_counter seconds spent rendering and extracting (bench)
         self.thrust_scale = [1.0] * len(vehicle.airframe.rotors)
         self.floor_textured = world.floor_textured
         self.camera_bias_px = 0.0
@@ -342,7 +344,12 @@ class Simulation:
                                   self.floor_textured, distance=self._last_range)
             if fs is not None:
                 flow_out = FlowOut(t, fs)
-        frame_out = self._camera_frame(t, q) if self._camera_stream.due(t) else None
+        if self._camera_stream.due(t):
+            t_cam = perf_counter()
+            frame_out = self._camera_frame(t, q)
+            self.camera_s += perf_counter() - t_cam
+        else:
+            frame_out = None
         bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
         truth = self._truth(t) if self._truth_stream.due(t) else None
 

@@ -195,7 +195,11 @@ class Ekf:
         m.fill_transition(self._F, r, f_ned, dt)
         m.fill_process_noise(self._Q, dt, p.gyro_noise, p.accel_noise, p.gyro_bias_rw,
                              p.accel_bias_rw, p.target_accel_noise)
-        kf.predict()
+        # filterpy's predict is P = F P F^T + Q (plus copies of the prior nobody reads)
+        P = self._F @ kf.P
+        P = P @ self._F.T
+        P += self._Q
+        kf.P = P
         self.counters["predict"] += 1
         # no velocity aiding (no flow over the floor, on the ground): hold the velocity at
         # zero loosely, as PX4 does without aiding, so tilt and accel bias stay observable
@@ -208,37 +212,53 @@ class Ekf:
 
     # ------------------------------------------------------------------ update machinery
     def _fuse(self, kind: str, z, hx, H, R, gate: float, ratio_key: str | None,
-              residual=np.subtract) -> bool:
+              residual=None) -> bool:
+        """One EKF update: filterpy's equations (S = H P H^T + R, K = P H^T S^-1, x += K y,
+        Joseph-form P), evaluated here without filterpy's per-call overhead (scipy's inverse
+        of a 1x1 to 3x3 S, deep copies of z, x and P), and gated *before* it is applied: a
+        rejected update leaves x and P untouched, as restoring them did.  ``kf.y`` and
+        ``kf.S`` are set as filterpy sets them.  ``residual(z, hx)`` wraps angles."""
         kf = self._kf
-        x0 = kf.x.copy()
-        P0 = kf.P.copy()
-        kf.update(np.asarray(z, dtype=float), lambda _x: H, lambda _x: np.asarray(hx, dtype=float),
-                  R=R, residual=residual)
-        y = kf.y
-        S = kf.S
+        P = kf.P
+        n = len(z)
+        PHT = P @ H.T
+        S = H @ PHT
+        S += R
+        if residual is None:
+            y = np.array([z[i] - hx[i] for i in range(n)])
+        else:
+            y = residual(np.array(z, dtype=float), np.array(hx, dtype=float))
+        kf.y = y
+        kf.S = S
         ratio = 0.0
         g2 = gate * gate
-        for i in range(len(y)):
-            ratio = max(ratio, float(y[i]) ** 2 / (g2 * float(S[i, i])))
+        yl = y.tolist()
+        for i in range(n):
+            ratio = max(ratio, yl[i] ** 2 / (g2 * float(S[i, i])))
         if ratio_key is not None:
             self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
-            kf.x = x0
-            kf.P = P0
             self.counters[f"{kind}_rejected"] += 1
             if self._reject_since[kind] is None:
                 self._reject_since[kind] = self._t_usec
             return False
+        K = PHT / float(S[0, 0]) if n == 1 else PHT @ np.linalg.inv(S)
+        x = kf.x
+        x += K @ y
+        # P <- P - K S K^T = P - K (P H^T)^T: filterpy's Joseph form (I-KH)P(I-KH)^T + K R K^T
+        # reduces to exactly this for the optimal gain; symmetrised below, in float64 the
+        # round-off is far below anything the health check (asymmetry <= 1e-9) could see
+        P = P - K @ PHT.T
         self._reject_since[kind] = None
         self.counters[f"{kind}_accepted"] += 1
         # fold the attitude error into the quaternion (left-multiplied: NED axes) and zero it
-        dth = kf.x[I_TH:I_TH + 3].tolist()
+        dth = x[I_TH:I_TH + 3].tolist()
         if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
             self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
-            kf.x[I_TH:I_TH + 3] = 0.0
-        P = kf.P
+            x[I_TH:I_TH + 3] = 0.0
         P += P.T
         P *= 0.5
+        kf.P = P
         return True
 
     def _rejected_for(self, kind: str) -> float:

@@ -1,0 +1,181 @@
+"""The whole lockstep loop in ONE process, for profiling and a per-part cost split.
+
+The real ``sitl.simulation.Simulation`` and its ``AutopilotLink``, and the real
+``autopilot.app.Autopilot``, talk over real UDP sockets on 127.0.0.1 exactly as the two
+programs do, but they take turns in one thread: no scheduler, no wake-ups, no other
+process. What it measures is compute (and the cost of the socket calls themselves), split by
+part; the transport's hand-offs are what ``bench_stack.py`` adds on top.
+
+    python bench/stack_inprocess.py [--seconds S] [--profile] [--trajectory figure8]
+
+The flight: arm, take off to 1 m, TRACK (figure-8 at 1 m/s, wind 0.45, 0.15 m/s), as
+``make demo``; commands go to the autopilot's handlers directly (no ground station).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+NAN = math.nan
+
+
+def _free_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+class InProcessStack:
+    """Simulation + Autopilot stepping in turn over loopback UDP."""
+
+    def __init__(self, seed: int = 1, imu_hz: float | None = None, camera: tuple[int, int] | None = None,
+                 trajectory: str = "figure8", speed: float = 1.0, wind=(0.45, 0.15)):
+        import dataclasses
+
+        from autopilot.app import Autopilot
+        from autopilot.params import ParamTable
+        from groundstation.trajectory import shape_path
+        from sitl.link import AutopilotLink
+        from sitl.simulation import Simulation
+        from sitl.vehicle import load_vehicle
+        from sitl.world import load_world
+
+        vehicle, world = load_vehicle(), load_world()
+        if imu_hz is not None:
+            rates = dataclasses.replace(world.rates, imu_hz=float(imu_hz), physics_hz=max(1000.0, float(imu_hz)))
+            world = dataclasses.replace(world, rates=rates)
+        params = ParamTable()
+        if camera is not None:
+            w, h = camera
+            raw = dict(vehicle.raw)
+            raw["camera"] = dict(raw.get("camera", {}), width=int(w), height=int(h))
+            vehicle = dataclasses.replace(vehicle, raw=raw)
+            params.set("CAM_WIDTH", float(w))
+            params.set("CAM_HEIGHT", float(h))
+        self.sim = Simulation(vehicle, world, seed)
+        self.sim.params.set("SIM_WIND_N", float(wind[0]))
+        self.sim.params.set("SIM_WIND_E", float(wind[1]))
+        sim_port, gcs_port = _free_ports(2)
+        self.link = AutopilotLink(f"udpin:127.0.0.1:{sim_port}")
+        self.ap = Autopilot(params, sim_url=f"udpout:127.0.0.1:{sim_port}",
+                            gcs_urls=(f"udpin:127.0.0.1:{gcs_port}",), log=None)
+        self.path = shape_path(trajectory)
+        self.speed = float(speed)
+        self.phase = "wait"
+        self.cost = {"sim.sample": 0.0, "sim.send": 0.0, "autopilot": 0.0, "sim.recv": 0.0, "sim.advance": 0.0}
+        self.ticks = 0
+        self.track_start_s: float | None = None
+
+    def _command(self, handler, params) -> None:
+        from autopilot.services.commands import Command
+
+        p = tuple(params) + (NAN,) * (7 - len(params))
+        handler(Command(0, p, 255, 190))
+
+    def _script(self) -> None:
+        ap, t = self.ap, self.sim.time_s
+        if self.phase == "wait" and t > 3.0:
+            ap._update_health()
+            if ap.prearm_ok:
+                self._command(ap._cmd_arm, (1.0,))
+                self._command(ap._cmd_takeoff, (NAN,) * 6 + (1.0,))
+                self.phase = "takeoff"
+        elif self.phase == "takeoff" and ap.estimate is not None and ap.estimate.height > 0.9 \
+                and ap.commander.mode.name == "HOLD":
+            self._command(ap._cmd_follow, (201.0,))
+            if ap.commander.mode.name == "TRACK":
+                self.sim.target.set_path(self.path)
+                self.sim.params.set("SIM_TGT_SPEED", self.speed)
+                self.phase = "track"
+                self.track_start_s = t
+
+    def tick(self) -> None:
+        pc = time.perf_counter
+        sim, link, ap, cost = self.sim, self.link, self.ap, self.cost
+        t0 = pc()
+        out = sim.sample()
+        t1 = pc()
+        link.send_tick(out)
+        t2 = pc()
+        ap.step(timeout=0.05)
+        t3 = pc()
+        for msg in link.link.recv():
+            if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == out.time_usec:
+                link.take_actuator(msg)
+        t4 = pc()
+        sim.advance(link.controls, link.armed)
+        t5 = pc()
+        cost["sim.sample"] += t1 - t0
+        cost["sim.send"] += t2 - t1
+        cost["autopilot"] += t3 - t2
+        cost["sim.recv"] += t4 - t3
+        cost["sim.advance"] += t5 - t4
+        self.ticks += 1
+        if self.ticks % 25 == 0:
+            self._script()
+
+    def start(self) -> None:
+        """The autopilot speaks first (its HEARTBEAT registers it as the SITL's client)."""
+        self.ap.step(timeout=0.0)
+        deadline = time.monotonic() + 2.0
+        while not self.link.link.clients and time.monotonic() < deadline:
+            self.link.link.recv(timeout=0.05)
+
+    def fly(self, track_seconds: float) -> float:
+        """Fly until ``track_seconds`` of TRACK have passed; returns the wall time of the loop."""
+        self.start()
+        t0 = time.perf_counter()
+        limit = 40.0 + track_seconds
+        while self.sim.time_s < limit:
+            self.tick()
+            if self.track_start_s is not None and self.sim.time_s - self.track_start_s >= track_seconds:
+                break
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.ap.close()
+        self.link.link.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
+    ap.add_argument("--profile", action="store_true", help="cProfile the loop, print the top functions")
+    args = ap.parse_args()
+    stack = InProcessStack()
+    try:
+        if args.profile:
+            import cProfile
+            import pstats
+
+            prof = cProfile.Profile()
+            prof.enable()
+            wall = stack.fly(args.seconds)
+            prof.disable()
+            pstats.Stats(prof).sort_stats("tottime").print_stats(40)
+        else:
+            wall = stack.fly(args.seconds)
+        sim_s = stack.sim.time_s
+        print(f"phase {stack.phase}; {sim_s:.1f} s simulated in {wall:.2f} s: compute-bound RTF {sim_s / wall:.1f}x")
+        for name, t in stack.cost.items():
+            print(f"  {name:12s} {t / sim_s * 1e3:7.1f} ms per simulated s  {t / stack.ticks * 1e6:7.1f} us/tick")
+        print(f"  autopilot per-sample compute: {stack.ap.compute_times.summary()}")
+    finally:
+        stack.close()
+
+
+if __name__ == "__main__":
+    main()
