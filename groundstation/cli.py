@@ -49,6 +49,14 @@ def _pair(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"expected two numbers N,E, got {text!r}") from None
 
 
+def _name_value(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name or len(name) > 16:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE (a parameter name of at most 16 characters), got {text!r}")
+    return name, _float(value.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quad-gcs", description="Ground station for quadtrack (MAVLink).")
     p.add_argument("--vehicle-url", default=DEFAULT_VEHICLE_URL,
@@ -125,11 +133,40 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_positive, default=60.0, help="simulated seconds in TRACK")
     r.add_argument("--seed", type=int, default=1)
     r.add_argument("--frenet", choices=["on", "off"], default="on")
+    r.add_argument("--center", type=_pair, default=(0.0, 0.0), metavar="N,E",
+                   help="centre of the target's path, metres (default 0,0; the target waits at the origin)")
+    r.add_argument("--target-accel", type=_nonneg, default=0.0, metavar="A",
+                   help="the target speeds up at A m/s^2 after TRACK (default 0: at once)")
+    r.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
+                   help="set an autopilot parameter before take-off (repeatable); a refused value fails the run")
     r.add_argument("--realtime", action="store_true", help="quad-sitl --speed 1 instead of lockstep")
     r.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<timestamp>)")
     r.add_argument("--video", action="store_true", help="save camera frames and write video.mp4")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--no-progress", action="store_true")
+
+    sw = sub.add_parser("sweep", help="many scripted flights (every combination), locally or on a Dask cluster")
+    sw.add_argument("--trajectories", default="figure8", metavar="LIST", help="e.g. circle,figure8")
+    sw.add_argument("--speeds", default="1.0", metavar="LIST", help="target speeds m/s, e.g. 0.5,1.0,2.0")
+    sw.add_argument("--wind", default="0", metavar="LIST", help="wind speeds m/s, e.g. 0,0.55")
+    sw.add_argument("--wind-dir", type=_float, default=45.0, metavar="DEG",
+                    help="the wind blows toward DEG, degrees from north (default 45)")
+    sw.add_argument("--frenet", default="on,off", metavar="LIST", help="on, off or on,off (default)")
+    sw.add_argument("--seeds", default="1", metavar="N|LIST", help="N: seeds 1..N; or a list 3,7")
+    sw.add_argument("--duration", type=_positive, default=40.0, help="simulated seconds in TRACK per flight")
+    sw.add_argument("--gust", type=_nonneg, default=0.0, help="turbulence RMS m/s of every flight")
+    sw.add_argument("--altitude", type=_positive, default=1.0)
+    sw.add_argument("--size", type=_positive, default=None, help="path size (default: each shape's)")
+    sw.add_argument("--target-accel", type=_nonneg, default=1.0, metavar="A",
+                    help="the target speeds up at A m/s^2 (default 1; 0: a step to full speed)")
+    sw.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
+                    help="autopilot parameter of every flight (repeatable)")
+    sw.add_argument("--out", required=True, metavar="DIR", help="results.csv, summary.json, plots, flights/")
+    sw.add_argument("--workers", type=int, default=None, metavar="N", help="local flights at a time (default: cores)")
+    sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                    help="run the flights on this Dask distributed scheduler (quadtrack[cluster])")
+    sw.add_argument("--no-plots", action="store_true")
+    sw.add_argument("--no-progress", action="store_true")
 
     pl = sub.add_parser("plot", help="redraw the plots of RUN_DIR from its tlogs")
     pl.add_argument("run_dir", metavar="RUN_DIR")

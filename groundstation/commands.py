@@ -411,6 +411,11 @@ def cmd_run(args) -> Result:
     return run_flight(args)
 
 
+def cmd_sweep(args) -> Result:
+    from .sweep import cmd_sweep as sweep
+    return sweep(args)
+
+
 def cmd_plot(args) -> Result:
     from .runner import redraw
     return redraw(args.run_dir, video=args.video)
@@ -425,5 +430,5 @@ COMMANDS = {
     "status": cmd_status, "watch": cmd_watch, "arm": cmd_arm, "disarm": cmd_disarm,
     "takeoff": cmd_takeoff, "track": cmd_track, "hold": cmd_hold, "land": cmd_land,
     "mode": cmd_mode, "param": cmd_param, "target": cmd_target, "wind": cmd_wind,
-    "log": cmd_log, "run": cmd_run, "plot": cmd_plot, "report": cmd_report,
+    "log": cmd_log, "run": cmd_run, "plot": cmd_plot, "report": cmd_report, "sweep": cmd_sweep,
 }

@@ -37,6 +37,7 @@ STARTUP_TIMEOUT_S = 30.0      # imports (numpy, OpenCV, filterpy) take a few sec
 PREARM_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 15.0        # wall seconds without simulated time advancing = a stuck simulator
 PORT_ATTEMPTS = 3
+RAMP_STEP_MPS = 0.1           # --target-accel: largest step of the target's speed
 
 
 class Interrupted(Exception):
@@ -148,7 +149,10 @@ def _scenario(args) -> dict:
             "size_m": args.size if args.size is not None else trajectory.DEFAULT_SIZES[args.trajectory],
             "wind_ne_mps": list(args.wind), "gust_mps": args.gust, "altitude_m": args.altitude,
             "duration_s": args.duration, "seed": args.seed, "frenet": args.frenet,
-            "lockstep": not args.realtime, "video": bool(args.video)}
+            "lockstep": not args.realtime, "video": bool(args.video),
+            "params": dict(getattr(args, "param", None) or ()),
+            "center_ne_m": list(getattr(args, "center", None) or (0.0, 0.0)),
+            "target_accel_mps2": getattr(args, "target_accel", 0.0) or 0.0}
 
 
 class _Flight:
@@ -278,13 +282,15 @@ class _Flight:
             v.param_set("TRK_FRENET", 1.0 if a.frenet == "on" else 0.0)
         except GcsError as exc:
             self.notes.append(f"--frenet {a.frenet} not applied: {exc}")
+        for name, value in getattr(a, "param", None) or ():
+            v.param_set(name, value)  # a refused value is an error: the scenario cannot be flown
         # the full parameter lists go into the tlogs, so report.json's params are recomputable
         for client, system in ((v, AUTOPILOT_SYSTEM), (s, SIM_SYSTEM)):
             try:
                 client.param_list(system=system, timeout=10.0)
             except GcsError as exc:
                 self.notes.append(f"parameter list of system {system}: {exc}")
-        points = trajectory.shape_path(a.trajectory, a.size)
+        points = trajectory.shape_path(a.trajectory, a.size, getattr(a, "center", None) or (0.0, 0.0))
         upload_target(s, points, 0.0)  # the target waits at the origin until TRACK
         self.wait_until(lambda: v.prearm_ok(), PREARM_TIMEOUT_S, "waiting for the pre-arm checks")
         v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0))
@@ -297,7 +303,11 @@ class _Flight:
         self.wait_until(at_height, 120.0, "take-off")
         self._engage_track()
         self.t_track_start = self.sim_time()
-        upload_target(s, points, a.speed)
+        accel = getattr(a, "target_accel", 0.0) or 0.0
+        if accel > 0.0 and a.speed > 0.0:
+            self._ramp_target_speed(a.speed, accel)
+        else:
+            upload_target(s, points, a.speed)
         self._fly_duration(progress)
         v.command(mavlink.MAV_CMD_NAV_LAND, ())
         self.wait_until(lambda: v.armed() is False, 120.0, "landing")
@@ -320,6 +330,20 @@ class _Flight:
                 self.check_children()
                 time.sleep(0.5)
         self.wait_until(lambda: self.vehicle.mode() == "TRACK", 5.0, "switching to TRACK")
+
+    def _ramp_target_speed(self, speed: float, accel: float) -> None:
+        """--target-accel: raise SIM_TGT_SPEED along the path already uploaded, in steps of at
+        most RAMP_STEP_MPS paced on the simulated clock, instead of a step to ``speed`` (no
+        new upload: that would send the target back to waypoint 1 first)."""
+        t0 = self.t_track_start
+        current = [0.0]
+
+        def reached():
+            want = min(speed, accel * max(0.0, self.sim_time() - t0))
+            if want >= speed or want - current[0] >= RAMP_STEP_MPS:
+                current[0] = self.sim.param_set("SIM_TGT_SPEED", want, system=SIM_SYSTEM).value
+            return current[0] >= speed - 1e-6
+        self.wait_until(reached, 20.0 * speed / accel + 60.0, "target speed ramp")
 
     def _fly_duration(self, progress: bool) -> None:
         a = self.args

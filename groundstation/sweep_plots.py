@@ -1,0 +1,119 @@
+"""Plots of a sweep, from its groups (``groundstation.sweep.aggregate``) alone.
+
+* ``fig11_incremental_error.png``: the paper's Fig. 11, incremental tracking error percentage
+  (definition in groundstation.sweep and docs/results.md) against the target's speed, Frenet
+  on (solid) and off (dashed), one colour per wind speed, one panel per trajectory.
+* ``rms_vs_speed.png``: the RMS tracking error behind it, in metres (mean over the seeds,
+  bars = sample std).
+* ``error_vs_wind.png``: Fig. 10's question: RMS tracking error against the wind speed, one
+  colour per target speed.
+* ``in_view_vs_speed.png``: the percentage of camera frames in which the target was detected.
+
+Only steady-wind groups (no gust) without parameter overrides are drawn: the grid of the
+sweep command. A red x at the top of a panel marks a scenario with failed flights (those are
+left out of the means; results.csv has their errors).
+"""
+from __future__ import annotations
+
+import os
+
+__all__ = ["make_sweep_plots"]
+
+_WIND_COLOURS = ("#1f77b4", "#2ca02c", "#ff7f0e", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
+_STYLES = {"on": "-", "off": "--"}
+
+
+def _grid(groups):
+    return [g for g in groups if not g.get("gust_mps") and not g.get("params")]
+
+
+def _setup():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _panels(plt, trajectories, title):
+    n = max(1, len(trajectories))
+    fig, axes = plt.subplots(1, n, figsize=(max(7.0, 5.2 * n), 4.2), squeeze=False, sharey=True)
+    fig.suptitle(title, fontsize=11)
+    return fig, list(axes[0])
+
+
+def _save(fig, out_dir, name) -> str:
+    path = os.path.join(out_dir, name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return path
+
+
+def _mark_failures(ax, xs):
+    import matplotlib.transforms as mtransforms
+    if xs:
+        trans = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
+        ax.plot(xs, [0.97] * len(xs), "x", color="red", transform=trans, ms=7, mew=2, label="flights failed")
+
+
+def _lines(ax, groups, x_key, y_key, colour_key, err_key=None, colour_fmt="wind {:g} m/s"):
+    values = sorted({g[colour_key] for g in groups})
+    failed_x = []
+    for i, c in enumerate(values):
+        for frenet in ("on", "off"):
+            gs = sorted((g for g in groups if g[colour_key] == c and g["frenet"] == frenet), key=lambda g: g[x_key])
+            failed_x += [g[x_key] for g in gs if g["failed"]]
+            gs = [g for g in gs if g.get(y_key) is not None]
+            if not gs:
+                continue
+            xs = [g[x_key] for g in gs]
+            ys = [g[y_key] for g in gs]
+            kw = dict(color=_WIND_COLOURS[i % len(_WIND_COLOURS)], linestyle=_STYLES[frenet], marker="o", ms=4,
+                      label=f"{colour_fmt.format(c)}, Frenet {frenet}")
+            if err_key:
+                ax.errorbar(xs, ys, yerr=[g.get(err_key) or 0.0 for g in gs], capsize=2, **kw)
+            else:
+                ax.plot(xs, ys, **kw)
+    _mark_failures(ax, sorted(set(failed_x)))
+
+
+def make_sweep_plots(out_dir: str, rows, groups) -> list[str]:
+    """Write the four PNGs into ``out_dir``; returns their paths (none without moving targets)."""
+    grid = _grid(groups)
+    moving = [g for g in grid if g["speed_mps"] and g["speed_mps"] > 0]
+    if not grid:
+        return []
+    plt = _setup()
+    trajs = sorted({g["trajectory"] for g in grid})
+    files = []
+    specs = (
+        ("fig11_incremental_error.png", "Incremental tracking error percentage vs target speed (cf. paper Fig. 11)",
+         "speed_mps", "ite_pct", "wind_mps", None, "target speed [m/s]", "incremental tracking error [%]", moving),
+        ("rms_vs_speed.png", "RMS tracking error vs target speed", "speed_mps", "rms_m_mean", "wind_mps",
+         "rms_m_std", "target speed [m/s]", "RMS horizontal error [m]", moving),
+        ("in_view_vs_speed.png", "Target in view vs target speed", "speed_mps", "in_view_pct_mean", "wind_mps",
+         None, "target speed [m/s]", "frames with the target detected [%]", moving),
+        ("error_vs_wind.png", "RMS tracking error vs wind speed (cf. paper Fig. 10)", "wind_mps", "rms_m_mean",
+         "speed_mps", "rms_m_std", "wind speed [m/s]", "RMS horizontal error [m]", grid),
+    )
+    for name, title, x_key, y_key, colour_key, err_key, xlabel, ylabel, subset in specs:
+        if not subset:
+            continue
+        fig, axes = _panels(plt, trajs, title)
+        for ax, traj in zip(axes, trajs):
+            gs = [g for g in subset if g["trajectory"] == traj]
+            _lines(ax, gs, x_key, y_key, colour_key, err_key,
+                   "target {:g} m/s" if colour_key == "speed_mps" else "wind {:g} m/s")
+            ax.set_title(traj)
+            ax.set_xlabel(xlabel)
+            ax.grid(True, alpha=0.3)
+            if y_key == "ite_pct":
+                ax.axhline(0.0, color="black", lw=0.8)
+        axes[0].set_ylabel(ylabel)
+        handles, labels = axes[-1].get_legend_handles_labels()
+        if handles:
+            uniq = dict(zip(labels, handles))
+            axes[-1].legend(uniq.values(), uniq.keys(), fontsize=7, loc="best")
+        files.append(_save(fig, out_dir, name))
+    return files
