@@ -4,7 +4,8 @@ The real ``sitl.simulation.Simulation`` and its ``AutopilotLink``, and the real
 ``autopilot.app.Autopilot``, talk over real UDP sockets on 127.0.0.1 exactly as the two
 programs do, but they take turns in one thread: no scheduler, no wake-ups, no other
 process. What it measures is compute (and the cost of the socket calls themselves), split by
-part; the transport's hand-offs are what ``bench_stack.py`` adds on top.
+part in CPU time of the thread (so other processes sharing the cores do not inflate it); the
+transport's hand-offs are what ``bench_stack.py`` adds on top.
 
     python bench/stack_inprocess.py [--seconds S] [--profile] [--trajectory figure8]
 
@@ -103,7 +104,7 @@ class InProcessStack:
                 self.track_start_s = t
 
     def tick(self) -> None:
-        pc = time.perf_counter
+        pc = time.thread_time   # CPU time of this thread: what another process takes does not count
         sim, link, ap, cost = self.sim, self.link, self.ap, self.cost
         t0 = pc()
         out = sim.sample()
@@ -169,9 +170,14 @@ def main() -> None:
         else:
             wall = stack.fly(args.seconds)
         sim_s = stack.sim.time_s
-        print(f"phase {stack.phase}; {sim_s:.1f} s simulated in {wall:.2f} s: compute-bound RTF {sim_s / wall:.1f}x")
+        cpu = sum(stack.cost.values())
+        print(f"phase {stack.phase}; {sim_s:.1f} s simulated in {wall:.2f} s wall, {cpu:.2f} s CPU: "
+              f"compute-bound RTF {sim_s / cpu:.1f}x (CPU), {sim_s / wall:.1f}x (wall)")
         for name, t in stack.cost.items():
             print(f"  {name:12s} {t / sim_s * 1e3:7.1f} ms per simulated s  {t / stack.ticks * 1e6:7.1f} us/tick")
+        sim = stack.sim
+        print(f"  of sim.sample: camera {sim.camera_s / sim_s * 1e3:.1f} ms per simulated s "
+              f"({sim.camera_s / max(sim.frame_index, 1) * 1e6:.0f} us a frame, wall clock)")
         print(f"  autopilot per-sample compute: {stack.ap.compute_times.summary()}")
     finally:
         stack.close()

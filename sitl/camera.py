@@ -209,7 +209,8 @@ class CameraRenderer(FailureMixin):
         pe_w += per if pe_w < 0.5 * per else 0.0
         hg = np.array(ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0))
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
-        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_LINEAR,
+                                    borderMode=self._border_mode(h_idx))
         self._paint_above_horizon(frame, q, pd)
         if target_pos_ned is not None:
             check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
@@ -223,6 +224,28 @@ class CameraRenderer(FailureMixin):
             cv2.add(frame, pos, dst=frame)
             cv2.subtract(frame, neg, dst=frame)
         return self._inject.apply(frame)
+
+    def _border_mode(self, h_idx: np.ndarray) -> int:
+        """BORDER_WRAP only when the view needs it: OpenCV's wrapped path costs about twice
+        the plain one.  When every image corner sees the floor inside the texture (two texels
+        of margin for the bilinear neighbours), no sample falls outside it, and
+        BORDER_REPLICATE gives the very same pixels (the footprint of the image rectangle is
+        the convex hull of its corners' footprints)."""
+        W, H = self.intr.width, self.intr.height
+        n_rows, n_cols = self.texture.shape[:2]
+        try:
+            inv = np.linalg.inv(h_idx)
+        except np.linalg.LinAlgError:
+            return cv2.BORDER_WRAP
+        corners = np.array([[-0.5, -0.5, 1.0], [W - 0.5, -0.5, 1.0], [W - 0.5, H - 0.5, 1.0], [-0.5, H - 0.5, 1.0]])
+        tex = corners @ inv.T
+        w = tex[:, 2]
+        if not (w > 1e-9).all():
+            return cv2.BORDER_WRAP       # a corner above the horizon: the footprint is unbounded
+        x, y = tex[:, 0] / w, tex[:, 1] / w
+        if x.min() >= 2.0 and y.min() >= 2.0 and x.max() <= n_cols - 3.0 and y.max() <= n_rows - 3.0:
+            return cv2.BORDER_REPLICATE
+        return cv2.BORDER_WRAP
 
     def _paint_above_horizon(self, frame: np.ndarray, q, pd: float) -> None:
         """Where a pixel's ray does not go down to the floor, the warp means nothing: wall."""

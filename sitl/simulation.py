@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from autopilot.vision.extractor import extract_target
+from autopilot.vision.extractor import TargetTracker
 from autopilot.vision.features import TargetFeatures
 from autopilot.vision.landing_target import landing_target_fields
 from autopilot.vision.pinhole import down_in_body
@@ -213,6 +213,9 @@ class Simulation:
         cam_cfg = _section(vehicle, "camera", CameraConfig, rates.camera_hz, notes)
         self.intrinsics = cam_cfg.intrinsics()
         self.camera = CameraRenderer(self.intrinsics, world, cam_cfg, rng=gens[5])
+        # the onboard extractor in its tracking mode (a window around the last detection;
+        # the same features as a full search, at a fraction of the cost: docs/performance.md)
+        self._tracker = TargetTracker()
         self.target_length = world.target_length
         tgt = world.target
         self.target = GroundTarget(tgt.north_m, tgt.east_m, math.radians(tgt.heading_deg), tgt.speed_mps)
@@ -383,7 +386,7 @@ class Simulation:
         # body frame (removes the perspective bias of tilted views). A real camera node gets it
         # from its attitude estimate; here the true attitude stands in (a 2 degree error would
         # move the ~1 px correction by ~0.1 px).
-        features = extract_target(image, intr=self.intrinsics, down_body=down_in_body(q))
+        features = self._tracker.extract(image, intr=self.intrinsics, down_body=down_in_body(q))
         if features is not None and self.camera_bias_on and self.camera_bias_px != 0.0:
             b = self.camera_bias_px
             features = dataclasses.replace(features, u=features.u + b, v=features.v + b,

@@ -77,22 +77,43 @@ def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACT
             or image_bgr.dtype != np.uint8:
         raise ValueError("extract_target needs an (H, W, 3) uint8 BGR image, got "
                          f"{getattr(image_bgr, 'shape', None)} {getattr(image_bgr, 'dtype', type(image_bgr).__name__)}")
+    return _extract(image_bgr, None, cfg, intr, down_body)[0]
+
+
+def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_body):
+    """Steps 1-6 on the image or on ``window`` = (x0, y0, x1, y1) of it.
+
+    Returns (features | None, complete): ``complete`` is False when the largest blob of the
+    window touches one of its inner edges (it may go on outside; only a full search can tell).
+    Inside the window the computation is the full one on the same pixels, so a blob found
+    complete gives exactly the features a full search of the image gives for that blob.
+    """
     H, W = image_bgr.shape[:2]
-    g = greenness(image_bgr)
+    if window is None:
+        wx0, wy0, wx1, wy1 = 0, 0, W, H
+        view = image_bgr
+    else:
+        wx0, wy0, wx1, wy1 = window
+        view = image_bgr[wy0:wy1, wx0:wx1]
+    g = greenness(view)
     _, mask = cv2.threshold(g, cfg.min_greenness, 255, cv2.THRESH_BINARY)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
-        return None
+        return None, True
     best = max(contours, key=cv2.contourArea)
-    x, y, w, h = cv2.boundingRect(best)
+    x, y, w, h = cv2.boundingRect(best)        # window coordinates
+    if window is not None and ((x <= 1 and wx0 > 0) or (y <= 1 and wy0 > 0)
+                               or (x + w >= wx1 - wx0 - 1 and wx1 < W) or (y + h >= wy1 - wy0 - 1 and wy1 < H)):
+        return None, False
     m = cfg.border_margin_px
-    if x < m or y < m or x + w > W - m or y + h > H - m:
-        return None
+    X, Y = x + wx0, y + wy0                     # image coordinates
+    if X < m or Y < m or X + w > W - m or Y + h > H - m:
+        return None, True
     if w * h < cfg.min_area_px:
-        return None
+        return None, True
     # ROI one pixel larger than the blob on each side (the soft edge), clamped to the image.
     x0, y0 = max(0, x - 1), max(0, y - 1)
-    x1, y1 = min(W, x + w + 1), min(H, y + h + 1)
+    x1, y1 = min(wx1 - wx0, x + w + 1), min(wy1 - wy0, y + h + 1)
     blob = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(blob, [best], -1, 255, thickness=cv2.FILLED, offset=(-x0, -y0))
     g_roi = g[y0:y1, x0:x1]
@@ -102,7 +123,7 @@ def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACT
         inside = g_roi[blob > 0]
     g_full = float(np.median(inside))
     if g_full <= 0.0:
-        return None
+        return None, True
     region = cv2.dilate(blob, _KERNEL3)
     weights = np.minimum(g_roi.astype(np.float32) * (1.0 / g_full), 1.0)
     weights[region == 0] = 0.0
@@ -110,7 +131,52 @@ def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACT
         raise ValueError(f"extract_target: image is {W}x{H} but the intrinsics say {intr.width}x{intr.height}")
     # Without a floor normal the focal length cancels out: any value gives the same result.
     fcc = (intr.f, intr.cx, intr.cy) if intr is not None else (W / 2.0, W / 2.0, H / 2.0)
-    return _measure(weights, x0, y0, fcc, down_body, cfg, x, y, w, h)
+    return _measure(weights, x0 + wx0, y0 + wy0, fcc, down_body, cfg, X, Y, w, h), True
+
+
+class TargetTracker:
+    """``extract_target`` with a search window around the last detection (a camera node's
+    tracking mode): the greenness, threshold and contours of a 320x240 frame cost about
+    ten times those of the window around a 40-pixel arrow.
+
+    The blob found complete inside the window is the target; it gives exactly the features
+    of a full search (the same pixels, the same computation).  No detection in the window,
+    or a blob reaching the window's edge, means a full search of that frame, so a target
+    that jumps or reappears is found as before.  The one difference from ``extract_target``:
+    a second, larger green blob elsewhere in the image would not take over from a tracked
+    target until the target is lost (the world has one target).
+    """
+
+    def __init__(self, cfg: ExtractorConfig = DEFAULT_EXTRACTOR, *, margin_px: int = 24):
+        self.cfg = cfg
+        self.margin_px = int(margin_px)
+        self.window: tuple[int, int, int, int] | None = None
+        self.full_searches = 0
+        self.window_searches = 0
+
+    def reset(self) -> None:
+        self.window = None
+
+    def extract(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
+                down_body=None) -> TargetFeatures | None:
+        H, W = image_bgr.shape[:2]
+        feat = None
+        if self.window is not None and self.window[2] <= W and self.window[3] <= H:
+            self.window_searches += 1
+            feat, complete = _extract(image_bgr, self.window, self.cfg, intr, down_body)
+            if feat is None or not complete:
+                feat = None
+        if feat is None:
+            self.full_searches += 1
+            feat = extract_target(image_bgr, self.cfg, intr=intr, down_body=down_body)
+        if feat is None:
+            self.window = None
+        else:
+            m = max(self.margin_px, int(max(feat.bbox_w, feat.bbox_h)))
+            x, y = int(feat.bbox_left), int(feat.bbox_top)
+            self.window = (max(0, x - m), max(0, y - m), min(W, x + int(feat.bbox_w) + m),
+                           min(H, y + int(feat.bbox_h) + m))
+        return feat
 
 
 def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: ExtractorConfig,
