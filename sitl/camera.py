@@ -5,8 +5,8 @@ Mounting and pixel convention are those of `autopilot.vision.pinhole` (optical a
 
 1. the floor: a fixed, seeded, periodic tile texture laid in world (north, east)
    coordinates, warped into the image through the exact ground-to-image homography of
-   the current full attitude and position (`cv2.warpPerspective`, BORDER_WRAP so the
-   texture repeats forever);
+   the current full attitude and position (`cv2.warpPerspective`, nearest texel,
+   BORDER_WRAP so the texture repeats forever when the view leaves the 2 x 2 periods);
 2. above the horizon (only at tilts beyond half the field of view), a plain wall colour;
 3. the target: a green arrow of known length, its area centroid at the target position
    and pointing along the target heading; its outline is projected vertex by vertex
@@ -209,7 +209,9 @@ class CameraRenderer(FailureMixin):
         pe_w += per if pe_w < 0.5 * per else 0.0
         hg = np.array(ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0))
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
-        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_LINEAR,
+        # nearest texel: the floor is 1-2 texels per pixel at flight height and carries no
+        # green, so bilinear filtering bought looks only, at twice the cost of the whole frame
+        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_NEAREST,
                                     borderMode=self._border_mode(h_idx))
         self._paint_above_horizon(frame, q, pd)
         if target_pos_ned is not None:

@@ -275,6 +275,7 @@ class Multirotor:
         self._weight = cfg.mass * self.gravity
         self._healthy = (1.0,) * n
         self._decay_dt = -1.0          # dt of the cached motor-lag decay factors
+        self._kc = None                # constants and buffers of the compiled kernel (advance)
         self._decay_half = self._decay_full = 0.0
         self.reset()
 
@@ -405,6 +406,64 @@ class Multirotor:
                 self._landed = True
                 self._rest_on_ground()
         self._update_outputs(t2, x2, y2, z2, s2, wn, we, wd)
+
+    def advance(self, steps: int, dt: float, commands: Sequence[float],
+                wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                thrust_scale: Sequence[float] | None = None,
+                voltage_ratio: float = 1.0) -> None:
+        """``steps`` calls of :meth:`step` with the same arguments, in one compiled call when
+        numba is there (``sitl.dynamics_kernel``: the same arithmetic, held to the reference
+        by tests), else by calling :meth:`step`."""
+        kernel = _kernel()
+        if kernel is None or steps < 1:
+            for _ in range(steps):
+                self.step(dt, commands, wind_ned, thrust_scale, voltage_ratio)
+            return
+        n = self._n
+        if not (dt > 0.0 and dt < 1.0):
+            raise ValueError(f"dt must be in (0, 1) s, got {dt!r}")
+        if len(commands) != n:
+            raise ValueError(f"expected {n} motor commands, got {len(commands)}")
+        if thrust_scale is None:
+            thrust_scale = self._healthy
+        elif len(thrust_scale) != n:
+            raise ValueError(f"expected {n} thrust scales, got {len(thrust_scale)}")
+        for i in range(n):
+            if commands[i] != commands[i]:
+                raise ValueError(f"motor command {i + 1} is NaN")
+            if thrust_scale[i] != thrust_scale[i]:
+                raise ValueError(f"thrust scale {i + 1} is NaN")
+        wn, we, wd = wind_ned
+        if not math.isfinite(wn + we + wd):
+            raise ValueError(f"wind must be finite, got {wind_ned!r}")
+        if not (voltage_ratio >= 0.0 and voltage_ratio < 10.0):
+            raise ValueError(f"voltage_ratio must be in [0, 10), got {voltage_ratio!r}")
+        if self._kc is None:
+            import numpy as np
+
+            from sitl.dynamics_kernel import N_STATE, constants
+
+            self._kc = constants(self.cfg, self.gravity)
+            self._ks = np.zeros(N_STATE)
+            self._kw = np.zeros(n)
+            self._kcmd = np.zeros(n)
+            self._kscale = np.zeros(n)
+        st, w, cmd, sc = self._ks, self._kw, self._kcmd, self._kscale
+        st[0:14] = (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy,
+                    self._qz, self._p, self._q, self._r, 1.0 if self._landed else 0.0)
+        w[:] = self._w
+        cmd[:] = commands
+        sc[:] = thrust_scale
+        kernel(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
+               float(voltage_ratio))
+        (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy, self._qz,
+         self._p, self._q, self._r, landed, sfx, sfy, sfz, an, ae, ad, thrust, tx, ty, tz) = st.tolist()
+        self._landed = landed > 0.5
+        self._sf = (sfx, sfy, sfz)
+        self._acc = (an, ae, ad)
+        self._thrust = thrust
+        self._torque = (tx, ty, tz)
+        self._w = w.tolist()
 
     def _rk4(self, h, loads0, loads1, loads2, wn, we, wd) -> None:
         f = self._derivative
@@ -565,6 +624,20 @@ class Multirotor:
         scales = thrust_scale if thrust_scale is not None else (1.0,) * self._n
         shaft = sum(k_q * max(s, 0.0) * w * w * w for s, w in zip(scales, self._w))
         return shaft / (self.cfg.motor_efficiency * voltage) + self.cfg.avionics_current
+
+
+def _kernel():
+    """The compiled step (``sitl.dynamics_kernel.KERNEL``) or None; imported on first use so
+    that importing this module stays light."""
+    global _KERNEL
+    if _KERNEL is False:
+        from sitl.dynamics_kernel import KERNEL
+
+        _KERNEL = KERNEL
+    return _KERNEL
+
+
+_KERNEL = False
 
 
 def _finite3(values: Sequence[float], name: str) -> tuple[float, float, float]:

@@ -37,6 +37,7 @@ from autopilot.vision.pinhole import down_in_body
 from sitl.battery import Battery, BatteryStatus
 from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture
 from sitl.config import ConfigError, load_section
+from sitl import dynamics_kernel
 from sitl.dynamics import Multirotor
 from sitl.params import SimParams
 from sitl.sensors.failure import Failure
@@ -203,6 +204,7 @@ class Simulation:
         streams = np.random.SeedSequence(self.seed).spawn(6)
         gens = [np.random.default_rng(s) for s in streams]
         self.dynamics = Multirotor(vehicle.airframe, gravity)
+        dynamics_kernel.warm()       # the compiled physics step, loaded now rather than mid-run
         self.battery = Battery(vehicle.battery)
         self.wind = WindModel(rng=gens[0])
         self.imu = Imu(_section(vehicle, "imu", ImuConfig, rates.imu_hz, notes), gens[1])
@@ -317,8 +319,7 @@ class Simulation:
         ratio = battery.voltage / self.vehicle.airframe.voltage_ref
         scale = self.thrust_scale
         dt = self.physics_dt
-        for _ in range(self.substeps):
-            dyn.step(dt, cmds, wind, scale, ratio)
+        dyn.advance(self.substeps, dt, cmds, wind, scale, ratio)
         battery.step(self.imu_dt, dyn.total_current(battery.voltage, scale))
         self.target.step(self.imu_dt)
         self.time_usec += self.imu_period_us

@@ -213,28 +213,42 @@ class Ekf:
     # ------------------------------------------------------------------ update machinery
     def _fuse(self, kind: str, z, hx, H, R, gate: float, ratio_key: str | None,
               residual=None) -> bool:
-        """One EKF update: filterpy's equations (S = H P H^T + R, K = P H^T S^-1, x += K y,
-        Joseph-form P), evaluated here without filterpy's per-call overhead (scipy's inverse
-        of a 1x1 to 3x3 S, deep copies of z, x and P), and gated *before* it is applied: a
-        rejected update leaves x and P untouched, as restoring them did.  ``kf.y`` and
-        ``kf.S`` are set as filterpy sets them.  ``residual(z, hx)`` wraps angles."""
+        """One EKF update with filterpy's equations (S = H P H^T + R, K = P H^T S^-1,
+        x += K y, P = (I - K H) P (I - K H)^T + K R K^T, which for this optimal K is
+        P - K S K^T = P - K (P H^T)^T), evaluated here without filterpy's per-call overhead
+        (scipy's inverse of a 1x1 to 3x3 S, deep copies of z, x and P; a scalar update is
+        plain float arithmetic around three vector operations), and gated *before* it is
+        applied: a rejected update leaves x and P untouched, as restoring them did.  ``kf.y``
+        and ``kf.S`` are set as filterpy sets them.  ``residual(z, hx)`` wraps angles."""
         kf = self._kf
         P = kf.P
         n = len(z)
-        PHT = P @ H.T
-        S = H @ PHT
-        S += R
-        if residual is None:
-            y = np.array([z[i] - hx[i] for i in range(n)])
-        else:
-            y = residual(np.array(z, dtype=float), np.array(hx, dtype=float))
-        kf.y = y
-        kf.S = S
-        ratio = 0.0
         g2 = gate * gate
-        yl = y.tolist()
-        for i in range(n):
-            ratio = max(ratio, yl[i] ** 2 / (g2 * float(S[i, i])))
+        if n == 1:
+            h = H[0]
+            pht = P @ h
+            s = float(h @ pht) + float(R[0, 0])
+            if residual is None:
+                y0 = float(z[0]) - float(hx[0])
+            else:
+                y0 = float(residual(np.array(z, dtype=float), np.array(hx, dtype=float))[0])
+            kf.y = np.array((y0,))
+            kf.S = np.array(((s,),))
+            ratio = y0 * y0 / (g2 * s)
+        else:
+            PHT = P @ H.T
+            S = H @ PHT
+            S += R
+            if residual is None:
+                y = np.array([z[i] - hx[i] for i in range(n)])
+            else:
+                y = residual(np.array(z, dtype=float), np.array(hx, dtype=float))
+            kf.y = y
+            kf.S = S
+            ratio = 0.0
+            yl = y.tolist()
+            for i in range(n):
+                ratio = max(ratio, yl[i] ** 2 / (g2 * float(S[i, i])))
         if ratio_key is not None:
             self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
@@ -242,13 +256,16 @@ class Ekf:
             if self._reject_since[kind] is None:
                 self._reject_since[kind] = self._t_usec
             return False
-        K = PHT / float(S[0, 0]) if n == 1 else PHT @ np.linalg.inv(S)
         x = kf.x
-        x += K @ y
-        # P <- P - K S K^T = P - K (P H^T)^T: filterpy's Joseph form (I-KH)P(I-KH)^T + K R K^T
-        # reduces to exactly this for the optimal gain; symmetrised below, in float64 the
-        # round-off is far below anything the health check (asymmetry <= 1e-9) could see
-        P = P - K @ PHT.T
+        if n == 1:
+            x += pht * (y0 / s)
+            M = np.outer(pht, pht)        # K S K^T = pht pht^T / s, exactly symmetric
+            M *= 1.0 / s
+            P = P - M
+        else:
+            K = PHT @ np.linalg.inv(S)
+            x += K @ y
+            P = P - K @ PHT.T
         self._reject_since[kind] = None
         self.counters[f"{kind}_accepted"] += 1
         # fold the attitude error into the quaternion (left-multiplied: NED axes) and zero it
@@ -256,6 +273,7 @@ class Ekf:
         if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
             self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
             x[I_TH:I_TH + 3] = 0.0
+        # symmetrised as before (the prediction's F P F^T leaves round-off asymmetry)
         P += P.T
         P *= 0.5
         kf.P = P

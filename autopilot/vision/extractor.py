@@ -57,7 +57,11 @@ _KERNEL3 = np.ones((3, 3), np.uint8)
 
 def greenness(image_bgr: np.ndarray) -> np.ndarray:
     """G - max(R, B), saturated at 0 (uint8)."""
-    b, g, r = cv2.split(image_bgr)
+    # numpy's strided plane copies beat cv2.split, which on a window (a non-contiguous view)
+    # first copies the whole view through a slow path
+    b = np.ascontiguousarray(image_bgr[:, :, 0])
+    g = np.ascontiguousarray(image_bgr[:, :, 1])
+    r = np.ascontiguousarray(image_bgr[:, :, 2])
     return cv2.subtract(g, cv2.max(b, r))
 
 
