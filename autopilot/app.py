@@ -24,11 +24,13 @@ from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode,
                                  mode_from_px4, prearm_failures)
 from autopilot.control import Cascade, Mixer, frame_rotors
 from autopilot.estimation import Ekf
+from autopilot.hardware import MAV_COMP_ID_CAMERA
 from autopilot.inputs import InputGate, InputLimits, Verdict
 from autopilot.navigator import Navigator, NavigatorConfig, control_input
 from autopilot.params import ParamError, ParamFileError, ParamTable, to_float32
 from autopilot.services import commands as cmds
 from autopilot.services.ftp import nak_payload
+from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SimLink
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
@@ -74,8 +76,12 @@ class Autopilot:
         p = params
         # links first: a taken port is an error before anything else happens
         self.gcs_links = []
-        self.sim = SimLink(sim_url, system=SYSTEM_ID, component=COMPONENT_ID, lockstep=(profile == "sitl"),
-                           loss_timeout=p["FS_IMU_TMO"])
+        if profile == "hardware":
+            # a flight-control board: SET_ATTITUDE_TARGET out, its mode and arming managed (docs/hardware.md)
+            self.sim = OffboardLink(sim_url, system=SYSTEM_ID, loss_timeout=p["FS_IMU_TMO"])
+        else:
+            self.sim = SimLink(sim_url, system=SYSTEM_ID, component=COMPONENT_ID, lockstep=(profile == "sitl"),
+                               loss_timeout=p["FS_IMU_TMO"])
         try:
             for url in gcs_urls:
                 self.gcs_links.append(open_link(url, system=SYSTEM_ID, component=COMPONENT_ID))
@@ -129,6 +135,8 @@ class Autopilot:
         self.scheduler = StreamScheduler(rates)
         self.param_service = ParamService(p, self.mav, self.announce)
         self.handlers = self._command_handlers()
+        if profile == "hardware":
+            self.sim.attach(self)
         self.counters = {"commands": 0, "acks": 0, "samples": 0, "ftp_nak": 0}
         p.on_change(self._param_changed)
         self._errors_seen: set = set()
@@ -361,10 +369,13 @@ class Autopilot:
         rate = 1.0 / self._imu_dt_avg if self._imu_dt_avg > 0.0 else 0.0
         if self.sim.lost or self.gate.last_t_usec is None:
             rate = 0.0
-        return prearm_failures(PrearmInputs(rate, t - self._t_range, t - self._t_flow,
-                                            bool(est is not None and est.converged and est.healthy),
-                                            self.battery_pct, self._last_gyro_norm, self._last_accel_norm),
-                               self.commander.cfg)
+        failures = prearm_failures(PrearmInputs(rate, t - self._t_range, t - self._t_flow,
+                                                bool(est is not None and est.converged and est.healthy),
+                                                self.battery_pct, self._last_gyro_norm, self._last_accel_norm),
+                                   self.commander.cfg)
+        if self.profile == "hardware":
+            failures += self.sim.prearm_failures()   # the board: heard, attitude, not armed by another
+        return failures
 
     def _update_health(self) -> None:
         t = self.gate.flight_s
@@ -394,6 +405,9 @@ class Autopilot:
 
     def _on_gcs_message(self, link, msg, wall: float) -> None:
         if msg.get_srcSystem() == SYSTEM_ID:
+            if self.profile == "hardware" and msg.get_srcComponent() == MAV_COMP_ID_CAMERA \
+                    and msg.get_type() == "LANDING_TARGET":
+                self._on_sim_message(msg, wall)   # quad-camera on the companion: a sensor, not a GCS
             return
         kind = msg.get_type()
         self._gcs_heard_wall = wall

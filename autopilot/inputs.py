@@ -14,7 +14,9 @@ Profiles:
 * ``sitl``: HIL_SENSOR, HIL_OPTICAL_FLOW, DISTANCE_SENSOR, LANDING_TARGET, BATTERY_STATUS.
 * ``hardware``: the same plus HIGHRES_IMU / SCALED_IMU (as a flight-control board sends)
   and OPTICAL_FLOW_RAD (as a flow deck sends).  In the sitl profile those are ignored and
-  counted as ``ignored_profile``.
+  counted as ``ignored_profile``.  The board's ATTITUDE_QUATERNION, HEARTBEAT and acks are
+  taken by ``autopilot.services.offboard`` before they reach this gate; LANDING_TARGET comes
+  from quad-camera (component 100) on a ground-station link (docs/hardware.md).
 
 The flight clock: ``flight_usec`` is the sample time plus an offset that is raised on every
 RESET so that the autopilot's clock keeps counting up across SITL restarts (docs/mavlink.md

@@ -104,6 +104,12 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("IN_ACC_MAX", 160.0, 20.0, 1000.0, "accelerometer readings beyond this norm are absurd [m/s^2]"),
     _own("IN_GYRO_MAX", 35.0, 5.0, 100.0, "gyro readings beyond this norm are absurd [rad/s]"),
     _own("IN_MAG_MAX", 4.0, 0.5, 20.0, "magnetometer readings beyond this norm are absurd [gauss]"),
+    # --- hardware profile: the flight-control board (docs/hardware.md)
+    _own("OFFB_MODE", 0.0, 0.0, 1.0, "hardware: 0 the board tracks our attitude setpoint, 1 our body rates", True),
+    _own("OFFB_RATE", 100.0, 5.0, 250.0, "hardware: SET_ATTITUDE_TARGET rate (flight clock) [Hz]"),
+    _own("OFFB_IMU_RATE", 250.0, 50.0, 1000.0, "hardware: HIGHRES_IMU rate asked of the board [Hz]"),
+    _own("OFFB_BOARD_TMO", 1.5, 0.5, 10.0, "hardware: no board HEARTBEAT for this long (wall clock) -> board lost [s]"),
+    _own("OFFB_ENGAGE_TMO", 3.0, 0.5, 30.0, "hardware: board not armed in its setpoint mode this long after arming -> disarm [s]"),
     # --- frame and camera
     _own("CA_FRAME", 0.0, 0.0, 1.0, "mixer frame: 0 plus (paper Fig. 2), 1 x (PX4 numbering)", True),
     _own("CA_ARM_LEN", 0.05, 0.01, 1.0, "rotor arm length, centre to hub [m]"),

@@ -362,7 +362,27 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
     ap.add_argument("--spin-us", type=_spin, default=0.0, metavar="US",
                     help="lockstep: poll for the echo this long before blocking (default 0)")
+    ap.add_argument("--board", nargs="?", const="px4", choices=("px4", "ardupilot"), default=None,
+                    help="play a flight-control board on the autopilot link (serial or UDP): it streams "
+                         "HIGHRES_IMU, ATTITUDE_QUATERNION, OPTICAL_FLOW_RAD, DISTANCE_SENSOR, takes "
+                         "SET_ATTITUDE_TARGET and closes the attitude and rate loops (free-running; "
+                         "docs/hardware.md)")
+    ap.add_argument("--board-heading", type=_heading, default=0.0, metavar="DEG",
+                    help="--board: the board's heading minus the true heading (its declination setting)")
+    ap.add_argument("--camera-out", metavar="URL",
+                    help="--board: send each frame's LANDING_TARGET there as the camera node (system 1, "
+                         "component 100) would, e.g. udpout:127.0.0.1:14580")
     return ap
+
+
+def _heading(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--board-heading needs degrees, got {text!r}") from None
+    if not (math.isfinite(v) and -180.0 <= v <= 180.0):
+        raise argparse.ArgumentTypeError(f"--board-heading must be in [-180, 180] degrees, got {text!r}")
+    return v
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -389,6 +409,19 @@ def main(argv: list[str] | None = None) -> int:
             return
         sim.target.set_path(plan.waypoints)
         params.set("SIM_TGT_SPEED", plan.speed)   # the target's speed follows via the listener
+
+    if args.board:
+        if args.lockstep:
+            _log("--board runs free (a board does not lockstep): use --speed N, not --lockstep")
+            return 2
+        from sitl.board import run_board
+
+        for note in sim.config_notes:
+            _log(note)
+        return run_board(args, sim, vehicle, on_mission, world, _log)
+    if args.camera_out:
+        _log("--camera-out needs --board (without it the LANDING_TARGET goes to the autopilot link)")
+        return 2
 
     ap_link = ctl = saver = None
     try:

@@ -241,11 +241,14 @@ def test_hardware_profile_takes_highres_imu_and_sitl_ignores_it(start_process, p
             board.recv(0.1)
         assert board.has_peer
         board.mav.highres_imu_send(4000, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 25.0, 0x1FF)
+        # a board gets SET_ATTITUDE_TARGET (docs/hardware.md), the SITL an echo; HIGHRES_IMU is
+        # only a sample in the hardware profile
+        answer = "SET_ATTITUDE_TARGET" if profile == "hardware" else "HIL_ACTUATOR_CONTROLS"
         got, end = [], time.monotonic() + 1.0
         while time.monotonic() < end and not got:
-            got = [m for m in board.recv(0.05) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+            got = [m for m in board.recv(0.05) if m.get_type() in ("HIL_ACTUATOR_CONTROLS", "SET_ATTITUDE_TARGET")]
         if profile == "hardware":
-            assert [m.time_usec for m in got] == [4000] and got[0].flags == 0   # no lockstep with a board
+            assert [m.get_type() for m in got] == [answer] and got[0].thrust == 0.0   # disarmed: no thrust
         else:
             assert got == []
     finally:

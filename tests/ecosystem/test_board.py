@@ -1,0 +1,308 @@
+"""The hardware path end to end: ``quad-sitl --board`` plays a flight-control board and
+``quad-autopilot --profile hardware`` flies it with SET_ATTITUDE_TARGET.
+
+* PX4 over a serial link: a pseudo-terminal pair (SITL <-> pty <-> relay <-> pty <-> autopilot,
+  the relay playing the cable), a board whose heading is 20 degrees off ours (so the setpoints
+  must be re-expressed in its frame), a take-off and a short hover checked against ground
+  truth; then the autopilot dies and the board refuses the setpoints that stopped: its
+  COM_OF_LOSS_T failsafe descends, lands and disarms.
+* ArduPilot Copter over UDP in GUIDED_NOGPS, with body-rate setpoints (OFFB_MODE 1): it
+  engages, hovers, and after GUID_TIMEOUT without setpoints levels off and holds its height.
+* A board that refuses the mode change (the test plays it with pymavlink): the autopilot asks
+  for the stream rates it needs, streams level zero-thrust setpoints while disarmed, says what
+  the board refused and disarms after OFFB_ENGAGE_TMO.
+
+Free-running (a board does not lockstep) at 2x real time; every wait has a wall-clock bound.
+"""
+from __future__ import annotations
+
+import errno
+import math
+import os
+import select
+import threading
+import time
+import tty
+
+import pytest
+
+from autopilot.control import quat_to_euler
+from mavio.link import mavlink, open_link
+from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.flight_helpers import AP, FORCE, HOLD, SIM, Station
+
+pytestmark = pytest.mark.integration
+
+SITL = console_command("quad-sitl", "sitl.app")
+AUTOPILOT = console_command("quad-autopilot", "autopilot.app")
+SPEED = 2.0
+
+
+class PtyCable:
+    """Two pseudo-terminal pairs joined master to master by a thread: each program opens one
+    slave as its serial device.  Bytes that a side cannot take (its reader stopped) are dropped
+    and counted, as a UART drops them; nothing here ever blocks."""
+
+    def __init__(self):
+        self.ma, self.sa = os.openpty()
+        self.mb, self.sb = os.openpty()
+        for fd in (self.sa, self.sb):
+            tty.setraw(fd)          # no echo, no line discipline before a program opens it
+        for fd in (self.ma, self.mb):
+            os.set_blocking(fd, False)
+        self.path_a, self.path_b = os.ttyname(self.sa), os.ttyname(self.sb)
+        self.bytes = {"a->b": 0, "b->a": 0, "dropped": 0}
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        pairs = ((self.ma, self.mb, "a->b"), (self.mb, self.ma, "b->a"))
+        while not self._stop:
+            try:
+                readable, _, _ = select.select([self.ma, self.mb], [], [], 0.05)
+            except (OSError, ValueError):
+                return
+            for src, dst, key in pairs:
+                if src not in readable:
+                    continue
+                try:
+                    data = os.read(src, 65536)
+                except OSError:
+                    continue
+                try:
+                    n = os.write(dst, data)
+                    self.bytes[key] += n
+                    self.bytes["dropped"] += len(data) - n
+                except OSError as exc:
+                    if exc.errno not in (errno.EAGAIN, errno.EIO):
+                        raise
+                    self.bytes["dropped"] += len(data)
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(2.0)
+        for fd in (self.ma, self.sa, self.mb, self.sb):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class BoardRig:
+    """quad-sitl --board and quad-autopilot --profile hardware, a ground station on the
+    autopilot and a truth client on the SITL's control link."""
+
+    def __init__(self, start_process, tmp_path, *, flavour: str, board_url: str, autopilot_url: str,
+                 heading_deg: float = 0.0, params: dict | None = None):
+        self.ctl_port, self.gcs_port = free_udp_ports(2)
+        pfile = tmp_path / "hw.parm"
+        pfile.write_text("".join(f"{k} {v}\n" for k, v in (params or {}).items()))
+        self.sitl = start_process(SITL + ["--board", flavour, "--speed", str(SPEED), "--board-heading",
+                                          str(heading_deg), "--autopilot", board_url, "--control",
+                                          f"udpin:127.0.0.1:{self.ctl_port}"], name="quad-sitl-board")
+        self.ap = start_process(AUTOPILOT + ["--profile", "hardware", "--sim", autopilot_url, "--gcs",
+                                             f"udpin:127.0.0.1:{self.gcs_port}", "--params", str(pfile)],
+                                name="quad-autopilot-hw")
+        self.gcs = Station(f"udpout:127.0.0.1:{self.gcs_port}")
+        self.truth = Station(f"udpout:127.0.0.1:{self.ctl_port}")
+
+    def wait(self, predicate, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.gcs.pump(0.01)
+            self.truth.pump(0.0)
+            value = predicate()
+            if value:
+                return value
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}; autopilot: "
+                             f"{[t for _, _, t in self.gcs.texts[-8:]]}; board: "
+                             f"{[t for _, _, t in self.truth.texts[-8:]]}")
+
+    def prearm_ok(self) -> bool:
+        st = self.gcs.msg(AP, "SYS_STATUS")
+        return bool(st is not None and st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+    def sim_time(self) -> float:
+        m = self.truth.msg(SIM, "LOCAL_POSITION_NED")
+        return -1.0 if m is None else m.time_boot_ms * 1e-3
+
+    def position(self):
+        return self.truth.msg(SIM, "LOCAL_POSITION_NED")
+
+    def yaw(self) -> float:
+        return quat_to_euler(tuple(self.truth.msg(SIM, "HIL_STATE_QUATERNION").attitude_quaternion))[2]
+
+    def board_said(self, fragment: str) -> bool:
+        return self.truth.text_seen(fragment, SIM)
+
+    def take_off(self) -> None:
+        self.wait(self.prearm_ok, 30.0, "pre-arm checks (board found, estimator converged)")
+        result, _ = self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        result, _ = self.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        self.wait(lambda: self.gcs.text_seen("board: engaged"), 10.0, "the board to engage")
+        self.wait(lambda: (self.gcs.msg(AP, "HEARTBEAT") or 0) and self.gcs.msg(AP, "HEARTBEAT").custom_mode == HOLD,
+                  20.0, "take-off complete (HOLD)")
+
+    def hover(self, seconds: float):
+        """Truth samples over ``seconds`` of simulated time: (height, north, east, yaw) lists."""
+        t_end = self.sim_time() + seconds
+        out = []
+        last = None
+        deadline = time.monotonic() + seconds / SPEED * 3 + 5.0
+        while self.sim_time() < t_end and time.monotonic() < deadline:
+            self.gcs.pump(0.01)
+            self.truth.pump(0.0)
+            p = self.position()
+            if p is not None and p is not last:
+                last = p
+                out.append((-p.z, p.x, p.y, self.yaw()))
+        assert self.sim_time() >= t_end, "the simulation stalled"
+        return out
+
+    def close(self) -> None:
+        self.gcs.close()
+        self.truth.close()
+
+
+def _spread(values) -> float:
+    return max(values) - min(values)
+
+
+def test_px4_board_over_a_pty_hovers_then_fails_safe_when_setpoints_stop(start_process, tmp_path):
+    cable = PtyCable()
+    rig = BoardRig(start_process, tmp_path, flavour="px4", board_url=f"{cable.path_a},921600",
+                   autopilot_url=f"serial:{cable.path_b}:921600", heading_deg=20.0)
+    try:
+        rig.take_off()
+        assert rig.board_said("board: mode OFFBOARD") and rig.board_said("board: armed")
+        samples = rig.hover(4.0)
+        heights = [s[0] for s in samples]
+        assert len(samples) >= 100
+        assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
+        drift = max(math.hypot(s[1] - samples[0][1], s[2] - samples[0][2]) for s in samples)
+        assert drift < 0.25, f"horizontal drift {drift:.3f} m in a 4 s hover"
+        # a heading-frame error of 20 degrees would turn the vehicle (or spin it): the yaw holds
+        yaws = [s[3] for s in samples]
+        assert _spread([math.atan2(math.sin(y - yaws[0]), math.cos(y - yaws[0])) for y in yaws]) < math.radians(5)
+        assert rig.sitl.wait_for_output("companion heard (system 1 component 191)", 1.0)
+        assert cable.bytes["a->b"] > 50_000 and cable.bytes["b->a"] > 10_000   # it all went over the pty
+
+        # the companion dies: the board's offboard-loss failsafe takes over
+        rig.ap.popen.kill()
+        rig.ap.popen.wait(5.0)
+        t_kill = rig.sim_time()
+        rig.wait(lambda: rig.board_said("no offboard signal"), 10.0, "the board's offboard-loss failsafe")
+        rig.wait(lambda: rig.board_said("AUTO.LAND"), 5.0, "the failsafe descent")
+        fastest = 0.0
+        deadline = time.monotonic() + 15.0
+        while not rig.board_said("disarmed: landing detected") and time.monotonic() < deadline:
+            rig.truth.pump(0.01)
+            p = rig.position()
+            if p is not None:
+                fastest = max(fastest, p.vz)
+        assert rig.board_said("disarmed: landing detected"), [t for _, _, t in rig.truth.texts[-6:]]
+        assert -rig.position().z < 0.05
+        assert 0.2 < fastest < 1.0, f"descent {fastest:.2f} m/s: controlled, not a fall"
+        assert rig.sim_time() - t_kill < 12.0
+    finally:
+        rig.close()
+        cable.close()
+
+
+def test_ardupilot_board_in_guided_nogps_with_rate_setpoints_levels_off_when_they_stop(start_process, tmp_path):
+    board_port = free_udp_ports(1)[0]
+    rig = BoardRig(start_process, tmp_path, flavour="ardupilot", board_url=f"udpin:127.0.0.1:{board_port}",
+                   autopilot_url=f"udpout:127.0.0.1:{board_port}", params={"OFFB_MODE": 1})
+    try:
+        rig.take_off()
+        assert rig.board_said("board: mode GUIDED_NOGPS")
+        heights = [s[0] for s in rig.hover(3.0)]
+        assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
+        # body-rate targets would be held until GUID_TIMEOUT if the companion died (and tumble the
+        # vehicle): switch to attitude targets in flight before the companion goes
+        assert rig.gcs.param_set("OFFB_MODE", 0.0).param_value == 0.0
+        heights = [s[0] for s in rig.hover(1.0)]
+        assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
+        rig.ap.popen.kill()
+        rig.ap.popen.wait(5.0)
+        rig.wait(lambda: rig.board_said("GUID_TIMEOUT"), 10.0, "the guided timeout")
+        after = rig.hover(2.0)
+        heights = [s[0] for s in after]
+        # level, climb rate zero: it neither falls nor climbs away (it may have drifted on the
+        # last target for GUID_TIMEOUT before that, as ArduPilot does)
+        assert min(heights) > 0.4 and _spread(heights) < 0.12, f"height {min(heights):.2f}..{max(heights):.2f} m"
+        assert not rig.board_said("disarmed")
+    finally:
+        rig.close()
+
+
+def test_a_board_that_refuses_offboard_makes_the_autopilot_disarm(start_process, tmp_path):
+    board_port, gcs_port = free_udp_ports(2)
+    pfile = tmp_path / "hw.parm"
+    pfile.write_text("OFFB_ENGAGE_TMO 1.0\nOFFB_IMU_RATE 200\n")
+    start_process(AUTOPILOT + ["--profile", "hardware", "--sim", f"udpout:127.0.0.1:{board_port}", "--gcs",
+                               f"udpin:127.0.0.1:{gcs_port}", "--params", str(pfile)], name="quad-autopilot-hw")
+    board = open_link(f"udpin:127.0.0.1:{board_port}", system=1, component=1, max_clients=1)
+    gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
+    got = []
+    try:
+        clock = {"t_us": 0}
+
+        def serve(duration: float) -> None:
+            """A PX4 board at rest in MANUAL: HEARTBEAT, HIGHRES_IMU at 100 Hz; it refuses mode changes."""
+            end = time.monotonic() + duration
+            next_hb = 0.0
+            next_imu = [0.0]
+            while time.monotonic() < end:
+                now = time.monotonic()
+                if board.has_peer and now >= next_hb:
+                    next_hb = now + 0.2
+                    board.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1 << 16,
+                                             mavlink.MAV_STATE_STANDBY)
+                if now >= next_imu[0]:
+                    next_imu[0] = now + 0.01
+                    clock["t_us"] += 10_000
+                    board.mav.highres_imu_send(clock["t_us"], 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43,
+                                               0, 0, 0, 25.0, 0x1FF)
+                for m in board.recv(0.005):
+                    got.append(m)
+                    if m.get_type() == "COMMAND_LONG":
+                        refuse = m.command == mavlink.MAV_CMD_DO_SET_MODE
+                        board.mav.command_ack_send(m.command, mavlink.MAV_RESULT_DENIED if refuse
+                                                   else mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
+                                                   m.get_srcComponent())
+                gcs.pump(0.0)
+
+        deadline = time.monotonic() + 15.0
+        while not board.has_peer and time.monotonic() < deadline:
+            board.recv(0.1)
+        serve(1.5)
+        intervals = {int(m.param1): m.param2 for m in got
+                     if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL}
+        assert intervals.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e6 / 200)
+        assert mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION in intervals
+        sps = [m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert sps and all(m.thrust == 0.0 and m.target_system == 1 for m in sps)
+        assert all(abs(quat_to_euler(tuple(m.q))[0]) < 1e-6 and abs(quat_to_euler(tuple(m.q))[1]) < 1e-6 for m in sps)
+        assert all(m.get_srcComponent() == 191 for m in got)   # we are the companion computer
+
+        result, _ = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)   # no sensors: forced
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        serve(3.0)
+        modes = [m for m in got if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE]
+        assert modes and all(m.param2 == 6 for m in modes)   # PX4 OFFBOARD
+        texts = [t for _, _, t in gcs.texts]
+        assert gcs.text_seen("board: refused mode change"), texts
+        assert gcs.text_seen("board: not engaged after 1 s"), texts
+        hb = gcs.msg(AP, "HEARTBEAT")
+        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        arms = [m for m in got if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+                and m.param1 == 1.0]
+        assert arms == []   # never asked to arm outside OFFBOARD
+    finally:
+        board.close()
+        gcs.close()
