@@ -334,7 +334,8 @@ class Autopilot:
         com = self.commander
         nav = self.navigator
         com.update(FlightInputs(t, t - self._t_range, t - self._t_flow, est.healthy, est.target_valid,
-                                self.battery_pct, self._gcs_lost(wall), nav.takeoff_done, nav.touchdown))
+                                self.battery_pct, self._gcs_lost(wall), nav.takeoff_done, nav.touchdown,
+                                self.gate.loss.fraction))
         if self._frame_pending and not com.armed:
             self._frame_pending = False
             self.cascade.mixer = self._mixer()

@@ -105,6 +105,7 @@ class FlightInputs:
     gcs_lost: bool              # a ground station was heard and then fell silent (wall clock)
     takeoff_done: bool          # the navigator: take-off height reached
     touchdown: bool             # the navigator: touchdown detected (already persisted)
+    imu_loss: float = 0.0       # fraction of IMU samples lost on the sensor link (last second)
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +128,8 @@ class CommanderConfig:
     fs_tgt_land_t: float = 10.0
     fs_gcs_enable: bool = False
     fs_gcs_land_t: float = 10.0
+    fs_link_loss: float = 0.2         # sensor link losing this fraction of IMU samples -> HOLD (0 off)
+    fs_link_land_t: float = 5.0
 
     @classmethod
     def from_params(cls, p) -> "CommanderConfig":
@@ -139,7 +142,8 @@ class CommanderConfig:
                    fs_rng_tmo=p["FS_RNG_TMO"], fs_flow_tmo=p["FS_FLOW_TMO"], fs_ekf_tmo=p["FS_EKF_TMO"],
                    fs_bat_pct=p["FS_BAT_PCT"], fs_bat_tmo=p["FS_BAT_TMO"], fs_tgt_tmo=p["FS_TGT_TMO"],
                    fs_tgt_land_t=p["FS_TGT_LAND_T"], fs_gcs_enable=p["FS_GCS_ENABLE"] >= 0.5,
-                   fs_gcs_land_t=p["FS_GCS_LAND_T"])
+                   fs_gcs_land_t=p["FS_GCS_LAND_T"], fs_link_loss=p["FS_LINK_PCT"] / 100.0,
+                   fs_link_land_t=p["FS_LINK_LAND_T"])
 
 
 def prearm_failures(inp: PrearmInputs, cfg: CommanderConfig) -> tuple[str, ...]:
@@ -183,6 +187,8 @@ class Commander:
         self._tgt_hold_since: float | None = None
         self._gcs_hold_since: float | None = None
         self._gcs_was_lost = False
+        self._link_hold_since: float | None = None
+        self._link_degraded = False
 
     # ------------------------------------------------------------------ state
     @property
@@ -231,6 +237,7 @@ class Commander:
         if mode != Mode.HOLD:
             self._tgt_hold_since = None
             self._gcs_hold_since = None
+            self._link_hold_since = None
         self.announce(severity, f"{old.name} -> {mode.name}: {why}")
 
     def _set_armed(self, armed: bool, why: str, severity: Severity = Severity.INFO) -> None:
@@ -421,4 +428,34 @@ class Commander:
                 and cfg.fs_gcs_land_t > 0.0 and t - self._gcs_hold_since >= cfg.fs_gcs_land_t):
             self._gcs_hold_since = None
             self._enter(Mode.LAND, f"failsafe: ground-station link still lost after {cfg.fs_gcs_land_t:g} s",
+                        Severity.CRITICAL)
+
+        # sensor link degraded (IMU samples lost on the way, free-running) -> HOLD, then LAND.
+        # Hysteresis: degraded at fs_link_loss, recovered below half of it.
+        self._link_failsafe(t, inp.imu_loss)
+
+    def _link_failsafe(self, t: float, loss: float) -> None:
+        cfg = self.cfg
+        if cfg.fs_link_loss <= 0.0:
+            self._link_degraded = False
+            return
+        if not self._link_degraded and loss >= cfg.fs_link_loss:
+            self._link_degraded = True
+            self.last_failsafe = "link"
+            text = f"failsafe: sensor link degraded ({100.0 * loss:.0f}% of IMU samples lost)"
+            if self.mode in (Mode.TAKEOFF, Mode.TRACK):
+                self._enter(Mode.HOLD, text, Severity.CRITICAL)
+            elif self.mode == Mode.HOLD:
+                self.announce(Severity.CRITICAL, text + "; holding")
+            else:
+                self.announce(Severity.CRITICAL, text + f"; {self.mode.name} continues")
+            self._link_hold_since = t if self.mode == Mode.HOLD else None
+        elif self._link_degraded and loss < 0.5 * cfg.fs_link_loss:
+            self._link_degraded = False
+            self._link_hold_since = None
+            self.announce(Severity.NOTICE, f"sensor link recovered ({100.0 * loss:.0f}% of IMU samples lost)")
+        if (self._link_degraded and self.mode == Mode.HOLD and self._link_hold_since is not None
+                and cfg.fs_link_land_t > 0.0 and t - self._link_hold_since >= cfg.fs_link_land_t):
+            self._link_hold_since = None
+            self._enter(Mode.LAND, f"failsafe: sensor link still degraded after {cfg.fs_link_land_t:g} s",
                         Severity.CRITICAL)

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-__all__ = ["Verdict", "InputLimits", "ImuSample", "FlowSample", "TargetSample", "InputGate",
+__all__ = ["Verdict", "InputLimits", "ImuSample", "FlowSample", "TargetSample", "InputGate", "SampleLoss",
            "PROFILES", "RESET_BIT", "MAG_BITS", "IMU_BITS"]
 
 RESET_BIT = 1 << 31
@@ -119,6 +119,7 @@ class InputGate:
         self._offset_usec = 0
         self.flight_usec = 0                    # the autopilot's flight clock
         self._period_usec = 4000                # last in-order IMU period (for the restart offset)
+        self.loss = SampleLoss()                # IMU samples missing on the link (FS_LINK_PCT)
 
     # --- profile
     def wants(self, msg_type: str) -> bool:
@@ -157,8 +158,10 @@ class InputGate:
         if verdict == Verdict.RESET:
             if last is not None:
                 self._offset_usec = self.flight_usec + self._period_usec - t_usec
+            self.loss.reset()
         elif last is not None:
             self._period_usec = min(t_usec - last, 1_000_000)
+        self.loss.add(t_usec)
         self.last_t_usec = t_usec
         self._last_had_reset = reset
         self.flight_usec = t_usec + self._offset_usec
@@ -271,3 +274,48 @@ class InputGate:
             return None
         self.counters["battery_accepted"] += 1
         return volts, pct
+
+
+class SampleLoss:
+    """The fraction of IMU samples that never arrived, per window of the sender's clock.
+
+    Free-running over a lossy link, a lost datagram is a missing ``time_usec``: over each
+    window the samples expected are the span divided by the sampling period (the shortest
+    interval seen in the window: with anything short of total loss some neighbours arrive
+    together) and ``fraction`` is 1 - received / expected of the last complete window.  In
+    lockstep nothing is missing (the simulator resends; a lost datagram costs wall time
+    only), so this stays 0 there.
+    """
+
+    __slots__ = ("window_usec", "fraction", "_start", "_last", "_count", "_period")
+
+    def __init__(self, window_s: float = 1.0):
+        self.window_usec = int(window_s * 1e6)
+        self.fraction = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self._start = self._last = None
+        self._count = 0
+        self._period = None
+
+    def add(self, t_usec: int) -> None:
+        """One in-order sample (after any verdict but REPEAT / OLD)."""
+        last = self._last
+        if last is None or t_usec <= last:
+            self._start = self._last = t_usec
+            self._count = 1
+            self._period = None
+            return
+        dt = t_usec - last
+        if self._period is None or dt < self._period:
+            self._period = dt
+        self._last = t_usec
+        self._count += 1
+        span = t_usec - self._start
+        if span >= self.window_usec:
+            expected = span / self._period + 1.0
+            self.fraction = max(0.0, 1.0 - self._count / expected)
+            self._start = t_usec
+            self._count = 1
+            self._period = None

@@ -98,6 +98,8 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("FS_GCS_ENABLE", 0.0, 0.0, 1.0, "1: ground-station link loss failsafe on (off by default)", True),
     _own("FS_GCS_TMO", 5.0, 1.0, 60.0, "no message from a ground station for this long (wall clock) -> HOLD [s]"),
     _own("FS_GCS_LAND_T", 10.0, 0.0, 300.0, "link still lost this long in HOLD -> LAND [s] (0 = never)"),
+    _own("FS_LINK_PCT", 20.0, 0.0, 100.0, "sensor link losing this share of IMU samples (per second) in flight -> HOLD [%] (0 off)"),
+    _own("FS_LINK_LAND_T", 5.0, 0.0, 300.0, "sensor link still degraded this long in HOLD -> LAND [s] (0 = never)"),
     # --- inputs
     _own("IN_STALE_S", 0.5, 0.01, 10.0, "aiding samples older than this against the flight clock are rejected [s]"),
     _own("IN_MAX_DT", 0.1, 0.005, 2.0, "an IMU gap longer than this (flight clock) re-initialises the estimator [s]"),
