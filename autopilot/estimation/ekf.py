@@ -19,6 +19,8 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from . import ekf_model as m
+from .ekf_kernels import KERNELS
+from .ekf_kernels import warm as ekf_warm
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 from .types import EkfParams, NavEstimate, TestRatios
 
@@ -66,6 +68,7 @@ class Ekf:
         self._H = {k: np.zeros((k, N_STATES)) for k in (1, 2, 3)}
         self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
         self.counters: dict[str, int] = {}
+        ekf_warm()          # the compiled kernels, loaded now rather than at the first sample
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -192,14 +195,19 @@ class Ekf:
         self._acc_ned = acc
         kf.x[I_V:I_R + 2] = (*vel, *pos, bgx, bgy, bgz, x[I_BAZ], *rel)
         f_ned = (acc[0], acc[1], acc[2] - p.gravity)
-        m.fill_transition(self._F, r, f_ned, dt)
-        m.fill_process_noise(self._Q, dt, p.gyro_noise, p.accel_noise, p.gyro_bias_rw,
-                             p.accel_bias_rw, p.target_accel_noise)
         # filterpy's predict is P = F P F^T + Q (plus copies of the prior nobody reads)
-        P = self._F @ kf.P
-        P = P @ self._F.T
-        P += self._Q
-        kf.P = P
+        if KERNELS is not None:
+            kf.P = KERNELS["propagate"](kf.P, r, f_ned[0], f_ned[1], f_ned[2], dt, p.gyro_noise ** 2,
+                                        p.accel_noise ** 2, p.gyro_bias_rw ** 2, p.accel_bias_rw ** 2,
+                                        p.target_accel_noise ** 2)
+        else:
+            m.fill_transition(self._F, r, f_ned, dt)
+            m.fill_process_noise(self._Q, dt, p.gyro_noise, p.accel_noise, p.gyro_bias_rw,
+                                 p.accel_bias_rw, p.target_accel_noise)
+            P = self._F @ kf.P
+            P = P @ self._F.T
+            P += self._Q
+            kf.P = P
         self.counters["predict"] += 1
         # no velocity aiding (no flow over the floor, on the ground): hold the velocity at
         # zero loosely, as PX4 does without aiding, so tilt and accel bias stay observable
@@ -226,12 +234,18 @@ class Ekf:
         g2 = gate * gate
         if n == 1:
             h = H[0]
-            pht = P @ h
-            s = float(h @ pht) + float(R[0, 0])
             if residual is None:
                 y0 = float(z[0]) - float(hx[0])
             else:
                 y0 = float(residual(np.array(z, dtype=float), np.array(hx, dtype=float))[0])
+            if KERNELS is not None:
+                # gate and (if accepted) apply in one compiled call, in place
+                ratio, s = KERNELS["fuse_scalar"](P, kf.x, h, float(R[0, 0]), y0, g2)
+                kf.y = np.array((y0,))
+                kf.S = np.array(((s,),))
+                return self._fused(kind, ratio_key, ratio, P)
+            pht = P @ h
+            s = float(h @ pht) + float(R[0, 0])
             kf.y = np.array((y0,))
             kf.S = np.array(((s,),))
             ratio = y0 * y0 / (g2 * s)
@@ -277,6 +291,24 @@ class Ekf:
         P += P.T
         P *= 0.5
         kf.P = P
+        return True
+
+    def _fused(self, kind: str, ratio_key: str | None, ratio: float, P) -> bool:
+        """Bookkeeping of a scalar update the kernel gated (and applied, if accepted)."""
+        if ratio_key is not None:
+            self._ratios[ratio_key] = ratio
+        if not ratio <= 1.0:  # also catches NaN
+            self.counters[f"{kind}_rejected"] += 1
+            if self._reject_since[kind] is None:
+                self._reject_since[kind] = self._t_usec
+            return False
+        self._reject_since[kind] = None
+        self.counters[f"{kind}_accepted"] += 1
+        x = self._kf.x
+        dth = x[I_TH:I_TH + 3].tolist()
+        if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
+            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
+            x[I_TH:I_TH + 3] = 0.0
         return True
 
     def _rejected_for(self, kind: str) -> float:
@@ -534,10 +566,15 @@ class Ekf:
         kf = self._kf
         x = kf.x.tolist()
         P = kf.P
-        d = P.diagonal().tolist()
+        if KERNELS is not None:
+            diag, finite, asym = KERNELS["stats"](P)
+            d = diag.tolist()
+        else:
+            d = P.diagonal().tolist()
+            finite = math.isfinite(float(P.sum()))
+            asym = float(np.abs(P - P.T).max())
         q = self._q
         roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
-        finite = math.isfinite(float(P.sum()))
         std_tilt = math.sqrt(max(d[0] + d[1], 0.0))
         std_yaw = math.sqrt(max(d[2], 0.0))
         std_vel = math.sqrt(max(d[3] + d[4] + d[5], 0.0))
@@ -545,7 +582,7 @@ class Ekf:
         std_t = math.sqrt(max(d[I_R] + d[I_R + 1], 0.0))
         std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
         healthy = (self._aligned and finite and min(d) > 0.0
-                   and float(np.abs(P - P.T).max()) <= 1e-9 * max(d)
+                   and asym <= 1e-9 * max(d)
                    and std_tilt < p.health_tilt_std and std_vel < p.health_vel_std
                    and std_h < p.health_height_std)
         converged = (healthy and (self._t_usec - self._t_aligned) * 1e-6 >= p.conv_min_time_s

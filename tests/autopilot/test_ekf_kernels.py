@@ -1,0 +1,74 @@
+"""The EKF's compiled covariance kernels against the numpy forms they replace."""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.estimation import ekf_model as m
+from autopilot.estimation.ekf_kernels import KERNELS
+
+pytestmark = pytest.mark.skipif(KERNELS is None, reason="numba not available")
+
+
+def _random_cov(rng, n=m.N_STATES):
+    a = rng.normal(size=(n, n))
+    return a @ a.T * 0.01 + np.eye(n) * 1e-3
+
+
+def test_propagate_is_f_p_ft_plus_q():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        P = _random_cov(rng)
+        q = m.quat_normalize(tuple(rng.normal(size=4)))
+        r = m.quat_to_dcm(q)
+        f_ned = tuple(rng.normal(size=3) * 3.0 + (0.0, 0.0, -9.8))
+        dt = float(rng.uniform(0.001, 0.02))
+        noise = (0.01, 0.3, 1e-4, 1e-3, 0.8)
+        F, Q = np.eye(m.N_STATES), np.zeros((m.N_STATES, m.N_STATES))
+        m.fill_transition(F, r, f_ned, dt)
+        m.fill_process_noise(Q, dt, *noise)
+        want = F @ P @ F.T + Q
+        got = KERNELS["propagate"](P, r, *f_ned, dt, *(v * v for v in noise))
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
+def test_fuse_scalar_is_the_kalman_update_and_gates():
+    rng = np.random.default_rng(2)
+    for trial in range(20):
+        P = _random_cov(rng)
+        x = rng.normal(size=m.N_STATES)
+        h = np.zeros(m.N_STATES)
+        h[rng.integers(m.N_STATES, size=3)] = rng.normal(size=3)
+        r_var, y, g2 = 0.01, float(rng.normal()) * 0.1, 25.0
+        pht = P @ h
+        s = float(h @ pht) + r_var
+        K = pht / s
+        want_x = x + K * y
+        want_P = P - np.outer(K, pht)
+        want_P = 0.5 * (want_P + want_P.T)
+        Pk, xk = P.copy(), x.copy()
+        ratio, s_k = KERNELS["fuse_scalar"](Pk, xk, h, r_var, y, g2)
+        assert s_k == pytest.approx(s, rel=1e-12)
+        assert ratio == pytest.approx(y * y / (g2 * s), rel=1e-12)
+        assert np.allclose(xk, want_x, rtol=1e-12, atol=1e-15)
+        assert np.allclose(Pk, want_P, rtol=1e-12, atol=1e-15)
+        assert np.array_equal(Pk, Pk.T)
+    # a gated-out innovation changes nothing
+    P = _random_cov(rng)
+    x = rng.normal(size=m.N_STATES)
+    h = np.zeros(m.N_STATES)
+    h[2] = 1.0
+    Pk, xk = P.copy(), x.copy()
+    ratio, _ = KERNELS["fuse_scalar"](Pk, xk, h, 1e-6, 100.0, 9.0)
+    assert ratio > 1.0 and np.array_equal(Pk, P) and np.array_equal(xk, x)
+
+
+def test_stats_match_numpy():
+    rng = np.random.default_rng(3)
+    P = _random_cov(rng)
+    P[3, 4] += 1e-3
+    d, finite, asym = KERNELS["stats"](P)
+    assert np.array_equal(d, P.diagonal()) and finite
+    assert asym == pytest.approx(float(np.abs(P - P.T).max()))
+    P[5, 5] = math.nan
+    assert not KERNELS["stats"](P)[1]
