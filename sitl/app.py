@@ -46,8 +46,10 @@ def _log(text: str) -> None:
 class FrameSaver:
     """``--save-frames DIR``: ``frame_000123.png`` per rendered frame and ``frames.csv``."""
 
+    # qw..qz: the vehicle's attitude at capture (body -> NED), so that a camera node replaying
+    # the folder (quad-camera) takes the moments on the floor plane as the onboard extractor did
     COLUMNS = ("index", "time_s", "detected", "u_px", "v_px", "length_px", "heading_rad", "bbox_w_px",
-               "bbox_h_px", "area_px")
+               "bbox_h_px", "area_px", "qw", "qx", "qy", "qz")
 
     def __init__(self, directory: str):
         import cv2  # only needed when saving
@@ -70,12 +72,13 @@ class FrameSaver:
         path = self.path_for(fr.index)
         self._cv2.imwrite(str(path), fr.image)
         f = fr.features
+        q = tuple(repr(float(c)) for c in fr.quaternion)
         if f is None:
-            self._csv.writerow((fr.index, f"{fr.time_usec * 1e-6:.6f}", 0, "", "", "", "", "", "", ""))
+            self._csv.writerow((fr.index, f"{fr.time_usec * 1e-6:.6f}", 0, "", "", "", "", "", "", "") + q)
         else:
             self._csv.writerow((fr.index, f"{fr.time_usec * 1e-6:.6f}", 1, f"{f.u:.3f}", f"{f.v:.3f}",
                                 f"{f.length_px:.3f}", f"{f.heading:.5f}", f"{f.bbox_w:g}", f"{f.bbox_h:g}",
-                                f"{f.area_px:.2f}"))
+                                f"{f.area_px:.2f}") + q)
         self.frames += 1
         return str(path)
 
