@@ -37,7 +37,6 @@ from autopilot.vision.pinhole import down_in_body
 from sitl.battery import Battery, BatteryStatus
 from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture
 from sitl.config import ConfigError, load_section
-from sitl import dynamics_kernel
 from sitl.dynamics import Multirotor
 from sitl.params import SimParams
 from sitl.sensors.failure import Failure
@@ -204,7 +203,7 @@ class Simulation:
         streams = np.random.SeedSequence(self.seed).spawn(6)
         gens = [np.random.default_rng(s) for s in streams]
         self.dynamics = Multirotor(vehicle.airframe, gravity)
-        dynamics_kernel.warm()       # the compiled physics step, loaded now rather than mid-run
+        self._warm = False           # the compiled physics step is loaded at the first sample
         self.battery = Battery(vehicle.battery)
         self.wind = WindModel(rng=gens[0])
         self.imu = Imu(_section(vehicle, "imu", ImuConfig, rates.imu_hz, notes), gens[1])
@@ -330,6 +329,14 @@ class Simulation:
         t = self.time_usec
         if last is not None and last.time_usec == t:
             return last
+        if not self._warm:
+            # numba's import and cache load take about a second: before the first sample goes
+            # out (the program is ready for its ground stations sooner, and no autopilot sees a
+            # stall between two samples)
+            from sitl import dynamics_kernel
+
+            dynamics_kernel.warm()
+            self._warm = True
         dyn = self.dynamics
         q = dyn.quaternion
         height = -dyn.position[2]

@@ -1,0 +1,323 @@
+"""The full stack's speed (issue 6): figures, never assertions.
+
+    python bench/bench_stack.py [--runs 3] [--duration 60] [--quick] [--only NAME ...]
+
+1. ``stack``: ``quad-gcs run`` (quad-sitl + quad-autopilot + quad-gcs, three processes over
+   UDP, lockstep, physics 1 kHz, IMU and control 250 Hz, camera 30 Hz rendered and
+   detected, the full EKF and control, links signed as ``quad-gcs run`` signs them), the
+   demo's tracking flight (figure-8, 1 m/s, wind 0.45,0.15) of ``--duration`` s: real-time
+   factor (report.json's, simulated over wall time of the whole run), median of ``--runs``.
+2. ``transport``: in the same invocation, two bare pymavlink processes exchanging
+   HIL_SENSOR / HIL_ACTUATOR_CONTROLS in lockstep at 250 Hz (``bench_sitl``'s pair), and
+   the ratio of (1) to it.
+3. ``compute``: from the same flights, the autopilot's per-sample compute (receive to send:
+   p50, p99, max, printed by quad-autopilot on exit) and the SITL's cost per simulated
+   second by part (printed by quad-sitl on exit); and ``stack_inprocess`` (the same loop in
+   one process, CPU time per part, no scheduler).
+4. ``growth``: compute-bound RTF (in-process, CPU time) against the IMU rate (100, 250,
+   500, 1000 Hz) and the camera resolution (160x120 to 640x480); the full stack's RTF over
+   a 10-minute flight against a 1-minute one.
+5. ``memory``: peak RSS of each process (from the flights) and the start-up time of each
+   program (spawn to its first HEARTBEAT; ``quad-gcs --help`` to exit).
+6. ``parallel``: two ``quad-gcs run`` side by side (a sweep's two workers): both RTFs.
+
+The last line is ``SUMMARY {json}`` (``bench/run_all.py`` collects it into its table).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import select
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+BIN = Path(sys.executable).parent
+SUMMARY: dict[str, object] = {}
+
+
+def _free_ports(n):
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _program(name: str) -> list[str]:
+    script = BIN / name
+    return [str(script)] if script.exists() else [sys.executable, "-m", {"quad-sitl": "sitl.app",
+                                                                        "quad-autopilot": "autopilot.app",
+                                                                        "quad-gcs": "groundstation.cli"}[name]]
+
+
+def _peak_rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+# --- 1, 3, 5: one full-stack flight ------------------------------------------------------------
+def flight(duration: float, out: str, extra: list[str] | None = None) -> dict:
+    """One ``quad-gcs run`` of the demo flight; its report figures and the children's exit lines."""
+    cmd = _program("quad-gcs") + ["run", "--trajectory", "figure8", "--speed", "1.0", "--altitude", "1.0",
+                                   "--wind", "0.45,0.15", "--duration", str(duration), "--out", out,
+                                   "--no-plots", "--no-progress"] + (extra or [])
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    gcs_rss = 0.0
+    while proc.poll() is None:
+        rss = _peak_rss_mb(proc.pid)
+        gcs_rss = max(gcs_rss, rss or 0.0)
+        time.sleep(0.5)
+    output = proc.stdout.read()
+    wall = time.monotonic() - t0
+    res = {"wall_s": wall, "gcs_rss_mb": gcs_rss, "exit": proc.returncode}
+    try:
+        report = json.loads(Path(out, "report.json").read_text())
+    except (OSError, ValueError):
+        res["error"] = output[-500:]
+        return res
+    res.update(status=report.get("status"), rtf=report.get("timing", {}).get("rtf"),
+               rms_m=report.get("tracking", {}).get("rms_m"), in_view_pct=report.get("tracking", {}).get("in_view_pct"))
+    ap = _read(Path(out, "autopilot.log"))
+    m = re.search(r"per-sample compute \(receive to send\): p50 (\d+) us, p99 (\d+) us, max (\d+) us, "
+                  r"mean (\d+) us over (\d+) samples; peak RSS (\d+) MB", ap)
+    if m:
+        res.update(ap_p50_us=int(m[1]), ap_p99_us=int(m[2]), ap_max_us=int(m[3]), ap_mean_us=int(m[4]),
+                   ap_rss_mb=int(m[6]))
+    sl = _read(Path(out, "sitl.log"))
+    m = re.search(r"cost: physics ([\d.]+) ms, sensors ([\d.]+) ms, camera ([\d.]+) ms \((\d+) frames\), "
+                  r"link ([\d.]+) ms per simulated s; peak RSS (\d+) MB", sl)
+    if m:
+        res.update(sitl_physics_ms=float(m[1]), sitl_sensors_ms=float(m[2]), sitl_camera_ms=float(m[3]),
+                   sitl_link_ms=float(m[5]), sitl_rss_mb=int(m[6]))
+    return res
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def bench_stack(runs: int, duration: float, tmp: str) -> list[dict]:
+    print(f"\n[1] full stack, quad-gcs run, {duration:g} s tracking flight, {runs} runs")
+    results = []
+    for k in range(runs):
+        r = flight(duration, os.path.join(tmp, f"stack{k}"))
+        results.append(r)
+        print(f"    run {k + 1}: RTF {r.get('rtf')}x, status {r.get('status')}, RMS {r.get('rms_m')} m, "
+              f"in view {r.get('in_view_pct')} %, wall {r['wall_s']:.1f} s", flush=True)
+    rtfs = [r["rtf"] for r in results if r.get("rtf")]
+    if rtfs:
+        SUMMARY["stack_rtf_median"] = round(statistics.median(rtfs), 2)
+        print(f"    median RTF {statistics.median(rtfs):.2f}x (min {min(rtfs):.2f}, max {max(rtfs):.2f})")
+    return results
+
+
+# --- 2: the transport floor ----------------------------------------------------------------------
+def bench_transport(seconds: float = 10.0) -> float:
+    import bench_sitl
+
+    print("\n[2] transport floor: bare pymavlink HIL_SENSOR <-> HIL_ACTUATOR_CONTROLS, two processes, 250 Hz")
+    rtf = bench_sitl.baseline_rtf(seconds)
+    print(f"    {rtf:.1f}x real time")
+    SUMMARY["transport_rtf"] = round(rtf, 1)
+    return rtf
+
+
+# --- 3: compute split ----------------------------------------------------------------------------
+def report_compute(results: list[dict]) -> None:
+    print("\n[3] per-sample compute of the autopilot (receive to send) and the SITL's cost split, from the flights")
+    for k, r in enumerate(results):
+        if "ap_p50_us" in r:
+            print(f"    run {k + 1}: autopilot p50 {r['ap_p50_us']} us, p99 {r['ap_p99_us']} us, max {r['ap_max_us']} us"
+                  f" | sitl per simulated s: physics {r.get('sitl_physics_ms')} ms, sensors {r.get('sitl_sensors_ms')}"
+                  f" ms, camera {r.get('sitl_camera_ms')} ms, link {r.get('sitl_link_ms')} ms")
+    p99 = [r["ap_p99_us"] for r in results if "ap_p99_us" in r]
+    if p99:
+        SUMMARY["ap_p50_us"] = statistics.median(r["ap_p50_us"] for r in results if "ap_p50_us" in r)
+        SUMMARY["ap_p99_us"] = statistics.median(p99)
+        SUMMARY["ap_max_us"] = max(r["ap_max_us"] for r in results if "ap_max_us" in r)
+
+
+def inprocess(seconds: float, **kw) -> dict:
+    from stack_inprocess import InProcessStack
+
+    st = InProcessStack(**kw)
+    try:
+        wall = st.fly(seconds)
+        cpu = sum(st.cost.values())
+        sim_s = st.sim.time_s
+        return {"phase": st.phase, "sim_s": sim_s, "rtf_cpu": sim_s / cpu, "rtf_wall": sim_s / wall,
+                "us_per_tick": {k: v / st.ticks * 1e6 for k, v in st.cost.items()},
+                "ap": st.ap.compute_times.summary()}
+    finally:
+        st.close()
+
+
+def bench_inprocess(seconds: float) -> None:
+    print(f"\n[3b] the same loop in one process (stack_inprocess), {seconds:g} s of TRACK: CPU time per tick")
+    r = inprocess(seconds)
+    parts = ", ".join(f"{k} {v:.0f}" for k, v in r["us_per_tick"].items())
+    print(f"    compute-bound RTF {r['rtf_cpu']:.1f}x (CPU), {r['rtf_wall']:.1f}x (wall); us/tick: {parts}")
+    print(f"    autopilot per-sample: {r['ap']}")
+    SUMMARY["inprocess_rtf_cpu"] = round(r["rtf_cpu"], 1)
+
+
+# --- 4: growth -----------------------------------------------------------------------------------
+def bench_growth(seconds: float, long_duration: float, short_duration: float, tmp: str) -> None:
+    print(f"\n[4] growth: compute-bound RTF (in-process, CPU) against IMU rate and camera resolution, {seconds:g} s TRACK")
+    for hz in (100, 250, 500, 1000):
+        r = inprocess(seconds, imu_hz=hz)
+        print(f"    IMU {hz:5d} Hz: {r['rtf_cpu']:6.1f}x  ({r['phase']})", flush=True)
+        SUMMARY[f"growth_imu{hz}_rtf"] = round(r["rtf_cpu"], 1)
+    for w, h in ((160, 120), (320, 240), (640, 480)):
+        r = inprocess(seconds, camera=(w, h))
+        print(f"    camera {w}x{h}: {r['rtf_cpu']:6.1f}x  ({r['phase']})", flush=True)
+        SUMMARY[f"growth_cam{w}_rtf"] = round(r["rtf_cpu"], 1)
+    print(f"    flight length: the full stack, {short_duration:g} s against {long_duration:g} s")
+    short = flight(short_duration, os.path.join(tmp, "short"))
+    long_ = flight(long_duration, os.path.join(tmp, "long"))
+    if short.get("rtf") and long_.get("rtf"):
+        ratio = long_["rtf"] / short["rtf"]
+        print(f"    {short_duration:g} s: RTF {short['rtf']}x; {long_duration:g} s: RTF {long_['rtf']}x "
+              f"(ratio {ratio:.3f}); peak RSS sitl {short.get('sitl_rss_mb')} -> {long_.get('sitl_rss_mb')} MB, "
+              f"autopilot {short.get('ap_rss_mb')} -> {long_.get('ap_rss_mb')} MB")
+        SUMMARY["long_over_short_rtf"] = round(ratio, 3)
+
+
+# --- 5: memory and start-up ----------------------------------------------------------------------
+def _first_heartbeat(cmd: list[str], listen: socket.socket | None, poke: tuple[str, int] | None,
+                     timeout: float = 20.0) -> float | None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        sock = listen or socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if poke is not None:
+            sock.bind(("127.0.0.1", 0))
+
+        class W:
+            def write(self, b):
+                if poke is not None:
+                    sock.sendto(b, poke)
+
+        mav = mavlink.MAVLink(W(), 255, 190)
+        mav.robust_parsing = True
+        while time.monotonic() - t0 < timeout:
+            if poke is not None:
+                mav.heartbeat_send(6, 8, 0, 0, 0)
+            r, _, _ = select.select([sock], [], [], 0.02)
+            if r:
+                data = sock.recv(65535)
+                for m in mav.parse_buffer(data) or []:
+                    if m.get_type() == "HEARTBEAT":
+                        return time.monotonic() - t0
+        return None
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def bench_startup(results: list[dict]) -> None:
+    print("\n[5] peak RSS (from the flights) and start-up (spawn to first HEARTBEAT)")
+    for key, name in (("sitl_rss_mb", "quad-sitl"), ("ap_rss_mb", "quad-autopilot"), ("gcs_rss_mb", "quad-gcs")):
+        vals = [r[key] for r in results if r.get(key)]
+        if vals:
+            print(f"    {name:15s} peak RSS {max(vals):.0f} MB")
+            SUMMARY[f"rss_{name.split('-')[1]}_mb"] = round(max(vals))
+    sim_port, ctl_port = _free_ports(2)
+    t_sitl = _first_heartbeat(_program("quad-sitl") + ["--autopilot", f"udpin:127.0.0.1:{sim_port}", "--control",
+                                                       f"udpin:127.0.0.1:{ctl_port}"], None, ("127.0.0.1", ctl_port))
+    listen = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listen.bind(("127.0.0.1", 0))
+    gcs_port = listen.getsockname()[1]
+    (sim2,) = _free_ports(1)
+    t_ap = _first_heartbeat(_program("quad-autopilot") + ["--sim", f"udpout:127.0.0.1:{sim2}", "--gcs",
+                                                          f"udpout:127.0.0.1:{gcs_port}"], listen, None)
+    listen.close()
+    t0 = time.monotonic()
+    subprocess.run(_program("quad-gcs") + ["--help"], cwd=ROOT, capture_output=True, timeout=60)
+    t_gcs = time.monotonic() - t0
+    for name, t in (("quad-sitl", t_sitl), ("quad-autopilot", t_ap), ("quad-gcs --help", t_gcs)):
+        print(f"    {name:15s} ready in {t:.2f} s" if t is not None else f"    {name:15s} no HEARTBEAT")
+        if t is not None:
+            SUMMARY[f"startup_{name.split()[0].split('-')[1]}_s"] = round(t, 2)
+
+
+# --- 6: two flights side by side -----------------------------------------------------------------
+def bench_parallel(duration: float, tmp: str) -> None:
+    import concurrent.futures as cf
+
+    print(f"\n[6] two quad-gcs run side by side ({duration:g} s flights)")
+    with cf.ThreadPoolExecutor(2) as pool:
+        futs = [pool.submit(flight, duration, os.path.join(tmp, f"par{k}")) for k in range(2)]
+        res = [f.result() for f in futs]
+    for k, r in enumerate(res):
+        print(f"    flight {k + 1}: RTF {r.get('rtf')}x, status {r.get('status')}, RMS {r.get('rms_m')} m")
+    rtfs = [r["rtf"] for r in res if r.get("rtf")]
+    if len(rtfs) == 2:
+        SUMMARY["parallel_rtf"] = f"{rtfs[0]:.1f} + {rtfs[1]:.1f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=60.0, help="tracking seconds of each full-stack flight")
+    ap.add_argument("--long", type=float, default=600.0, help="the long flight of the growth figure [s]")
+    ap.add_argument("--inprocess-seconds", type=float, default=20.0)
+    ap.add_argument("--quick", action="store_true", help="1 run of 20 s, a 120 s long flight, 8 s in-process")
+    ap.add_argument("--only", nargs="*", default=None,
+                    help="stack transport compute growth memory parallel (default: all)")
+    args = ap.parse_args()
+    if args.quick:
+        args.runs, args.duration, args.long, args.inprocess_seconds = 1, 20.0, 120.0, 8.0
+    only = set(args.only or ("stack", "transport", "compute", "growth", "memory", "parallel"))
+    with tempfile.TemporaryDirectory(prefix="bench_stack_") as tmp:
+        results: list[dict] = []
+        if only & {"stack", "compute", "memory"}:
+            results = bench_stack(args.runs, args.duration, tmp)
+        if "transport" in only:
+            base = bench_transport()
+            if SUMMARY.get("stack_rtf_median"):
+                SUMMARY["stack_over_transport"] = round(SUMMARY["stack_rtf_median"] / base, 2)
+                print(f"    full stack / transport floor = {SUMMARY['stack_over_transport']}")
+        if "compute" in only:
+            report_compute(results)
+            bench_inprocess(args.inprocess_seconds)
+        if "growth" in only:
+            bench_growth(args.inprocess_seconds, args.long, 60.0 if not args.quick else 20.0, tmp)
+        if "memory" in only:
+            bench_startup(results)
+        if "parallel" in only:
+            bench_parallel(args.duration, tmp)
+    print("SUMMARY " + json.dumps(SUMMARY), flush=True)
+
+
+if __name__ == "__main__":
+    main()
