@@ -34,6 +34,10 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (needs MAVLI
 __all__ = ["mavlink", "Link", "LinkError", "PortInUseError", "open_link", "parse_url", "Endpoint"]
 
 _MAX_DATAGRAM = 65535
+_V2, _V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
+_V2_HEADER, _V1_HEADER = mavlink.HEADER_LEN_V2, mavlink.HEADER_LEN_V1   # including the start marker
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 class LinkError(Exception):
@@ -240,10 +244,9 @@ class Link:
                     break
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on a later call
-                # A UDP datagram carries whole frames: whatever a previous (truncated or hostile)
-                # datagram left half-parsed must not swallow the frames of this one.
-                self._reset_parser()
-                msgs = self._parse(data)
+                # A UDP datagram carries whole frames: each is framed here on its own (nothing a
+                # previous truncated or hostile datagram left can swallow the frames of this one)
+                msgs = self._parse_datagram(data)
                 if msgs:
                     self._last_sender = addr
                     if self._dest is None:
@@ -267,6 +270,64 @@ class Link:
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+    def _parse_datagram(self, data: bytes) -> list:
+        """The frames of one datagram, decoded by pymavlink's ``MAVLink.decode`` (CRC, signature
+        and unsigned-frame policy, payload), framed here: pymavlink's byte-stream parser
+        (``parse_buffer``) costs as much again as the decoding, and a datagram needs no stream
+        state.  Same outcomes as ``parse_buffer`` with robust parsing: a bad prefix is skipped to
+        the next start marker, a frame failing its CRC or signature is dropped, a truncated tail
+        is dropped; each counts once in ``stats["rx_bad"]``."""
+        mav = self.mav
+        stats = self.stats
+        n = len(data)
+        stats["rx_bytes"] += n
+        mav.total_bytes_received += n
+        decode = mav.decode
+        tlog = self.tlog
+        out = []
+        i = 0
+        while i < n:
+            marker = data[i]
+            if marker == _V2:
+                if i + _V2_HEADER > n:
+                    stats["rx_bad"] += 1
+                    break
+                flags = data[i + 2]
+                end = i + _V2_HEADER + 2 + data[i + 1] + (_SIGNATURE_LEN if flags & _SIGNED else 0)
+            elif marker == _V1:
+                if i + _V1_HEADER > n:
+                    stats["rx_bad"] += 1
+                    break
+                flags = 0
+                end = i + _V1_HEADER + 2 + data[i + 1]
+            else:
+                i += 1
+                while i < n and data[i] != _V2 and data[i] != _V1:
+                    i += 1
+                stats["rx_bad"] += 1
+                mav.total_receive_errors += 1
+                continue
+            if end > n:
+                stats["rx_bad"] += 1
+                break
+            frame = bytearray(data[i:end])   # decode() appends to a slice of it: a bytearray
+            i = end
+            if flags & ~_SIGNED:
+                stats["rx_bad"] += 1         # an incompatibility flag we do not know
+                continue
+            try:
+                m = decode(frame)
+            except Exception:                # MAVError: CRC, signature, payload
+                stats["rx_bad"] += 1
+                mav.total_receive_errors += 1
+                continue
+            mav.total_packets_received += 1
+            stats["rx_frames"] += 1
+            if tlog is not None:
+                tlog.write(frame)
+            out.append(m)
+        return out
 
     def _parse(self, data: bytes) -> list:
         self.stats["rx_bytes"] += len(data)
