@@ -37,6 +37,7 @@ from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Te
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import LinkError, mavlink, open_link
+from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 
 __all__ = ["Autopilot", "main", "DEFAULT_SIM", "DEFAULT_GCS"]
 
@@ -47,6 +48,9 @@ TARGET_SYSTEM_ID = 201
 FORCE_MAGIC = 21196
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_GET_HOME_POSITION = 410
+NAMED_VALUE_INT_ID = 252            # REQUEST_MESSAGE of it: the rejected-input counters
+MIN_INTERVAL_US, MAX_INTERVAL_US = 1000.0, 1e8   # SET_MESSAGE_INTERVAL: at most 1 kHz, at least every 100 s
+SIM_LINK_ID = 1                     # MAVLink 2 signing link ids of our links (the GCS links follow)
 
 _S = mavlink
 _SENSOR_IMU = _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -419,6 +423,8 @@ class Autopilot:
             cmd = cmds.from_long(msg) if kind == "COMMAND_LONG" else cmds.from_int(msg)
             self.counters["commands"] += 1
             result, reason = cmds.dispatch(cmd, self.handlers)
+            if result != cmds.RESULT_ACCEPTED:
+                self.counters["cmd_refused"] = self.counters.get("cmd_refused", 0) + 1
             if result != cmds.RESULT_ACCEPTED and reason and not reason.startswith("~"):
                 self.announce(Severity.WARNING if result == cmds.RESULT_DENIED else Severity.INFO, reason)
             ack = self.mav.command_ack_encode(cmd.command, result, 0, 0, cmd.source_system, cmd.source_component)
@@ -505,6 +511,11 @@ class Autopilot:
         msgid, interval = c.p(1), c.p(2)
         if math.isnan(msgid) or math.isnan(interval):
             return cmds.RESULT_DENIED, "message interval: message id and interval needed"
+        if msgid == MSG["HEARTBEAT"]:
+            return cmds.RESULT_DENIED, "message interval: HEARTBEAT stays at 1 Hz (links are judged by it)"
+        if not (interval in (-1.0, 0.0) or MIN_INTERVAL_US <= interval <= MAX_INTERVAL_US):
+            return cmds.RESULT_DENIED, (f"message interval: {interval:g} us outside -1 (off), 0 (default) or "
+                                        f"{MIN_INTERVAL_US:g}..{MAX_INTERVAL_US:g} us")
         if not self.scheduler.set_interval_us(int(msgid), interval):
             return cmds.RESULT_DENIED, f"message interval: {int(msgid)} is not a stream"
         return cmds.RESULT_ACCEPTED, ""
@@ -518,6 +529,12 @@ class Autopilot:
 
     def _cmd_request_message(self, c: cmds.Command):
         msgid = c.p(1)
+        if msgid == NAMED_VALUE_INT_ID:
+            # the rejected-input counters, one NAMED_VALUE_INT each (docs/reliability.md)
+            self._after_ack = [self.mav.named_value_int_encode(self.time_boot_ms & 0xFFFFFFFF, name.encode(),
+                                                                min(value, 2**31 - 1))
+                               for name, value in self.rejected_input().items()]
+            return cmds.RESULT_ACCEPTED, ""
         if math.isnan(msgid) or not self.telemetry.supports(int(msgid)):
             return cmds.RESULT_DENIED, f"request message: {msgid:g} not supported"
         return self._send_after_ack(int(msgid))
@@ -594,6 +611,21 @@ class Autopilot:
                             self._internal_error("ground-station message", msg, exc)
         self._periodic(wall)
 
+    def rejected_input(self) -> dict[str, int]:
+        """What was refused, by kind (NAMED_VALUE_INT names, at most 10 characters):
+        link-level frames (bad bytes, foreign senders, signing), sensor samples, commands,
+        parameter requests, and messages whose handling failed."""
+        links = [self.sim.link] + self.gcs_links
+        out = {"rx_bad": sum(l.stats.get("rx_bad", 0) for l in links),
+               "rx_foreign": sum(l.stats.get("rx_foreign", 0) for l in links)}
+        for name, short in (("unsigned", "unsigned"), ("bad_signature", "bad_sig"), ("replayed", "replayed")):
+            out[short] = sum(rejections(l)[name] for l in links)
+        g = self.gate.counters
+        out.update(in_nan=g["nan"], in_absurd=g["absurd"], in_stale=g["stale"], in_order=g["out_of_order"],
+                   cmd_refuse=self.counters.get("cmd_refused", 0), prm_refuse=self.param_service.refused,
+                   errors=self.counters.get("errors", 0))
+        return out
+
     def _internal_error(self, where: str, msg, exc: Exception) -> None:
         """A bug or a hostile message must not stop the autopilot: count it, say it once per kind."""
         key = (where, type(exc).__name__, msg.get_type())
@@ -648,6 +680,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", choices=("sitl", "hardware"), default="sitl",
                     help="input profile: sitl (HIL_* messages, lockstep) or hardware (also HIGHRES_IMU / "
                          "SCALED_IMU / OPTICAL_FLOW_RAD)")
+    ap.add_argument("--signing-key", metavar="FILE", default=None,
+                    help="sign every link with this MAVLink 2 key and refuse unsigned, wrongly signed and "
+                         "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
     ap.add_argument("--origin", metavar="LAT,LON[,ALT]", type=_parse_origin, default=None,
                     help="NED origin for GLOBAL_POSITION_INT / HOME_POSITION (default the ORIGIN_* parameters: "
                          "47.397742,8.545594,0)")
@@ -670,18 +705,31 @@ def main(argv=None) -> int:
             except ParamError as exc:
                 print(f"quad-autopilot: --origin: {exc}", file=sys.stderr)
                 return 2
+    key = None
+    if args.signing_key:
+        try:
+            key = load_key(args.signing_key, warn=lambda t: print(f"quad-autopilot: warning: {t}", file=sys.stderr))
+        except KeyFileError as exc:
+            print(f"quad-autopilot: {exc}", file=sys.stderr)
+            return 2
     try:
         ap = Autopilot(params, sim_url=args.sim, gcs_urls=tuple(args.gcs) if args.gcs else DEFAULT_GCS,
                        profile=args.profile, params_path=args.params, origin=args.origin)
     except LinkError as exc:
         print(f"quad-autopilot: {exc}", file=sys.stderr)
         return 2
+    if key is not None:
+        enable_signing(ap.sim.link, key, SIM_LINK_ID)
+        for i, link in enumerate(ap.gcs_links):
+            enable_signing(link, key, SIM_LINK_ID + 1 + i)
     signal.signal(signal.SIGINT, ap.stop)
     signal.signal(signal.SIGTERM, ap.stop)
     try:
         ap.run()
     finally:
         ap.close()
+        print("quad-autopilot: rejected input: " + ", ".join(f"{k} {v}" for k, v in ap.rejected_input().items()),
+              file=sys.stderr, flush=True)
         import resource
 
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux

@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_positive, default=3.0,
                    help="seconds to wait for a HEARTBEAT before giving up (default 3)")
     p.add_argument("--json", action="store_true", help="machine-readable output (one JSON object)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="sign our links with this MAVLink 2 key and refuse unsigned, wrongly signed and replayed "
+                        "frames (quad-gcs signing setup; docs/reliability.md)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sub.add_parser("status", help="one line: mode, armed, position, attitude, target, link")
@@ -140,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
                    help="set an autopilot parameter before take-off (repeatable); a refused value fails the run")
     r.add_argument("--realtime", action="store_true", help="quad-sitl --speed 1 instead of lockstep")
+    r.add_argument("--no-signing", action="store_true",
+                   help="do not sign the links between the processes of the run (signed by default: a fresh key "
+                        "per run, or the --signing-key given before the command)")
     r.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<timestamp>)")
     r.add_argument("--video", action="store_true", help="save camera frames and write video.mp4")
     r.add_argument("--no-plots", action="store_true")
@@ -173,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--video", action="store_true")
     rp = sub.add_parser("report", help="recompute RUN_DIR/report.json from its tlogs")
     rp.add_argument("run_dir", metavar="RUN_DIR")
+    from .signing import add_parser as add_signing_parser
+
+    add_signing_parser(sub)
     return p
 
 
@@ -183,8 +192,23 @@ def main(argv=None) -> int:
         args.sim = False
     from .commands import COMMANDS
 
+    if args.signing_key and args.command != "signing":
+        from mavio.signing import KeyFileError, load_key
+
+        from . import client
+
+        try:
+            client.DEFAULT_SIGNING_KEY = load_key(
+                args.signing_key, warn=lambda t: print(f"quad-gcs: warning: {t}", file=sys.stderr))
+        except KeyFileError as exc:
+            print(f"quad-gcs: {exc}", file=sys.stderr)
+            return 2
+    if args.command == "signing":
+        from .signing import cmd_signing as handler
+    else:
+        handler = COMMANDS[args.command]
     try:
-        result = COMMANDS[args.command](args)
+        result = handler(args)
     except KeyboardInterrupt:
         _emit(args, False, "interrupted", {})
         return 130

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import queue
 import struct
 import threading
@@ -21,6 +22,7 @@ import time
 from dataclasses import dataclass
 
 from mavio.link import LinkError, mavlink, open_link
+from mavio.signing import enable_signing
 
 __all__ = [
     "GcsError", "NoVehicleError", "CommandDenied", "MavClient", "mode_name", "mode_custom",
@@ -29,6 +31,8 @@ __all__ = [
 ]
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
+# MAVLink 2 signing: the key every MavClient signs with unless given one (quad-gcs --signing-key)
+DEFAULT_SIGNING_KEY = None
 AUTOPILOT_SYSTEM, SIM_SYSTEM, TARGET_SYSTEM = 1, 200, 201
 
 # PX4 custom_mode numbering (BRIEF): custom_mode = main << 16 | sub << 24, main 4 = AUTO.
@@ -90,6 +94,14 @@ def command_name(cmd: int) -> str:
     return _CMD_NAMES.get(cmd, str(cmd)).replace("MAV_CMD_", "")
 
 
+_LINK_IDS = iter(range(1, 1 << 30))
+
+
+def _link_id() -> int:
+    """1..255, different for each client of this process and (mostly) from other processes."""
+    return (os.getpid() * 7 + next(_LINK_IDS)) % 255 + 1
+
+
 def _f32(value: float) -> float:
     return struct.unpack("<f", struct.pack("<f", value))[0]
 
@@ -99,13 +111,18 @@ class MavClient:
 
     HEARTBEAT_PERIOD = 1.0
 
-    def __init__(self, url: str, *, tlog=None, name: str = "vehicle"):
+    def __init__(self, url: str, *, tlog=None, name: str = "vehicle", signing_key=None):
         self.url = url
         self.name = name
         try:
             self.link = open_link(url, system=GCS_SYSTEM, component=GCS_COMPONENT, tlog=tlog)
         except LinkError as exc:
             raise GcsError(str(exc)) from None
+        key = signing_key if signing_key is not None else DEFAULT_SIGNING_KEY
+        if key is not None:
+            # a link id of our own: several quad-gcs processes (system 255, component 190) can
+            # talk to one vehicle without their signed streams looking like replays of each other
+            enable_signing(self.link, key, _link_id())
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._listeners: list[tuple[object, queue.Queue]] = []
@@ -200,6 +217,13 @@ class MavClient:
         self._stop.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=1.0)
+        if not self._thread.is_alive():
+            # what arrived before we were asked to stop is recorded too (nothing lost in the tlog)
+            try:
+                for msg in self.link.recv():
+                    self._handle(msg)
+            except Exception:
+                pass
         self.link.close()
 
     def __enter__(self):

@@ -169,6 +169,29 @@ class _Flight:
         self.notes: list[str] = []
         self.t_track_start = None
         self.t_flown = 0.0
+        self._key = None            # the run's signing key (None: unsigned, --no-signing)
+        self._key_dir = None        # a private folder holding a fresh key for the children
+
+    def _signing_key_path(self) -> str | None:
+        """The key file the children get: quad-gcs --signing-key FILE, else a fresh key in a
+        private temporary folder (removed at the end), or None with --no-signing."""
+        if getattr(self.args, "no_signing", False):
+            return None
+        from mavio import signing
+
+        from . import client
+
+        given = getattr(self.args, "signing_key", None)
+        if given and client.DEFAULT_SIGNING_KEY is not None:
+            self._key = client.DEFAULT_SIGNING_KEY
+            return os.path.abspath(given)
+        if self._key_dir is None:
+            import tempfile
+
+            self._key_dir = tempfile.mkdtemp(prefix="quadtrack-key-")   # mode 0700
+            self._key = signing.new_key()
+            signing.write_key(os.path.join(self._key_dir, "signing.key"), self._key, comment="quad-gcs run: this run only")
+        return os.path.join(self._key_dir, "signing.key")
 
     # --- processes ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -184,10 +207,16 @@ class _Flight:
                 sitl_cmd += ["--save-frames", os.path.join(self.run_dir, "frames")]
             ap_cmd = _program("quad-autopilot", "autopilot.app") + [
                 "--sim", f"udpout:127.0.0.1:{ports['sim_ap']}", "--gcs", f"udpin:127.0.0.1:{ports['gcs']}"]
+            key_path = self._signing_key_path()
+            if key_path is not None:       # every link of the run signed (docs/reliability.md)
+                sitl_cmd += ["--signing-key", key_path]
+                ap_cmd += ["--signing-key", key_path]
             self.children.append(ChildProcess("quad-sitl", sitl_cmd, os.path.join(self.run_dir, "sitl.log")))
             self.children.append(ChildProcess("quad-autopilot", ap_cmd, os.path.join(self.run_dir, "autopilot.log")))
-            self.vehicle = MavClient(f"udpout:127.0.0.1:{ports['gcs']}", tlog=self.ap_tlog, name="vehicle")
-            self.sim = MavClient(f"udpout:127.0.0.1:{ports['control']}", tlog=self.sim_tlog, name="sim")
+            self.vehicle = MavClient(f"udpout:127.0.0.1:{ports['gcs']}", tlog=self.ap_tlog, name="vehicle",
+                                     signing_key=self._key)
+            self.sim = MavClient(f"udpout:127.0.0.1:{ports['control']}", tlog=self.sim_tlog, name="sim",
+                                 signing_key=self._key)
             try:
                 self._wait_alive(self.sim, SIM_SYSTEM, "quad-sitl")
                 self._wait_alive(self.vehicle, AUTOPILOT_SYSTEM, "quad-autopilot")
@@ -237,6 +266,11 @@ class _Flight:
         try:
             self._teardown_processes()
         finally:
+            if self._key_dir is not None:       # the run's key dies with the run
+                import shutil
+
+                shutil.rmtree(self._key_dir, ignore_errors=True)
+                self._key_dir = None
             self.ap_tlog.close()
             self.sim_tlog.close()
 

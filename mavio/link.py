@@ -8,10 +8,15 @@ and owns the sockets:
 
 * ``udpin:HOST:PORT``  bind and serve clients. A client is an address that sent a *valid*
   MAVLink frame; it is dropped after ``client_timeout`` seconds (wall clock) of silence, and
-  with ``max_clients=1`` the latest sender replaces the previous one (a restarted peer).
+  with ``max_clients=1`` the latest sender replaces the previous one (a restarted peer) --
+  or, with ``takeover_after=S``, only once the current one has been silent for S seconds:
+  until then datagrams from any other address are dropped unread (``stats["rx_foreign"]``),
+  so a stray or hostile sender cannot take a live peer's stream.
   The port is bound without SO_REUSEADDR, so a port another process holds is refused with
   :class:`PortInUseError` instead of being shared.
-* ``udpout:HOST:PORT`` send to a fixed address from an ephemeral port; replies are read.
+* ``udpout:HOST:PORT`` send to a fixed address from an ephemeral port; replies are read
+  from that address only (anything else that reaches the port is dropped unread and
+  counted in ``stats["rx_foreign"]``).
 * ``tcp:HOST:PORT`` (client), ``tcpin:HOST:PORT`` (server) and serial devices
   (``/dev/ttyUSB0[,BAUD]`` or ``serial:/dev/x:BAUD``) go through pymavlink's port classes,
   but frames are still parsed here.
@@ -94,14 +99,17 @@ class Link:
     """
 
     def __init__(self, url: str, *, system: int, component: int, tlog=None,
-                 client_timeout: float | None = 5.0, max_clients: int | None = None):
+                 client_timeout: float | None = 5.0, max_clients: int | None = None,
+                 takeover_after: float | None = None):
         self.url = url
         self.endpoint = parse_url(url)
         self.tlog = tlog
         self.client_timeout = client_timeout
         self.max_clients = max_clients
+        self.takeover_after = takeover_after if max_clients == 1 else None
         self.clients: dict[tuple[str, int], float] = {}
-        self.stats = {"rx_frames": 0, "rx_bad": 0, "tx_frames": 0, "rx_bytes": 0, "tx_errors": 0}
+        self.stats = {"rx_frames": 0, "rx_bad": 0, "tx_frames": 0, "rx_bytes": 0, "tx_errors": 0,
+                      "rx_foreign": 0}
         self._sock: socket.socket | None = None
         self._port = None  # pymavlink port object for tcp / serial
         self._dest: tuple[str, int] | None = None
@@ -205,6 +213,12 @@ class Link:
     def last_sender(self):
         return self._last_sender
 
+    def _peer_live(self) -> bool:
+        """Single-client mode: the current client was heard within ``takeover_after``."""
+        if not self.clients:
+            return False
+        return time.monotonic() - max(self.clients.values()) < self.takeover_after
+
     def _register(self, addr) -> None:
         if self.max_clients == 1 and addr not in self.clients:
             self.clients.clear()
@@ -244,6 +258,13 @@ class Link:
                     break
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on a later call
+                if self._dest is not None:
+                    if addr != self._dest:
+                        self.stats["rx_foreign"] += 1
+                        continue
+                elif self.takeover_after is not None and addr not in self.clients and self._peer_live():
+                    self.stats["rx_foreign"] += 1
+                    continue
                 # A UDP datagram carries whole frames: each is framed here on its own (nothing a
                 # previous truncated or hostile datagram left can swallow the frames of this one)
                 msgs = self._parse_datagram(data)

@@ -21,6 +21,7 @@ from pathlib import Path
 from time import perf_counter
 
 from mavio.link import LinkError, mavlink
+from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 
 from sitl.config import ConfigError
 from sitl.link import AutopilotLink, ControlLink
@@ -36,6 +37,7 @@ DEFAULT_CONTROL = "udpin:127.0.0.1:14560"
 IDLE_WAIT_S = 0.1          # longest block in select: bounds the reaction to SIGTERM and heartbeats
 STALL_AFTER_S = 1.0        # no echo for this long (wall): the actuator stream is announced stopped
 SLOW_RESEND_S = 0.5        # ... and the sample is then resent at this interval
+AUTOPILOT_LINK_ID, CONTROL_LINK_ID = 1, 2   # MAVLink 2 signing link ids of the two links
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -365,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
     ap.add_argument("--spin-us", type=_spin, default=0.0, metavar="US",
                     help="lockstep: poll for the echo this long before blocking (default 0)")
+    ap.add_argument("--signing-key", metavar="FILE", default=None,
+                    help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
+                         "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
     ap.add_argument("--board", nargs="?", const="px4", choices=("px4", "ardupilot"), default=None,
                     help="play a flight-control board on the autopilot link (serial or UDP): it streams "
                          "HIGHRES_IMU, ATTITUDE_QUATERNION, OPTICAL_FLOW_RAD, DISTANCE_SENSOR, takes "
@@ -413,6 +418,16 @@ def main(argv: list[str] | None = None) -> int:
         sim.target.set_path(plan.waypoints)
         params.set("SIM_TGT_SPEED", plan.speed)   # the target's speed follows via the listener
 
+    key = None
+    if args.signing_key:
+        if args.board:
+            _log("--signing-key is not supported with --board yet (a board's link is the board's business)")
+            return 2
+        try:
+            key = load_key(args.signing_key, warn=lambda t: _log(f"warning: {t}"))
+        except KeyFileError as exc:
+            _log(str(exc))
+            return 2
     if args.board:
         if args.lockstep:
             _log("--board runs free (a board does not lockstep): use --speed N, not --lockstep")
@@ -444,6 +459,18 @@ def main(argv: list[str] | None = None) -> int:
         ctl.close()
         return 2
 
+    if key is not None:
+        enable_signing(ap_link.link, key, AUTOPILOT_LINK_ID)
+        enable_signing(ctl.link, key, CONTROL_LINK_ID, extra_encoders=(ctl.mav201,))
+
+    def rejected_input() -> dict[str, int]:
+        links = (ap_link.link, ctl.link)
+        out = {"rx_bad": sum(l.stats["rx_bad"] for l in links), "rx_foreign": sum(l.stats["rx_foreign"] for l in links)}
+        for name, short in (("unsigned", "unsigned"), ("bad_signature", "bad_sig"), ("replayed", "replayed")):
+            out[short] = sum(rejections(l)[name] for l in links)
+        return out
+
+    ctl.rejected_input = rejected_input
     runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6)
 
     def on_signal(signum, frame):
@@ -480,6 +507,7 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
         _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB")
+        _log("rejected input: " + ", ".join(f"{k} {v}" for k, v in rejected_input().items()))
     return code
 
 

@@ -30,6 +30,8 @@ __all__ = ["AutopilotLink", "ControlLink", "SIM_SYSTEM", "TARGET_SYSTEM", "chunk
 
 SIM_SYSTEM = 200
 TARGET_SYSTEM = 201
+NAMED_VALUE_INT_ID = 252   # REQUEST_MESSAGE of it on the control link: the rejected-input counters
+TAKEOVER_S = 1.0      # the autopilot link's current peer must be silent this long before another replaces it
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _G = 9.80665
 _STATUSTEXT_LEN = 50
@@ -80,7 +82,10 @@ class AutopilotLink:
 
     def __init__(self, url: str, *, tlog=None):
         self.url = url
-        self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, max_clients=1, tlog=tlog)
+        # one autopilot: a restarted one (a new address) takes over once the old one has been
+        # silent for TAKEOVER_S; a stray or hostile sender never takes a live autopilot's stream
+        self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, max_clients=1, tlog=tlog,
+                                    takeover_after=TAKEOVER_S)
         self.mav = self.link.mav
         self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
         self.peer = None                   # its address
@@ -165,6 +170,7 @@ class ControlLink:
         self.mission = MissionServer(self.mav201, on_mission, self.statustext_201, system_id=TARGET_SYSTEM)
         self._next_heartbeat = 0.0
         self._batch = _FrameBatch()
+        self.rejected_input: Callable[[], dict] | None = None   # set by the app: counters by kind
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -255,6 +261,23 @@ class ControlLink:
             self.params.handle(msg)
         elif kind.startswith("MISSION_"):
             self.mission.handle(msg)
+        elif kind == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE \
+                and msg.param1 == NAMED_VALUE_INT_ID and msg.target_system in (0, SIM_SYSTEM) \
+                and self.rejected_input is not None:
+            self._send_counters(msg)
+
+    def _send_counters(self, request) -> None:
+        """REQUEST_MESSAGE of NAMED_VALUE_INT: the rejected-input counters, then the ACK."""
+        addr = getattr(request, "_link_addr", None)
+        out = [self.mav.named_value_int_encode(0, name.encode(), min(int(v), 2**31 - 1))
+               for name, v in self.rejected_input().items()]
+        out.append(self.mav.command_ack_encode(request.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0,
+                                               request.get_srcSystem(), request.get_srcComponent()))
+        for m in out:
+            if addr is not None:
+                self.link.send_to(m, addr)
+            else:
+                self.link.send(m)
 
     def poll(self) -> None:
         """Receive and answer what the ground stations sent; mission retries."""

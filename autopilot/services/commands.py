@@ -4,7 +4,8 @@ Both kinds are normalised into one ``Command`` with seven float parameters, NaN 
 "unset" (BRIEF: in COMMAND_LONG NaN; in COMMAND_INT x and y of INT32_MAX and NaN floats).
 COMMAND_INT's x, y are the integers as floats (degE7 or local metres x 1e4, as the frame
 says); z is param7.  A handler returns ``(MAV_RESULT, reason)``; an unknown command is
-UNSUPPORTED and a handler that raises is FAILED, so every command gets exactly one ACK.
+UNSUPPORTED, an infinite parameter is DENIED before the handler runs, and a handler that
+raises is FAILED, so every command gets exactly one ACK.
 """
 from __future__ import annotations
 
@@ -62,6 +63,10 @@ def dispatch(cmd: Command, handlers: dict[int, Handler]) -> tuple[int, str]:
     handler = handlers.get(cmd.command)
     if handler is None:
         return RESULT_UNSUPPORTED, f"command {cmd.command} not supported"
+    # NaN means "unset" (BRIEF); an infinity means nothing: refused before any handler sees it
+    for i, v in enumerate(cmd.params, 1):
+        if math.isinf(v):
+            return RESULT_DENIED, f"command {cmd.command}: param{i} is {v}"
     try:
         return handler(cmd)
     except Exception as exc:  # a bug in one handler must not kill the autopilot; say so

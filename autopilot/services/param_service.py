@@ -23,12 +23,18 @@ def _name(raw) -> str:
     return raw.split("\x00", 1)[0]
 
 
+def _shown(name: str) -> str:
+    """A name as it may appear in a STATUSTEXT / log line (hostile bytes escaped)."""
+    return name if name.isprintable() and name.isascii() else ascii(name)
+
+
 class ParamService:
     def __init__(self, table: ParamTable, mav_factory, announce: Callable[[int, str], None]):
         """``mav_factory``: a pymavlink MAVLink object used only to encode messages."""
         self.table = table
         self.mav = mav_factory
         self.announce = announce
+        self.refused = 0          # requests refused (unknown names, bad values): a rejected-input counter
 
     def value_msg(self, name: str, index: int | None = None):
         t = self.table
@@ -50,18 +56,21 @@ class ParamService:
                 return [self.value_msg(t.by_index(msg.param_index).name, msg.param_index)], False
             name = _name(msg.param_id)
             if t.resolve(name) is None:
-                self.announce(4, f"param {name}: unknown")
+                self.refused += 1
+                self.announce(4, f"param {_shown(name)}: unknown")
                 return [], False
             return [self.value_msg(name)], False
         if kind == "PARAM_SET":
             name = _name(msg.param_id)
             if t.resolve(name) is None:
-                self.announce(4, f"param set refused: unknown parameter {name}")
+                self.refused += 1
+                self.announce(4, f"param set refused: unknown parameter {_shown(name)}")
                 return [], False
             try:
                 t.set(name, float(msg.param_value))
                 return [self.value_msg(name)], True
             except ParamError as exc:
+                self.refused += 1
                 self.announce(4, f"param set refused: {exc}")
                 return [self.value_msg(name)], False
         return [], False
