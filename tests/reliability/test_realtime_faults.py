@@ -7,20 +7,27 @@ The jitter: 20 ms (uniform 0-20 ms, first in first out) on the sensor direction,
 both. docs/reliability.md has what happens with 20 ms on *each* direction (0-40 ms of round
 trip): the vision height loop limit-cycles, so that case is a documented limit, not a test.
 """
+import json
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from mavio.link import mavlink
 from mavio.proxy import Faults
 
-from tests.integration.flight_helpers import AP, HOLD, LAND, STANDBY, TARGET, TRACK, circle_through_origin, upload_target_path
+from tests.integration.flight_helpers import (AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, circle_through_origin,
+                                              upload_target_path)
 
+from .fuzzer import udp_ports_of
 from .stack import Stack
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 M = mavlink
+ROOT = Path(__file__).resolve().parents[2]
 COMMANDS_LINK = Faults(loss=0.05)                 # autopilot -> simulator
 SENSOR_LINK = Faults(loss=0.05, jitter=0.020)     # simulator -> autopilot
 
@@ -73,6 +80,81 @@ def test_unsafe_requests_in_the_air_are_refused_with_a_reason(flight):
            and s.gcs.text_seen("take-off refused: already in the air", AP, since=mark)
            and s.gcs.text_seen("STANDBY refused: in the air", AP, since=mark), 3.0, "the refusals' reasons")
     assert s.armed() and s.mode() == TRACK
+
+
+FUZZ_FRAMES = 80_000          # the suite's budget is under 100,000
+FUZZ_RATE = 8_000.0           # frames per second, spread over every port
+
+
+def test_hostile_input_on_every_port_while_hovering(flight):
+    """The fuzzer (tests/reliability/fuzzer.py) on every UDP port of the simulator, the
+    autopilot and the proxy while the vehicle holds: nobody dies or stalls, the control loop
+    keeps its rate, the vehicle stays within 10 cm, and the counters say what was refused."""
+    s = flight
+    upload_target_path(s.sim, circle_through_origin(1.0), 0.0)           # the target stops
+    assert s.command(M.MAV_CMD_NAV_LOITER_UNLIM) == M.MAV_RESULT_ACCEPTED
+    s.wait(lambda: s.mode() == HOLD, 3.0, "HOLD")
+    s.sim_proxy.set("both", Faults())                                     # a clean link: only the fuzz
+    s.wait_sim(2.0, 10.0)
+    ref = s.sim.messages("LOCAL_POSITION_NED", SIM, time.monotonic() - 1.0)
+    hold = tuple(sum(getattr(m, k) for m in ref) / len(ref) for k in "xyz")
+    ports = sorted(udp_ports_of(s.sitl.pid) | udp_ports_of(s.ap.pid) | udp_ports_of(s.sim_proxy.pid))
+    assert len(ports) >= 5          # SITL: autopilot + control; autopilot: sim + GCS; proxy: listen + upstream
+    before = s.sim_proxy.stats()
+    hb0 = len(s.gcs.messages("HEARTBEAT", AP))
+    since = time.monotonic()
+    fuzzer = subprocess.Popen([sys.executable, "-m", "tests.reliability.fuzzer", *[str(p) for _, p in ports],
+                               "--frames", str(FUZZ_FRAMES), "--seconds", "15", "--rate", str(FUZZ_RATE),
+                               "--seed", "11"], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        s.wait(lambda: fuzzer.poll() is not None, 30.0, "the fuzzer to finish")
+    finally:
+        if fuzzer.poll() is None:
+            fuzzer.kill()
+    report = json.loads(fuzzer.stdout.read().strip().splitlines()[-1])
+    wall = time.monotonic() - since
+    s.pump(0.5)
+    after = s.sim_proxy.stats()
+    # alive, and not stalled: heartbeats at 1 Hz, truth streaming
+    assert s.ap.popen.poll() is None and s.sitl.popen.poll() is None
+    assert len(s.gcs.messages("HEARTBEAT", AP)) - hb0 >= int(wall) - 1
+    # the control loop's rate: HIL_ACTUATOR_CONTROLS per simulated second, against before the fuzz
+    acts = after["up"]["types"]["HIL_ACTUATOR_CONTROLS"]["count"] - before["up"]["types"]["HIL_ACTUATOR_CONTROLS"]["count"]
+    sim_s = (after["down"]["types"]["HIL_SENSOR"]["time_usec"] - before["down"]["types"]["HIL_SENSOR"]["time_usec"]) * 1e-6
+    rate = acts / sim_s
+    # the hover, from the simulator's truth
+    during = s.sim.messages("LOCAL_POSITION_NED", SIM, since)
+    worst = max(math.dist(hold, (m.x, m.y, m.z)) for m in during)
+    ap_counts = _counters(s.gcs, AP)
+    sim_counts = _counters(s.sim, SIM)
+    print(f"fuzz: {report['frames']} frames in {report['datagrams']} datagrams to {len(ports)} ports in "
+          f"{report['wall_s']:.1f} s ({report['kinds']}); control loop {rate:.1f} Hz over {sim_s:.1f} s simulated; "
+          f"hover within {100 * worst:.1f} cm; autopilot refused {ap_counts}; simulator refused {sim_counts}")
+    assert report["frames"] >= 0.9 * FUZZ_FRAMES and report["frames"] < 100_000
+    assert sim_s >= 0.8 * wall                                  # real time kept (no stall)
+    assert rate >= 0.97 * 250.0                                 # every IMU sample answered
+    assert worst <= 0.10
+    assert s.mode() == HOLD and s.armed()
+    assert ap_counts["rx_bad"] > 0 and ap_counts["rx_foreign"] > 0 and ap_counts["cmd_refuse"] > 0 \
+        and ap_counts["prm_refuse"] > 0 and ap_counts["errors"] == 0
+    assert sim_counts["rx_bad"] > 0 and sim_counts["rx_foreign"] > 0
+
+
+def _counters(station, system):
+    """REQUEST_MESSAGE NAMED_VALUE_INT: the rejected-input counters of ``system``."""
+    station.keep.add("NAMED_VALUE_INT")
+    for _ in range(3):
+        mark = len(station.log)
+        station.link.mav.command_long_send(system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                           float(M.MAVLINK_MSG_ID_NAMED_VALUE_INT), 0, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            station.pump(0.05)
+            out = {m.name: m.value for _, m in station.log[mark:]
+                   if m.get_type() == "NAMED_VALUE_INT" and m.get_srcSystem() == system}
+            if "rx_foreign" in out:
+                return out
+    raise AssertionError(f"no counters from system {system}")
 
 
 def test_30_percent_loss_is_the_sensor_link_failsafe_hold_then_land(flight):
