@@ -8,6 +8,8 @@
   COM_OF_LOSS_T failsafe descends, lands and disarms.
 * ArduPilot Copter over UDP in GUIDED_NOGPS, with body-rate setpoints (OFFB_MODE 1): it
   engages, hovers, and after GUID_TIMEOUT without setpoints levels off and holds its height.
+* TRACK on the hardware path: the SITL's camera plays quad-camera (``--camera-out``), a board
+  30 degrees off in heading, a moving target followed within 0.2 m RMS.
 * A board that refuses the mode change (the test plays it with pymavlink): the autopilot asks
   for the stream rates it needs, streams level zero-thrust setpoints while disarmed, says what
   the board refused and disarms after OFFB_ENGAGE_TMO.
@@ -29,7 +31,8 @@ import pytest
 from autopilot.control import quat_to_euler
 from mavio.link import mavlink, open_link
 from tests.integration.conftest import console_command, free_udp_ports
-from tests.integration.flight_helpers import AP, FORCE, HOLD, SIM, Station
+from tests.integration.flight_helpers import (AP, FORCE, HOLD, SIM, TARGET, TRACK, Station, circle_through_origin,
+                                              upload_target_path)
 
 pytestmark = pytest.mark.integration
 
@@ -94,13 +97,15 @@ class BoardRig:
     autopilot and a truth client on the SITL's control link."""
 
     def __init__(self, start_process, tmp_path, *, flavour: str, board_url: str, autopilot_url: str,
-                 heading_deg: float = 0.0, params: dict | None = None):
+                 heading_deg: float = 0.0, params: dict | None = None, camera: bool = False):
         self.ctl_port, self.gcs_port = free_udp_ports(2)
         pfile = tmp_path / "hw.parm"
         pfile.write_text("".join(f"{k} {v}\n" for k, v in (params or {}).items()))
+        # --camera-out: the SITL's camera plays quad-camera, to the autopilot's serving link
+        cam = ["--camera-out", f"udpout:127.0.0.1:{self.gcs_port}"] if camera else []
         self.sitl = start_process(SITL + ["--board", flavour, "--speed", str(SPEED), "--board-heading",
                                           str(heading_deg), "--autopilot", board_url, "--control",
-                                          f"udpin:127.0.0.1:{self.ctl_port}"], name="quad-sitl-board")
+                                          f"udpin:127.0.0.1:{self.ctl_port}"] + cam, name="quad-sitl-board")
         self.ap = start_process(AUTOPILOT + ["--profile", "hardware", "--sim", autopilot_url, "--gcs",
                                              f"udpin:127.0.0.1:{self.gcs_port}", "--params", str(pfile)],
                                 name="quad-autopilot-hw")
@@ -235,6 +240,38 @@ def test_ardupilot_board_in_guided_nogps_with_rate_setpoints_levels_off_when_the
         # last target for GUID_TIMEOUT before that, as ArduPilot does)
         assert min(heights) > 0.4 and _spread(heights) < 0.12, f"height {min(heights):.2f}..{max(heights):.2f} m"
         assert not rig.board_said("disarmed")
+    finally:
+        rig.close()
+
+
+def test_hardware_profile_tracks_a_moving_target_seen_by_the_camera_node(start_process, tmp_path):
+    """The whole hardware path: board (heading 30 degrees off), camera node LANDING_TARGET on a
+    ground-station link, our estimator and loops in TRACK, SET_ATTITUDE_TARGET to the board."""
+    board_port = free_udp_ports(1)[0]
+    rig = BoardRig(start_process, tmp_path, flavour="px4", board_url=f"udpin:127.0.0.1:{board_port}",
+                   autopilot_url=f"udpout:127.0.0.1:{board_port}", heading_deg=-30.0, camera=True)
+    try:
+        rig.take_off()
+        upload_target_path(rig.truth, circle_through_origin(1.0), 0.5)
+        assert rig.gcs.command(mavlink.MAV_CMD_DO_FOLLOW, 201.0, timeout=5.0)[0] == mavlink.MAV_RESULT_ACCEPTED
+        rig.wait(lambda: rig.gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK, 5.0, "TRACK")
+        rig.hover(3.0)                                # settle behind the accelerating target
+        errors = []
+        t_end = rig.sim_time() + 6.0
+        deadline = time.monotonic() + 6.0 / SPEED * 3 + 5.0
+        last = None
+        while rig.sim_time() < t_end and time.monotonic() < deadline:
+            rig.gcs.pump(0.01)
+            rig.truth.pump(0.0)
+            v, tg = rig.position(), rig.truth.msg(TARGET, "LOCAL_POSITION_NED")
+            if v is not None and tg is not None and v is not last:
+                last = v
+                errors.append(math.hypot(v.x - tg.x, v.y - tg.y))
+        assert len(errors) > 100
+        rms = math.sqrt(sum(e * e for e in errors) / len(errors))
+        assert rms < 0.2, f"tracking RMS {rms:.3f} m over 6 s"
+        assert rig.gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK
+        assert rig.gcs.msg(AP, "LANDING_TARGET") is not None     # the estimate, from the camera node's input
     finally:
         rig.close()
 
