@@ -57,6 +57,17 @@ def _name_value(text: str) -> tuple[str, float]:
     return name, _float(value.strip())
 
 
+def _cpu_choice(text: str) -> str:
+    import os
+
+    if text in ("auto", "off"):
+        return text
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if not text.isdigit() or (allowed and int(text) not in allowed):
+        raise argparse.ArgumentTypeError(f"--cpu: expected auto, off or one of the CPUs {allowed}, got {text!r}")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quad-gcs", description="Ground station for quadtrack (MAVLink).")
     p.add_argument("--vehicle-url", default=DEFAULT_VEHICLE_URL,
@@ -143,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
                    help="set an autopilot parameter before take-off (repeatable); a refused value fails the run")
     r.add_argument("--realtime", action="store_true", help="quad-sitl --speed 1 instead of lockstep")
+    r.add_argument("--cpu", type=_cpu_choice, default="auto", metavar="auto|off|N",
+                   help="lockstep: the one CPU quad-sitl and quad-autopilot share (auto: a free one, parallel "
+                        "runs take different ones; off: the scheduler's choice; default auto)")
     r.add_argument("--no-signing", action="store_true",
                    help="do not sign the links between the processes of the run (signed by default: a fresh key "
                         "per run, or the --signing-key given before the command)")

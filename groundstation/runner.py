@@ -82,16 +82,22 @@ def _die_with_parent() -> None:
 class ChildProcess:
     """A program we started; :meth:`stop` always leaves no process behind."""
 
-    def __init__(self, name: str, cmd: list[str], log_path: str):
+    def __init__(self, name: str, cmd: list[str], log_path: str, cpu: int | None = None):
         self.name = name
         self.cmd = cmd
         self.log_path = log_path
         self._log = open(log_path, "ab")
-        self._log.write(("$ " + " ".join(cmd) + "\n").encode())
+        self._log.write(("$ " + " ".join(cmd) + (f"   (on CPU {cpu})" if cpu is not None else "") + "\n").encode())
         self._log.flush()
+        preexec = None
+        if sys.platform.startswith("linux"):
+            def preexec():
+                _die_with_parent()
+                if cpu is not None:
+                    with contextlib.suppress(OSError):
+                        os.sched_setaffinity(0, {cpu})   # before exec: every thread it starts inherits it
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True,
-                                     preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+                                     start_new_session=True, preexec_fn=preexec)
 
     @property
     def pid(self) -> int:
@@ -171,6 +177,7 @@ class _Flight:
         self.t_flown = 0.0
         self._key = None            # the run's signing key (None: unsigned, --no-signing)
         self._key_dir = None        # a private folder holding a fresh key for the children
+        self._cpu_claim = None      # the CPU reserved for the lockstep pair (--cpu auto)
 
     def _signing_key_path(self) -> str | None:
         """The key file the children get: quad-gcs --signing-key FILE, else a fresh key in a
@@ -211,8 +218,10 @@ class _Flight:
             if key_path is not None:       # every link of the run signed (docs/reliability.md)
                 sitl_cmd += ["--signing-key", key_path]
                 ap_cmd += ["--signing-key", key_path]
-            self.children.append(ChildProcess("quad-sitl", sitl_cmd, os.path.join(self.run_dir, "sitl.log")))
-            self.children.append(ChildProcess("quad-autopilot", ap_cmd, os.path.join(self.run_dir, "autopilot.log")))
+            cpu = self._lockstep_cpu()
+            self.children.append(ChildProcess("quad-sitl", sitl_cmd, os.path.join(self.run_dir, "sitl.log"), cpu))
+            self.children.append(ChildProcess("quad-autopilot", ap_cmd, os.path.join(self.run_dir, "autopilot.log"),
+                                              cpu))
             self.vehicle = MavClient(f"udpout:127.0.0.1:{ports['gcs']}", tlog=self.ap_tlog, name="vehicle",
                                      signing_key=self._key)
             self.sim = MavClient(f"udpout:127.0.0.1:{ports['control']}", tlog=self.sim_tlog, name="sim",
@@ -262,10 +271,28 @@ class _Flight:
             child.stop()
         self.children = []
 
+    def _lockstep_cpu(self) -> int | None:
+        """``--cpu``: the CPU both lockstep children share (docs/performance.md): ``auto``
+        reserves a free one for the run (parallel runs take different ones; none free: not
+        pinned), ``off`` leaves them to the scheduler, a number pins them there."""
+        choice = getattr(self.args, "cpu", "auto")
+        if choice == "off" or self.args.realtime:
+            return None
+        if choice != "auto":
+            return int(choice)
+        if self._cpu_claim is None:
+            from mavio.cpu import claim_cpu
+
+            self._cpu_claim = claim_cpu()
+        return self._cpu_claim.cpu
+
     def close(self) -> None:
         try:
             self._teardown_processes()
         finally:
+            if self._cpu_claim is not None:
+                self._cpu_claim.close()
+                self._cpu_claim = None
             if self._key_dir is not None:       # the run's key dies with the run
                 import shutil
 
