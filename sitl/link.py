@@ -20,6 +20,7 @@ import math
 import sys
 from typing import Callable
 
+from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
 from sitl.mission import MissionPlan, MissionServer
@@ -94,6 +95,7 @@ class AutopilotLink:
         self.armed = False
         self.last_actuator_wall = 0.0
         self._batch = _FrameBatch()
+        self._hil_sensor = FramePacker(self.mav, mavlink.MAVLink_hil_sensor_message)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -144,8 +146,10 @@ class AutopilotLink:
 
     def send_hil_sensor(self, out: TickOutput) -> None:
         h = out.hil_sensor
-        self.mav.hil_sensor_send(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro,
-                                 h.xmag, h.ymag, h.zmag, 0.0, 0.0, 0.0, h.temperature, h.fields_updated)
+        # the frame hil_sensor_send would write, packed directly (mavio.fastpack: 250 a second)
+        self.mav.file.write(self._hil_sensor.pack(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro,
+                                                  h.xmag, h.ymag, h.zmag, 0.0, 0.0, 0.0, h.temperature,
+                                                  h.fields_updated, 0))
 
     def take_actuator(self, msg) -> None:
         """Record a HIL_ACTUATOR_CONTROLS as the latest command."""

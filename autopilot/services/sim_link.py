@@ -7,6 +7,7 @@ announced as lost; the next sample announces resumption.
 """
 from __future__ import annotations
 
+from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
 __all__ = ["SimLink"]
@@ -26,6 +27,7 @@ class SimLink:
         self._next_heartbeat = 0.0
         self._zero = [0.0] * 16
         self._controls = [0.0] * 16
+        self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -48,7 +50,9 @@ class SimLink:
         for i, v in enumerate(motors):
             c[i] = v
         mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        self.link.mav.hil_actuator_controls_send(time_usec, c, mode, _LOCKSTEP_FLAG if self.lockstep else 0)
+        # the frame hil_actuator_controls_send would write, packed directly (mavio.fastpack);
+        # wire order: time_usec, flags, controls[16], mode
+        self.link.write(self._packer.pack(time_usec, _LOCKSTEP_FLAG if self.lockstep else 0, *c, mode))
 
     def note_sample(self, wall: float) -> bool:
         """An IMU sample arrived; True if this ends a loss (resumed)."""
