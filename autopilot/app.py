@@ -66,6 +66,16 @@ _SENSOR_BATTERY = _S.MAV_SYS_STATUS_SENSOR_BATTERY
 _INF = math.inf
 
 
+class _Named:
+    """Stands for a message in ``_internal_error`` where there is none (telemetry)."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def get_type(self) -> str:
+        return self._name
+
+
 class Autopilot:
     """The whole onboard program; ``run()`` until ``stop()`` (or a signal)."""
 
@@ -302,8 +312,9 @@ class Autopilot:
             dt = (t_usec - prev_t) * 1e-6
             self._imu_dt_avg = dt if self._imu_dt_avg == 0.0 else self._imu_dt_avg + 0.02 * (dt - self._imu_dt_avg)
         t = gate.flight_s
-        self.time_usec = gate.flight_usec
-        self.time_boot_ms = gate.flight_usec // 1000
+        # the wire's widths (a board's stamps may be huge): time_boot_ms wraps after 49.7 days, as MAVLink's does
+        self.time_usec = gate.flight_usec & 0xFFFFFFFFFFFFFFFF
+        self.time_boot_ms = (gate.flight_usec // 1000) & 0xFFFFFFFF
         gx, gy, gz = sample.gyro
         ax, ay, az = sample.accel
         self._last_gyro_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
@@ -580,9 +591,12 @@ class Autopilot:
             if MSG["SYS_STATUS"] in due:
                 self._update_health()
             for msgid in due:
-                msg = self.telemetry.build(msgid)
-                if msg is not None:
-                    self._broadcast(msg)
+                try:
+                    msg = self.telemetry.build(msgid)
+                    if msg is not None:
+                        self._broadcast(msg)
+                except Exception as exc:   # one bad value must not end the program: count it, say it once
+                    self._internal_error("telemetry", _Named(f"message {msgid}"), exc)
         self._flush_announcements()
 
     def step(self, timeout: float = 0.02) -> None:

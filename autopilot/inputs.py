@@ -42,6 +42,7 @@ PROFILES = {"sitl": SITL_MESSAGES, "hardware": HARDWARE_MESSAGES}
 _SENSOR_MESSAGES = HARDWARE_MESSAGES | {"ATTITUDE_QUATERNION", "SCALED_IMU2", "SCALED_IMU3"}
 
 MAV_SENSOR_ROTATION_PITCH_270 = 25   # DISTANCE_SENSOR orientation: looking down
+MAX_JUMP_USEC = 60_000_000           # an IMU time stamp this far past the last one is refused (REJECT, "absurd")
 MAV_FRAME_BODY_FRD = 12
 
 
@@ -150,6 +151,11 @@ class InputGate:
         elif last is not None and t_usec < last:
             c["out_of_order"] += 1
             return Verdict.OLD, None
+        elif last is not None and t_usec - last > MAX_JUMP_USEC:
+            # hours ahead in one step is no gap but a broken (or hostile) stamp: taking it would
+            # fire every flight-clock timer at once and make every later sample look old
+            c["absurd"] += 1
+            return Verdict.REJECT, None
         elif last is not None and t_usec - last > self.limits.max_dt_s * 1e6:
             verdict = Verdict.GAP
         else:
