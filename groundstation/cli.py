@@ -154,9 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
                    help="set an autopilot parameter before take-off (repeatable); a refused value fails the run")
     r.add_argument("--realtime", action="store_true", help="quad-sitl --speed 1 instead of lockstep")
-    r.add_argument("--cpu", type=_cpu_choice, default="auto", metavar="auto|off|N",
-                   help="lockstep: the one CPU quad-sitl and quad-autopilot share (auto: a free one, parallel "
-                        "runs take different ones; off: the scheduler's choice; default auto)")
+    r.add_argument("--cpu", type=_cpu_choice, default="off", metavar="auto|off|N",
+                   help="lockstep: pin quad-sitl and quad-autopilot to one CPU (auto: a free one, parallel runs "
+                        "take different ones; N: that CPU; default off, the scheduler's choice: measured faster "
+                        "on a shared machine, docs/performance.md)")
     r.add_argument("--no-signing", action="store_true",
                    help="do not sign the links between the processes of the run (signed by default: a fresh key "
                         "per run, or the --signing-key given before the command)")

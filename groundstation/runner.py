@@ -275,7 +275,7 @@ class _Flight:
         """``--cpu``: the CPU both lockstep children share (docs/performance.md): ``auto``
         reserves a free one for the run (parallel runs take different ones; none free: not
         pinned), ``off`` leaves them to the scheduler, a number pins them there."""
-        choice = getattr(self.args, "cpu", "auto")
+        choice = getattr(self.args, "cpu", "off")
         if choice == "off" or self.args.realtime:
             return None
         if choice != "auto":
