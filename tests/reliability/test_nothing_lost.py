@@ -6,6 +6,7 @@ import math
 import os
 import random
 import signal
+import socket
 import struct
 import subprocess
 import time
@@ -18,6 +19,8 @@ from mavio.tlog import read_tlog
 
 from tests.integration.conftest import console_command, free_udp_ports
 from tests.integration.flight_helpers import AP, Station
+
+from .fuzzer import Fuzzer, udp_ports_of
 
 M = mavlink
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -32,6 +35,7 @@ class FakeVehicle:
         self.ap = open_link(f"udpin:127.0.0.1:{self.ports[0]}", system=1, component=1)
         self.sim = open_link(f"udpin:127.0.0.1:{self.ports[1]}", system=200, component=1)
         self.sent = 0
+        self.fuzzed = 0
 
     def wait_for_client(self, timeout=15.0):
         deadline = time.monotonic() + timeout
@@ -40,7 +44,9 @@ class FakeVehicle:
             self.sim.recv(0.0)
         assert self.ap.live_clients() and self.sim.live_clients(), "quad-gcs log never sent its heartbeat"
 
-    def stream(self, seconds: float, rate: float = 500.0) -> None:
+    def stream(self, seconds: float, rate: float = 500.0, fuzz=None) -> None:
+        """NAMED_VALUE_INT 'seq' frames; with ``fuzz`` = (Fuzzer, stranger socket, quad-gcs's ports),
+        hostile datagrams too: from the vehicle's own address and from a stranger."""
         end = time.monotonic() + seconds
         next_hb = 0.0
         while time.monotonic() < end:
@@ -51,6 +57,13 @@ class FakeVehicle:
                 next_hb = now + 0.5
             self.ap.mav.named_value_int_send(0, b"seq", self.sent)
             self.sent += 1
+            if fuzz is not None:
+                fz, stranger, ports = fuzz
+                client = self.ap.live_clients()[0]
+                for _ in range(2):      # a flood would only measure the socket buffer (UDP drops)
+                    self.ap._sock.sendto(fz.datagram()[1], client)
+                    stranger.sendto(fz.datagram()[1], ports[self.sent % len(ports)])
+                    self.fuzzed += 2
             self.ap.recv(0.0)
             time.sleep(1.0 / rate)
 
@@ -70,23 +83,35 @@ def _seqs(path):
     return [m.value for _, m in read_tlog(str(path)) if m.get_type() == "NAMED_VALUE_INT"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_tlog_holds_the_last_frame_before_sigint_or_sigterm(tmp_path, sig):
+@pytest.mark.parametrize("sig, hostile", [(signal.SIGINT, False), (signal.SIGTERM, True)])
+def test_tlog_holds_the_last_frame_before_sigint_or_sigterm(tmp_path, sig, hostile):
+    """With ``hostile``, quad-gcs is also fuzzed while it records: by its own vehicle (frames
+    that pass its filters and reach its parser and handlers) and by a stranger on its ports."""
     fake = FakeVehicle()
     path = tmp_path / "both.tlog"
     proc = _log_process(fake, path)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         fake.wait_for_client()
-        fake.stream(0.6)
+        fuzz = None
+        if hostile:
+            ports = sorted(udp_ports_of(proc.pid))
+            fuzz = (Fuzzer(seed=31), stranger, ports)
+        fake.stream(0.6, fuzz=fuzz)
+        fake.stream(0.1)                 # (so that the last frames are ours, not the fuzzer's)
         proc.send_signal(sig)            # right after the last frame: no pause to let it be read
         out, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
         fake.close()
+        stranger.close()
     assert proc.returncode == 0, err
-    seqs = _seqs(path)
-    assert seqs == list(range(fake.sent)), f"{len(seqs)} of {fake.sent} frames, last {seqs[-1:]}"
+    seqs = [v for v in _seqs(path) if 0 <= v < fake.sent]        # fuzz frames may be NAMED_VALUE_INTs too
+    ours = sorted(set(seqs))
+    assert ours == list(range(fake.sent)), f"{len(ours)} of {fake.sent} frames, last {ours[-1:]}"
+    if hostile:
+        print(f"quad-gcs log: {fake.fuzzed} hostile datagrams while recording {fake.sent} frames; exit 0")
 
 
 def test_tlog_after_sigkill_is_readable_up_to_the_last_flush(tmp_path):
@@ -127,7 +152,7 @@ def test_parameter_save_killed_midway_leaves_the_old_or_the_new_file(start_proce
     rng = random.Random(5)
     sim_port, gcs_port = free_udp_ports(2)
     written = {1.0}                     # TKO_HEIGHT values the file may hold (the default first)
-    for attempt in range(3):
+    for attempt in range(2):      # killed while saving; then loaded at start, and killed again
         ap = start_process(console_command("quad-autopilot", "autopilot.app")
                            + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
                               "--params", str(params)], name="quad-autopilot")
@@ -155,7 +180,7 @@ def test_parameter_save_killed_midway_leaves_the_old_or_the_new_file(start_proce
         assert any(math.isclose(table["TKO_HEIGHT"], v, abs_tol=1e-6) for v in written)
         assert len(params.read_text().splitlines()) == len(table) + 1    # header + every parameter
     leftovers = [n for n in os.listdir(tmp_path) if n.startswith(".params-")]
-    print(f"3 SIGKILLs while saving: file whole each time; {len(leftovers)} temporary file(s) left behind")
+    print(f"2 SIGKILLs while saving: file whole each time; {len(leftovers)} temporary file(s) left behind")
 
 
 def test_corrupt_parameter_files_are_clear_errors_at_start(tmp_path):

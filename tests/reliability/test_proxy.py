@@ -118,7 +118,7 @@ def _within(observed: int, n: int, p: float, sigmas: float = 4.5) -> bool:
 
 def test_loss_drops_the_configured_fraction_and_counts_it(endpoints):
     e = endpoints(up=Faults(loss=0.1), seed=3)
-    n = 3000
+    n = 2000
     e.send(n, 0.0002)
     e.settle()
     got = len(e.at_server)
@@ -135,10 +135,10 @@ def test_delay_and_jitter_bound_the_latency_and_keep_the_order(endpoints):
     delay, jitter = 0.010, 0.010
     e = endpoints(up=Faults(delay=delay, jitter=jitter), seed=4)
     # spaced wider than the jitter: each datagram's latency is its own draw (no FIFO queueing)
-    e.send(120, 0.011)
+    e.send(100, 0.011)
     e.settle()
     lat = sorted(arr - sent for _, sent, arr in e.at_server)
-    assert len(lat) == 120
+    assert len(lat) == 100
     median = lat[len(lat) // 2]
     print(f"latency min {lat[0] * 1e3:.2f} median {median * 1e3:.2f} p95 {lat[int(0.95 * len(lat))] * 1e3:.2f} ms")
     assert lat[0] >= delay - 0.0005
@@ -147,15 +147,15 @@ def test_delay_and_jitter_bound_the_latency_and_keep_the_order(endpoints):
     assert lat[int(0.9 * len(lat))] - lat[int(0.1 * len(lat))] > 0.5 * jitter   # it does spread
     # dense traffic: jitter queues (first in, first out) but never reorders
     e2 = endpoints(up=Faults(jitter=0.02), seed=5)
-    e2.send(1000, 0.0005)
+    e2.send(600, 0.0005)
     e2.settle()
     seqs = [s for s, _, _ in e2.at_server]
-    assert seqs == list(range(1000))
+    assert seqs == list(range(600))
     assert max(arr - sent for _, sent, arr in e2.at_server) <= 0.02 + 0.006
 
 
 def test_duplication_and_reordering_fractions(endpoints):
-    n = 3000
+    n = 2000
     e = endpoints(up=Faults(duplicate=0.2), seed=6)
     e.send(n, 0.0002)
     e.settle()

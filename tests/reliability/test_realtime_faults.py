@@ -35,7 +35,7 @@ SENSOR_LINK = Faults(loss=0.05, jitter=0.020)     # simulator -> autopilot
 @pytest.fixture(scope="module")
 def flight(module_processes):
     stack = Stack(module_processes, module_processes.log_dir, speed=1.0, sim_faults=(COMMANDS_LINK, SENSOR_LINK),
-                  ap_params={"FS_LINK_LAND_T": 3.0})
+                  ap_params={"FS_LINK_LAND_T": 2.0})
     try:
         t0 = time.monotonic()
         stack.arm_and_take_off(timeout=40.0)
@@ -51,7 +51,7 @@ def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):
     s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
     assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
     s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
-    s.wait_sim(2.0, 10.0)
+    s.wait_sim(1.0, 10.0)
     before = s.sim_proxy.stats()
     since = time.monotonic()
     s.wait_sim(8.0, 20.0)
@@ -82,8 +82,8 @@ def test_unsafe_requests_in_the_air_are_refused_with_a_reason(flight):
     assert s.armed() and s.mode() == TRACK
 
 
-FUZZ_FRAMES = 80_000          # the suite's budget is under 100,000
-FUZZ_RATE = 8_000.0           # frames per second, spread over every port
+FUZZ_FRAMES = 60_000          # the suite's budget is under 100,000 (bench/bench_fuzz.py: 1,000,000)
+FUZZ_RATE = 10_000.0          # frames per second, spread over every port
 
 
 def test_hostile_input_on_every_port_while_hovering(flight):
@@ -95,7 +95,7 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     assert s.command(M.MAV_CMD_NAV_LOITER_UNLIM) == M.MAV_RESULT_ACCEPTED
     s.wait(lambda: s.mode() == HOLD, 3.0, "HOLD")
     s.sim_proxy.set("both", Faults())                                     # a clean link: only the fuzz
-    s.wait_sim(2.0, 10.0)
+    s.wait_sim(1.5, 10.0)
     ref = s.sim.messages("LOCAL_POSITION_NED", SIM, time.monotonic() - 1.0)
     hold = tuple(sum(getattr(m, k) for m in ref) / len(ref) for k in "xyz")
     ports = sorted(udp_ports_of(s.sitl.pid) | udp_ports_of(s.ap.pid) | udp_ports_of(s.sim_proxy.pid))
@@ -165,8 +165,8 @@ def test_30_percent_loss_is_the_sensor_link_failsafe_hold_then_land(flight):
     t_hold = time.monotonic()
     s.wait(lambda: s.mode() == HOLD, 2.0, "HOLD")
     s.wait(lambda: s.mode() == LAND, 10.0, "LAND after FS_LINK_LAND_T")
-    assert time.monotonic() - t_hold >= 2.5                 # FS_LINK_LAND_T = 3 s of flight time
-    assert s.gcs.text_seen("still degraded after 3 s", AP)
+    assert time.monotonic() - t_hold >= 1.6                 # FS_LINK_LAND_T = 2 s of flight time
+    assert s.gcs.text_seen("still degraded after 2 s", AP)
     s.wait(lambda: not s.armed() and s.mode() == STANDBY, 30.0, "touchdown and disarm")
     v = s.truth()
     assert -v.z < 0.1

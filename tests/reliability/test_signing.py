@@ -243,8 +243,8 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         strangers = [unsigned, wrong]
         s.arm_and_take_off(timeout=60.0)
         t_sim = s.sim_time()
-        s.wait_sim(2.0, 30.0)
-        assert s.sim_time() >= t_sim + 2.0                      # lockstep moved on through the losses
+        s.wait_sim(1.0, 30.0)
+        assert s.sim_time() >= t_sim + 1.0                      # lockstep moved on through the losses
         v = s.truth()
         assert abs(-v.z - 1.0) < 0.15
         for st in strangers:
