@@ -76,7 +76,9 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("TRK_FRENET_VMIN", 0.3, 0.05, 5.0, "target speed below which the Frenet frame is undefined (fallback) [m/s]"),
     _own("HLD_TGT_SPD", 0.3, 0.0, 5.0, "HOLD stays over the target when its speed is below this [m/s]"),
     _own("LND_TD_VZ", 0.15, 0.01, 1.0, "touchdown: climb rate magnitude below this [m/s]"),
-    _own("LND_TD_THR", 0.7, 0.1, 1.0, "touchdown: collective below this fraction of hover thrust"),
+    # 0.8 (was 0.7): on the ground LAND's demand bottoms out at MPC_ACC_DOWN_MAX (3 m/s^2), i.e.
+    # (g - 3) / g = 0.69 of hover, plus the tilt the position loop asks: 0.7 was missed at times
+    _own("LND_TD_THR", 0.8, 0.1, 1.0, "touchdown: collective below this fraction of hover thrust"),
     _own("LND_TD_RNG", 0.08, 0.0, 0.5, "touchdown: rangefinder distance at most this [m] (range minimum)"),
     _own("LND_TD_TIME", 0.5, 0.05, 5.0, "touchdown: all conditions for this long -> disarm [s]"),
     # --- arming and pre-arm

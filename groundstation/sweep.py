@@ -56,7 +56,7 @@ from . import trajectory
 from .client import GcsError
 from .commands import Result
 
-__all__ = ["Scenario", "plan", "fly", "row_from_report", "error_row", "flatten", "read_results",
+__all__ = ["Scenario", "plan", "fly", "tracked", "row_from_report", "error_row", "flatten", "read_results",
            "write_results", "aggregate", "incremental_error", "frenet_comparison", "check_targets",
            "paper_claim", "summarize", "run_sweep", "cmd_sweep", "TARGETS"]
 
@@ -69,6 +69,10 @@ SCENARIO_COLUMNS = ("trajectory", "speed_mps", "wind_mps", "wind_dir_deg", "wind
                     "center_e_m", "target_accel_mps2", "params")
 LEAD_COLUMNS = ("flight_id",) + SCENARIO_COLUMNS + ("status", "error")
 TAIL_COLUMNS = ("notes", "host", "run_dir", "flight_wall_s")
+# Set on every flight of a sweep (not part of a scenario): the IMU-loss failsafe runs on the wall
+# clock (0.5 s), but in lockstep the simulated clock stops with the IMU, so a busy host (parallel
+# flights on shared cores) would end a flight although no simulated time passed. 5 s = its maximum.
+HARNESS_PARAMS = (("FS_IMU_TMO", 5.0),)
 # report.json sections that are not figures (the scenario is in the row's own columns)
 NOT_FIGURES = ("scenario", "params", "version", "phases", "status", "error", "notes")
 
@@ -138,7 +142,7 @@ class Scenario:
                 "--duration", repr(self.duration_s), "--seed", str(self.seed), "--frenet", self.frenet,
                 "--target-accel", repr(self.target_accel_mps2), "--out", out_dir, "--no-plots",
                 "--no-progress"]
-        for name, value in self.params:
+        for name, value in HARNESS_PARAMS + tuple(self.params):
             argv += ["--param", f"{name}={value!r}"]
         return argv
 
@@ -366,22 +370,32 @@ def _r(x, nd=4):
     return None if x is None else round(float(x), nd)
 
 
+def tracked(row) -> bool:
+    """The flight flew its whole TRACK phase and has figures: an ok flight, or one that failed
+    only afterwards (e.g. while landing). A flight that lost the target left TRACK early."""
+    track_s, duration = row.get("timing.track_s"), row.get("duration_s")
+    return (row.get("tracking.rms_m") is not None and isinstance(track_s, (int, float))
+            and isinstance(duration, (int, float)) and track_s >= duration - 0.5)
+
+
 def aggregate(rows) -> list[dict]:
-    """Per scenario without the seed: flights, failures and the figures over the ok flights
-    (mean, sample std, worst)."""
+    """Per scenario without the seed: flights, failures (``failed``: status not ok; ``lost``:
+    did not fly the whole TRACK phase) and the figures over the tracked flights (mean,
+    sample std, worst)."""
     groups: dict = {}
     for r in rows:
         key = tuple(r.get(k) for k in GROUP_KEYS)
         groups.setdefault(key, []).append(r)
     out = []
     for key, rs in groups.items():
-        ok = [r for r in rs if r.get("status") == "ok"]
+        ok = [r for r in rs if tracked(r)]
         rms = [r.get("tracking.rms_m") for r in ok]
         view = [r.get("tracking.in_view_pct") for r in ok]
         worst_view = [v for v in view if v is not None]
         g = dict(zip(GROUP_KEYS, key))
         g.update({
-            "flights": len(rs), "failed": len(rs) - len(ok),
+            "flights": len(rs), "failed": sum(1 for r in rs if r.get("status") != "ok"),
+            "lost": len(rs) - len(ok),
             "errors": sorted({r.get("error") or "" for r in rs if r.get("status") != "ok"}),
             "rms_m_mean": _r(_mean(rms)), "rms_m_std": _r(_std(rms)),
             "rms_m_worst": _r(max((x for x in rms if x is not None), default=None)),
@@ -437,7 +451,8 @@ def frenet_comparison(groups) -> list[dict]:
         out.append({"trajectory": g["trajectory"], "speed_mps": g["speed_mps"], "wind_mps": g["wind_mps"],
                     "gust_mps": g["gust_mps"], "rms_on_m": on_rms, "rms_off_m": off_rms,
                     "in_view_on_pct": g["in_view_pct_mean"], "in_view_off_pct": off["in_view_pct_mean"],
-                    "failed_on": g["failed"], "failed_off": off["failed"], "rms_change_pct": change,
+                    "failed_on": g["failed"], "failed_off": off["failed"], "lost_on": g["lost"],
+                    "lost_off": off["lost"], "rms_change_pct": change,
                     "frenet_better": (None if change is None else change < 0)})
     return out
 
@@ -467,13 +482,15 @@ TARGETS = (
 
 def check_targets(rows, targets=TARGETS) -> list[dict]:
     """Each quality target per trajectory that has matching flights; every flight (seed) must
-    meet it: the worst flight is what is compared, and a failed flight fails the target."""
+    meet it: the worst flight is what is compared, and a flight that did not fly its whole
+    TRACK phase (lost the target) fails the target. A failure after TRACK (landing) is
+    counted in ``failed`` but does not change the tracking figures."""
     out = []
     for t in targets:
         trajs = sorted({r["trajectory"] for r in rows if _matches(r, t)})
         for traj in trajs:
             rs = [r for r in rows if r["trajectory"] == traj and _matches(r, t)]
-            ok = [r for r in rs if r.get("status") == "ok"]
+            ok = [r for r in rs if tracked(r)]
             rms = [r.get("tracking.rms_m") for r in ok if r.get("tracking.rms_m") is not None]
             view = [r.get("tracking.in_view_pct") for r in ok if r.get("tracking.in_view_pct") is not None]
             loss = sum(int(r.get("tracking.loss_events") or 0) for r in ok)
@@ -483,7 +500,8 @@ def check_targets(rows, targets=TARGETS) -> list[dict]:
                       and (t.in_view_min_pct is None or (worst_view is not None and worst_view >= t.in_view_min_pct))
                       and (not t.no_loss or loss == 0))
             out.append({"target": t.name, "requirement": t.text, "trajectory": traj, "frenet": t.frenet,
-                        "flights": len(rs), "failed": len(rs) - len(ok),
+                        "flights": len(rs), "lost": len(rs) - len(ok),
+                        "failed": sum(1 for r in rs if r.get("status") != "ok"),
                         "rms_m_worst": _r(worst_rms), "rms_m_mean": _r(_mean(rms)),
                         "in_view_pct_worst": _r(worst_view, 3), "loss_events": loss, "passed": bool(passed)})
     return out
@@ -527,8 +545,9 @@ def summarize(rows, settings: dict, counts: dict) -> dict:
             "ite_pct": "incremental tracking error percentage: for a trajectory and a wind, e0 = mean RMS "
                        "tracking error of the Frenet-off flights at the slowest speed > 0; "
                        "ITE%(v) = 100 * (mean RMS(v) - e0) / e0, for both Frenet settings",
-            "statistics": "over the seeds of a scenario; mean, sample std and worst of the ok flights; "
-                          "failed flights are counted in 'failed' and left out of the figures",
+            "statistics": "over the seeds of a scenario; mean, sample std and worst of the flights that flew "
+                          "their whole TRACK phase; 'failed' counts flights whose status is not ok, 'lost' "
+                          "those that left TRACK early or have no figures (left out of the figures)",
         },
         "groups": groups,
         "frenet_comparison": comparison,
@@ -751,7 +770,8 @@ def cmd_sweep(args) -> Result:
                 "wind_dir_deg": args.wind_dir, "frenet": args.frenet, "seeds": args.seeds,
                 "duration_s": args.duration, "gust_mps": args.gust, "altitude_m": args.altitude,
                 "size_m": args.size, "target_accel_mps2": args.target_accel,
-                "params": dict(args.param or ()), "workers": args.workers or os.cpu_count(),
+                "params": dict(args.param or ()), "harness_params": dict(HARNESS_PARAMS),
+                "workers": args.workers or os.cpu_count(),
                 "scheduler": args.scheduler}
     with contextlib.suppress(Exception):
         from .runner import _version

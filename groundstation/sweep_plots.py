@@ -10,8 +10,8 @@
 * ``in_view_vs_speed.png``: the percentage of camera frames in which the target was detected.
 
 Only steady-wind groups (no gust) without parameter overrides are drawn: the grid of the
-sweep command. A red x at the top of a panel marks a scenario with failed flights (those are
-left out of the means; results.csv has their errors).
+sweep command. A red x at the top of a panel marks a scenario with flights that lost the
+target (left TRACK early; they are left out of the means; results.csv has their errors).
 """
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def _mark_failures(ax, xs):
     import matplotlib.transforms as mtransforms
     if xs:
         trans = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
-        ax.plot(xs, [0.97] * len(xs), "x", color="red", transform=trans, ms=7, mew=2, label="flights failed")
+        ax.plot(xs, [0.97] * len(xs), "x", color="red", transform=trans, ms=7, mew=2, label="target lost (flights left out)")
 
 
 def _lines(ax, groups, x_key, y_key, colour_key, err_key=None, colour_fmt="wind {:g} m/s"):
@@ -63,7 +63,7 @@ def _lines(ax, groups, x_key, y_key, colour_key, err_key=None, colour_fmt="wind 
     for i, c in enumerate(values):
         for frenet in ("on", "off"):
             gs = sorted((g for g in groups if g[colour_key] == c and g["frenet"] == frenet), key=lambda g: g[x_key])
-            failed_x += [g[x_key] for g in gs if g["failed"]]
+            failed_x += [g[x_key] for g in gs if g["lost"]]
             gs = [g for g in gs if g.get(y_key) is not None]
             if not gs:
                 continue

@@ -193,5 +193,7 @@ def test_hold_rejects_a_steady_wind():
     flight.wind_ned = (0.45, 0.15, 0.0)
     offsets = []
     flight.run(12.0, _hold(flight), on_sample=lambda t, s, st, c: offsets.append(math.hypot(*flight.body.position[:2])))
-    assert max(offsets) > 0.01, "the wind did not push the vehicle: the test would prove nothing"
-    assert max(offsets[-500:]) < 0.01, f"offset {max(offsets[-500:]) * 100:.1f} cm after 10 s of wind"
+    # the stiff default position loops (issue 5 tuning) hold the first push to a few mm
+    assert max(offsets) > 0.002, "the wind did not push the vehicle: the test would prove nothing"
+    assert max(offsets[-500:]) < min(0.01, 0.25 * max(offsets)), \
+        f"offset {max(offsets[-500:]) * 100:.2f} cm after 10 s of wind (peak {max(offsets) * 100:.2f} cm)"

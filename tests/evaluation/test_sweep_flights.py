@@ -128,4 +128,4 @@ def test_failed_flight_is_a_row_and_a_resumed_sweep_skips_done_flights(local_swe
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["skipped_done"] == 4 and summary["counts"]["failed"] == 2
     g9 = [g for g in summary["groups"] if g["speed_mps"] == 9.0]
-    assert all(g["failed"] == 1 and g["rms_m_mean"] is None for g in g9)
+    assert all(g["failed"] == 1 and g["lost"] == 1 and g["rms_m_mean"] is None for g in g9)

@@ -11,12 +11,14 @@ from groundstation import cli, sweep
 from groundstation.sweep import Scenario
 
 
-def _row(traj="figure8", v=1.0, w=0.55, frenet="on", seed=1, rms=0.05, view=100.0, loss=0, status="ok", gust=0.0):
-    s = Scenario(traj, v, w, frenet, seed, gust_mps=gust)
+def _row(traj="figure8", v=1.0, w=0.55, frenet="on", seed=1, rms=0.05, view=100.0, loss=0, status="ok", gust=0.0,
+         track_s=40.2):
+    s = Scenario(traj, v, w, frenet, seed, gust_mps=gust)   # duration 40 s
     row = {"flight_id": s.flight_id, **s.columns(), "status": status, "error": "" if status == "ok" else "boom"}
-    if status == "ok":
+    if status == "ok" or track_s is not None:
         row.update({"tracking.rms_m": rms, "tracking.max_m": rms * 3, "tracking.in_view_pct": view,
-                    "tracking.loss_events": loss, "altitude.rms_err_m": 0.01, "timing.rtf": 7.0})
+                    "tracking.loss_events": loss, "altitude.rms_err_m": 0.01, "timing.rtf": 7.0,
+                    "timing.track_s": track_s})
     return row
 
 
@@ -47,12 +49,13 @@ def test_wind_blows_toward_its_direction_and_paths_start_at_the_origin():
     argv = Scenario("circle", 2.0, 0.55, "off", 3, params=(("MPC_XY_P", 2.5),)).run_argv("/tmp/x")
     assert argv[:2] == ["--json", "run"]
     assert "--center=-1.0,0.0" in argv and "--frenet" in argv and argv[argv.index("--frenet") + 1] == "off"
-    assert argv[argv.index("--param") + 1] == "MPC_XY_P=2.5"
+    params = [argv[i + 1] for i, a in enumerate(argv) if a == "--param"]
+    assert params == ["FS_IMU_TMO=5.0", "MPC_XY_P=2.5"]   # the harness's, then the scenario's
     assert cli.build_parser().parse_args(argv[1:]).center == (-1.0, 0.0)   # quad-gcs run accepts them all
 
 
 def test_results_csv_round_trip_keeps_types_and_unions_columns(tmp_path):
-    rows = [_row(rms=0.0512), _row(v=2.0, status="error")]
+    rows = [_row(rms=0.0512), _row(v=2.0, status="error", track_s=None)]
     rows[1]["error"] = 'refused, "quoted"\nsecond line'
     path = tmp_path / "results.csv"
     sweep.write_results(str(path), rows)
@@ -72,11 +75,19 @@ def test_flatten_drops_lists_and_dots_nested_keys():
 
 
 def test_groups_average_over_seeds_and_leave_failures_out():
-    rows = [_row(seed=1, rms=0.04), _row(seed=2, rms=0.06), _row(seed=3, status="error")]
+    rows = [_row(seed=1, rms=0.04), _row(seed=2, rms=0.06),
+            _row(seed=3, status="error", rms=1.5, track_s=4.0)]     # lost the target after 4 s of TRACK
     (g,) = sweep.aggregate(rows)
-    assert g["flights"] == 3 and g["failed"] == 1 and g["errors"] == ["boom"]
+    assert g["flights"] == 3 and g["failed"] == 1 and g["lost"] == 1 and g["errors"] == ["boom"]
     assert g["rms_m_mean"] == pytest.approx(0.05) and g["rms_m_std"] == pytest.approx(math.sqrt(2e-4), abs=1e-4)
     assert g["rms_m_worst"] == 0.06 and g["in_view_pct_worst"] == 100.0
+
+
+def test_a_failure_after_the_track_phase_keeps_its_tracking_figures():
+    rows = [_row(seed=1, rms=0.04), _row(seed=2, rms=0.06, status="error")]   # e.g. a landing timeout
+    (g,) = sweep.aggregate(rows)
+    assert g["failed"] == 1 and g["lost"] == 0 and g["rms_m_mean"] == pytest.approx(0.05)
+    assert not sweep.tracked(_row(status="error", track_s=None))
 
 
 def test_incremental_error_is_relative_to_frenet_off_at_the_slowest_speed():
@@ -110,8 +121,8 @@ def test_quality_targets_compare_the_worst_flight_and_fail_on_a_failed_one():
     rows.append(_row(seed=3, rms=0.05, view=99.5))
     (t,) = sweep.check_targets(rows)
     assert not t["passed"] and t["in_view_pct_worst"] == 99.5
-    (t,) = sweep.check_targets([_row(seed=1, rms=0.05), _row(seed=2, status="error")])
-    assert not t["passed"] and t["failed"] == 1
+    (t,) = sweep.check_targets([_row(seed=1, rms=0.05), _row(seed=2, status="error", track_s=None)])
+    assert not t["passed"] and t["failed"] == 1 and t["lost"] == 1
     hover = sweep.check_targets([_row(traj="circle", v=0.0, w=1.0, gust=0.3, rms=0.02, frenet="off")])
     assert [(x["target"], x["passed"]) for x in hover] == [("hover in gusty wind", True)]
     assert sweep.check_targets([_row(v=1.5)]) == []
