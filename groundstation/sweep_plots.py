@@ -117,3 +117,97 @@ def make_sweep_plots(out_dir: str, rows, groups) -> list[str]:
             axes[-1].legend(uniq.values(), uniq.keys(), fontsize=7, loc="best")
         files.append(_save(fig, out_dir, name))
     return files
+
+
+# --- tables for docs/results.md ---------------------------------------------------------------
+
+def _fmt(x, nd=3, unit=""):
+    return "-" if x is None else f"{x:.{nd}f}{unit}"
+
+
+def _cell(g):
+    if g is None:
+        return "-"
+    if g["rms_m_mean"] is None:
+        return f"lost {g['lost']}/{g['flights']}"
+    text = f"{g['rms_m_mean']:.3f} ({g['in_view_pct_mean']:.1f} %)"
+    if g["lost"]:
+        text += f" lost {g['lost']}/{g['flights']}"
+    return text
+
+
+def results_tables(summary: dict) -> str:
+    """Markdown tables of a sweep's summary.json (the ones docs/results.md shows)."""
+    groups = _grid(summary["groups"])
+    out = []
+    out.append("### Quality targets\n")
+    out.append("| target | trajectory | flights | worst RMS [m] | mean RMS [m] | worst in view [%] | loss events | lost | result |")
+    out.append("|---|---|---|---|---|---|---|---|---|")
+    for t in summary["targets"]:
+        out.append(f"| {t['requirement']} | {t['trajectory']} | {t['flights']} | {_fmt(t['rms_m_worst'])} | "
+                   f"{_fmt(t['rms_m_mean'])} | {_fmt(t['in_view_pct_worst'], 2)} | {t['loss_events']} | "
+                   f"{t.get('lost', 0)} | {'**pass**' if t['passed'] else '**FAIL**'} |")
+    winds = sorted({g["wind_mps"] for g in groups})
+    speeds = sorted({g["speed_mps"] for g in groups})
+    by = {(g["trajectory"], g["speed_mps"], g["wind_mps"], g["frenet"]): g for g in groups}
+    for traj in sorted({g["trajectory"] for g in groups}):
+        out.append(f"\n### {traj}: mean RMS tracking error [m] (mean in view) over the seeds\n")
+        out.append("| speed [m/s] | Frenet | " + " | ".join(f"wind {w:g} m/s" for w in winds) + " |")
+        out.append("|---|---|" + "---|" * len(winds))
+        for v in speeds:
+            for f in ("on", "off"):
+                if not any((traj, v, w, f) in by for w in winds):
+                    continue
+                out.append(f"| {v:g} | {f} | " + " | ".join(_cell(by.get((traj, v, w, f))) for w in winds) + " |")
+    out.append("\n### Frenet on against off (change of the mean RMS; negative = Frenet better)\n")
+    out.append("| trajectory | speed [m/s] | " + " | ".join(f"wind {w:g}: on / off [m], change" for w in winds) + " |")
+    out.append("|---|---|" + "---|" * len(winds))
+    comp = {(c["trajectory"], c["speed_mps"], c["wind_mps"]): c for c in summary["frenet_comparison"]
+            if not c["gust_mps"]}
+    for traj in sorted({g["trajectory"] for g in groups}):
+        for v in speeds:
+            cells = []
+            for w in winds:
+                c = comp.get((traj, v, w))
+                if c is None:
+                    cells.append("-")
+                else:
+                    ch = "-" if c["rms_change_pct"] is None else f"{c['rms_change_pct']:+.0f} %"
+                    cells.append(f"{_fmt(c['rms_on_m'])} / {_fmt(c['rms_off_m'])}, {ch}")
+            if any(c != "-" for c in cells):
+                out.append(f"| {traj} | {v:g} | " + " | ".join(cells) + " |")
+    out.append("\n### Incremental tracking error percentage (ITE %, baseline: Frenet off at the slowest speed)\n")
+    out.append("| trajectory | speed [m/s] | " + " | ".join(f"wind {w:g}: on / off" for w in winds) + " |")
+    out.append("|---|---|" + "---|" * len(winds))
+    for traj in sorted({g["trajectory"] for g in groups}):
+        for v in speeds:
+            cells = []
+            for w in winds:
+                on, off = by.get((traj, v, w, "on")), by.get((traj, v, w, "off"))
+                fmt = lambda g: "-" if g is None or g["ite_pct"] is None else f"{g['ite_pct']:+.0f}"
+                cells.append(f"{fmt(on)} / {fmt(off)}")
+            out.append(f"| {traj} | {v:g} | " + " | ".join(cells) + " |")
+    out.append("\n### The paper's claim: Frenet improves tracking from 0.5 to 1 m/s\n")
+    out.append("| trajectory | wind [m/s] | 0.5 / 0.75 / 1.0 m/s: change of RMS with Frenet | holds |")
+    out.append("|---|---|---|---|")
+    for c in summary["paper_claim_frenet_0.5_to_1"]:
+        ch = ", ".join(f"{s['rms_change_pct']:+.0f} %" if s["rms_change_pct"] is not None else "-" for s in c["speeds"])
+        out.append(f"| {c['trajectory']} | {c['wind_mps']:g} | {ch} | {'yes' if c['holds'] else 'no'} |")
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    # python -m groundstation.sweep_plots DIR: the statistics again from DIR/results.csv, the
+    # plots redrawn, the tables printed (summary.json is left as the sweep wrote it)
+    import sys
+
+    from .sweep import RESULTS, read_results, summarize
+
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m groundstation.sweep_plots SWEEP_DIR")
+    folder = sys.argv[1]
+    rows = read_results(os.path.join(folder, RESULTS))
+    summary = summarize(rows, {}, {})
+    for path in make_sweep_plots(folder, rows, summary["groups"]):
+        print("wrote", path, file=sys.stderr)
+    print(results_tables(summary), end="")

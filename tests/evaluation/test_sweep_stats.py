@@ -146,3 +146,21 @@ def test_sweep_without_out_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["sweep"])
     assert exc.value.code == 2
+
+
+def test_results_tables_and_plots_from_rows(tmp_path):
+    from groundstation import sweep_plots
+    rows = [_row(v=v, frenet=f, rms=r, seed=s) for v, f, r in ((0.5, "off", 0.04), (0.5, "on", 0.03),
+                                                               (1.0, "off", 0.10), (1.0, "on", 0.05))
+            for s in (1, 2)]
+    rows.append(_row(v=2.0, frenet="on", status="error", rms=1.2, track_s=5.0))
+    summary = sweep.summarize(rows, {}, {})
+    text = sweep_plots.results_tables(summary)
+    assert "| 1 | off | 0.100 (100.0 %) |" in text
+    assert "lost 1/1" in text
+    assert "| figure8 | 1 | 0.050 / 0.100, -50 % |" in text
+    assert "| figure8 | 0.55 | -25 %, -50 % | yes |" in text
+    files = sweep_plots.make_sweep_plots(str(tmp_path), rows, summary["groups"])
+    assert [p.rsplit("/", 1)[1] for p in files] == ["fig11_incremental_error.png", "rms_vs_speed.png",
+                                                    "in_view_vs_speed.png", "error_vs_wind.png"]
+    assert all((tmp_path / p.rsplit("/", 1)[1]).stat().st_size > 10_000 for p in files)
