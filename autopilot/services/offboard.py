@@ -208,10 +208,13 @@ class OffboardLink(SimLink):
             return
         self.counters["acks"] += 1
         if m.command == _S.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if m.result == _S.MAV_RESULT_ACCEPTED:
-                # which stream it was is not in the ack: the oldest one asked for
-                if self._rates_pending:
-                    self._rates_pending.pop(next(iter(self._rates_pending)))
+            # which stream it was is not in the ack: the oldest one asked for (asked in order)
+            if self._rates_pending:
+                msgid = next(iter(self._rates_pending))
+                self._rates_pending.pop(msgid)
+                if m.result != _S.MAV_RESULT_ACCEPTED:
+                    self._announce(_WARNING, f"board: refused the rate of message {msgid} (result {m.result}); "
+                                             f"using what it streams")
             return
         b = self.board
         if m.result == _S.MAV_RESULT_ACCEPTED and m.command in (_S.MAV_CMD_DO_SET_MODE,

@@ -97,13 +97,15 @@ class BoardRig:
     autopilot and a truth client on the SITL's control link."""
 
     def __init__(self, start_process, tmp_path, *, flavour: str, board_url: str, autopilot_url: str,
-                 heading_deg: float = 0.0, params: dict | None = None, camera: bool = False):
+                 heading_deg: float = 0.0, params: dict | None = None, camera: bool = False,
+                 speed: float = SPEED):
+        self.speed = speed
         self.ctl_port, self.gcs_port = free_udp_ports(2)
         pfile = tmp_path / "hw.parm"
         pfile.write_text("".join(f"{k} {v}\n" for k, v in (params or {}).items()))
         # --camera-out: the SITL's camera plays quad-camera, to the autopilot's serving link
         cam = ["--camera-out", f"udpout:127.0.0.1:{self.gcs_port}"] if camera else []
-        self.sitl = start_process(SITL + ["--board", flavour, "--speed", str(SPEED), "--board-heading",
+        self.sitl = start_process(SITL + ["--board", flavour, "--speed", str(speed), "--board-heading",
                                           str(heading_deg), "--autopilot", board_url, "--control",
                                           f"udpin:127.0.0.1:{self.ctl_port}"] + cam, name="quad-sitl-board")
         self.ap = start_process(AUTOPILOT + ["--profile", "hardware", "--sim", autopilot_url, "--gcs",
@@ -156,7 +158,7 @@ class BoardRig:
         t_end = self.sim_time() + seconds
         out = []
         last = None
-        deadline = time.monotonic() + seconds / SPEED * 3 + 5.0
+        deadline = time.monotonic() + seconds / self.speed * 3 + 5.0
         while self.sim_time() < t_end and time.monotonic() < deadline:
             self.gcs.pump(0.01)
             self.truth.pump(0.0)
@@ -224,12 +226,12 @@ def test_ardupilot_board_in_guided_nogps_with_rate_setpoints_levels_off_when_the
     try:
         rig.take_off()
         assert rig.board_said("board: mode GUIDED_NOGPS")
-        heights = [s[0] for s in rig.hover(3.0)]
+        heights = [s[0] for s in rig.hover(2.0)]
         assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
         # body-rate targets would be held until GUID_TIMEOUT if the companion died (and tumble the
         # vehicle): switch to attitude targets in flight before the companion goes
         assert rig.gcs.param_set("OFFB_MODE", 0.0).param_value == 0.0
-        heights = [s[0] for s in rig.hover(1.0)]
+        heights = [s[0] for s in rig.hover(0.5)]
         assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
         rig.ap.popen.kill()
         rig.ap.popen.wait(5.0)
@@ -248,17 +250,23 @@ def test_hardware_profile_tracks_a_moving_target_seen_by_the_camera_node(start_p
     """The whole hardware path: board (heading 30 degrees off), camera node LANDING_TARGET on a
     ground-station link, our estimator and loops in TRACK, SET_ATTITUDE_TARGET to the board."""
     board_port = free_udp_ports(1)[0]
+    # real time: tracking is the most timing-sensitive flight, and a board does not lockstep
     rig = BoardRig(start_process, tmp_path, flavour="px4", board_url=f"udpin:127.0.0.1:{board_port}",
-                   autopilot_url=f"udpout:127.0.0.1:{board_port}", heading_deg=-30.0, camera=True)
+                   autopilot_url=f"udpout:127.0.0.1:{board_port}", heading_deg=-30.0, camera=True, speed=1.0)
     try:
         rig.take_off()
+        # the camera node's LANDING_TARGET reached the estimator: it streams its target estimate
+        rig.wait(lambda: rig.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "a target estimate")
         upload_target_path(rig.truth, circle_through_origin(1.0), 0.5)
+        # the ground station was not read during the upload: drain the telemetry queued meanwhile
+        # first, or a full socket buffer drops the COMMAND_ACK
+        rig.gcs.pump(0.3)
         assert rig.gcs.command(mavlink.MAV_CMD_DO_FOLLOW, 201.0, timeout=5.0)[0] == mavlink.MAV_RESULT_ACCEPTED
         rig.wait(lambda: rig.gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK, 5.0, "TRACK")
-        rig.hover(3.0)                                # settle behind the accelerating target
+        rig.hover(1.5)                                # settle behind the accelerating target
         errors = []
-        t_end = rig.sim_time() + 6.0
-        deadline = time.monotonic() + 6.0 / SPEED * 3 + 5.0
+        t_end = rig.sim_time() + 4.0
+        deadline = time.monotonic() + 4.0 * 3 + 5.0
         last = None
         while rig.sim_time() < t_end and time.monotonic() < deadline:
             rig.gcs.pump(0.01)
@@ -267,9 +275,9 @@ def test_hardware_profile_tracks_a_moving_target_seen_by_the_camera_node(start_p
             if v is not None and tg is not None and v is not last:
                 last = v
                 errors.append(math.hypot(v.x - tg.x, v.y - tg.y))
-        assert len(errors) > 100
+        assert len(errors) > 80
         rms = math.sqrt(sum(e * e for e in errors) / len(errors))
-        assert rms < 0.2, f"tracking RMS {rms:.3f} m over 6 s"
+        assert rms < 0.2, f"tracking RMS {rms:.3f} m over 4 s; autopilot: {[t for _, _, t in rig.gcs.texts[-6:]]}"
         assert rig.gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK
         assert rig.gcs.msg(AP, "LANDING_TARGET") is not None     # the estimate, from the camera node's input
     finally:

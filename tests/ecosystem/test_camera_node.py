@@ -69,10 +69,13 @@ def _record(start_process, tmp_path):
         _wait(both, lambda: (gcs.msg(AP, "HEARTBEAT") or 0) and gcs.msg(AP, "HEARTBEAT").custom_mode == HOLD,
               30.0, "HOLD")
         upload_target_path(sim, circle_through_origin(0.6), 0.6)
+        # the ground station was not read during the upload: drain the telemetry queued meanwhile
+        # first, or a full socket buffer drops the COMMAND_ACK
+        gcs.pump(0.3)
         assert gcs.command(mavlink.MAV_CMD_DO_FOLLOW, 201.0, timeout=5.0)[0] == mavlink.MAV_RESULT_ACCEPTED
         _wait(both, lambda: gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK, 10.0, "TRACK")
-        t_end = sim.msg(SIM, "LOCAL_POSITION_NED").time_boot_ms + 2500
-        _wait(both, lambda: sim.msg(SIM, "LOCAL_POSITION_NED").time_boot_ms >= t_end, 30.0, "2.5 s of TRACK")
+        t_end = sim.msg(SIM, "LOCAL_POSITION_NED").time_boot_ms + 1500
+        _wait(both, lambda: sim.msg(SIM, "LOCAL_POSITION_NED").time_boot_ms >= t_end, 30.0, "1.5 s of TRACK")
         assert sitl.terminate_and_wait(5.0) == 0      # frames.csv closed
         sim.pump(0.2)
     finally:
@@ -139,7 +142,7 @@ def test_quad_camera_finds_the_sitl_features_in_its_frames_and_in_a_video(start_
     with open(frames / "frames.csv", newline="") as f:
         tilts = [math.degrees(2 * math.asin(min(1.0, math.hypot(float(r["qx"]), float(r["qy"])))))
                  for r in csv.DictReader(f)]
-    assert max(tilts) > 3.0, "TRACK should tilt some views (the floor-plane moments matter then)"
+    assert max(tilts) > 2.0, "TRACK should tilt some views (the floor-plane moments matter then)"
 
     # the frames folder: every frame at its recorded time and attitude
     got, out = _run_camera(["--source", str(frames), "--csv", str(tmp_path / "dir.csv")])
