@@ -157,6 +157,9 @@ class Autopilot:
         self._stop = False
         # receive-to-send time of every new sample (printed on exit; docs/performance.md)
         self.compute_times = LatencyHistogram()
+        self.compute_cpu = LatencyHistogram()    # the same span in this thread's CPU time (no preemption)
+        self._t_rx_cpu_ns = 0
+        self.cpu_start: float | None = None     # CPU seconds used before the first sample
         self._t_rx_ns = 0
 
     # ------------------------------------------------------------------ VehicleView for telemetry
@@ -297,6 +300,8 @@ class Autopilot:
             self.sim.send_actuators(t_usec, self._last_motors, self.commander.armed)
             return
         self.counters["samples"] += 1
+        if self.cpu_start is None:
+            self.cpu_start = _cpu_s()
         dt = 0.004
         if verdict == Verdict.RESET or verdict == Verdict.GAP:
             self.ekf.reset()
@@ -373,6 +378,7 @@ class Autopilot:
         self._last_motors = motors
         self.sim.send_actuators(t_usec, motors, armed)
         self.compute_times.add(time.perf_counter_ns() - self._t_rx_ns)
+        self.compute_cpu.add(time.thread_time_ns() - self._t_rx_cpu_ns)
 
     # ------------------------------------------------------------------ checks
     def _gcs_lost(self, wall: float) -> bool:
@@ -608,6 +614,7 @@ class Autopilot:
         except InterruptedError:
             readable = []
         self._t_rx_ns = time.perf_counter_ns()
+        self._t_rx_cpu_ns = time.thread_time_ns()
         wall = time.monotonic()
         if readable:
             if fds[0] in readable:
@@ -666,6 +673,12 @@ class Autopilot:
 
 
 # ---------------------------------------------------------------------- command line
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process (the benchmark's load-independent figure)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def _parse_origin(text: str) -> tuple[float, float, float]:
     try:
         parts = [float(v) for v in text.split(",")]
@@ -747,8 +760,10 @@ def main(argv=None) -> int:
         import resource
 
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
+        print(f"quad-autopilot: per-sample compute in CPU time: {ap.compute_cpu.summary()}", file=sys.stderr)
         print(f"quad-autopilot: per-sample compute (receive to send): {ap.compute_times.summary()}; "
-              f"peak RSS {rss_mb:.0f} MB", file=sys.stderr, flush=True)
+              f"peak RSS {rss_mb:.0f} MB; CPU {_cpu_s() - (ap.cpu_start or _cpu_s()):.2f} s since the first sample",
+              file=sys.stderr, flush=True)
     return 0
 
 

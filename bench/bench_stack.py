@@ -98,6 +98,9 @@ def flight(duration: float, out: str, extra: list[str] | None = None) -> dict:
     res.update(status=report.get("status"), rtf=report.get("timing", {}).get("rtf"),
                rms_m=report.get("tracking", {}).get("rms_m"), in_view_pct=report.get("tracking", {}).get("in_view_pct"))
     ap = _read(Path(out, "autopilot.log"))
+    m = re.search(r"per-sample compute in CPU time: p50 (\d+) us, p99 (\d+) us, max (\d+) us", ap)
+    if m:
+        res.update(ap_cpu_p50_us=int(m[1]), ap_cpu_p99_us=int(m[2]), ap_cpu_max_us=int(m[3]))
     m = re.search(r"per-sample compute \(receive to send\): p50 (\d+) us, p99 (\d+) us, max (\d+) us, "
                   r"mean (\d+) us over (\d+) samples; peak RSS (\d+) MB", ap)
     if m:
@@ -109,6 +112,15 @@ def flight(duration: float, out: str, extra: list[str] | None = None) -> dict:
     if m:
         res.update(sitl_physics_ms=float(m[1]), sitl_sensors_ms=float(m[2]), sitl_camera_ms=float(m[3]),
                    sitl_link_ms=float(m[5]), sitl_rss_mb=int(m[6]))
+    # CPU seconds of the two lockstep processes while streaming: simulated time over their sum is
+    # what the pair reaches when nothing else wants the CPUs (the hand-offs' own CPU included,
+    # not the time spent waiting for a busy CPU) -- the figure this shared machine cannot spoil
+    sim = re.search(r"stopped at ([\d.]+) s simulated", sl)
+    cpu_sitl = re.search(r"CPU ([\d.]+) s since the autopilot came", sl)
+    cpu_ap = re.search(r"CPU ([\d.]+) s since the first sample", ap)
+    if sim and cpu_sitl and cpu_ap:
+        res.update(sim_s=float(sim[1]), cpu_sitl_s=float(cpu_sitl[1]), cpu_ap_s=float(cpu_ap[1]),
+                   rtf_cpu=float(sim[1]) / max(float(cpu_sitl[1]) + float(cpu_ap[1]), 1e-9))
     return res
 
 
@@ -119,18 +131,36 @@ def _read(path: Path) -> str:
         return ""
 
 
-def bench_stack(runs: int, duration: float, tmp: str) -> list[dict]:
-    print(f"\n[1] full stack, quad-gcs run, {duration:g} s tracking flight, {runs} runs")
+def bench_stack(runs: int, duration: float, tmp: str, baseline: bool = True) -> list[dict]:
+    print(f"\n[1] full stack, quad-gcs run, {duration:g} s tracking flight, {runs} runs"
+          + (" (each followed by the bare pymavlink pair, for a ratio taken at the same load)" if baseline else ""))
+    import bench_sitl
+
     results = []
     for k in range(runs):
         r = flight(duration, os.path.join(tmp, f"stack{k}"))
+        if baseline:
+            r["transport_rtf"] = bench_sitl.baseline_rtf(5.0)
         results.append(r)
+        cpu = (f", CPU-bound {r['rtf_cpu']:.1f}x (sitl {r['cpu_sitl_s']:.1f} s + autopilot {r['cpu_ap_s']:.1f} s "
+               f"CPU for {r['sim_s']:.0f} s simulated)") if "rtf_cpu" in r else ""
         print(f"    run {k + 1}: RTF {r.get('rtf')}x, status {r.get('status')}, RMS {r.get('rms_m')} m, "
-              f"in view {r.get('in_view_pct')} %, wall {r['wall_s']:.1f} s", flush=True)
+              f"in view {r.get('in_view_pct')} %, wall {r['wall_s']:.1f} s, load {os.getloadavg()[0]:.1f}{cpu}",
+              flush=True)
     rtfs = [r["rtf"] for r in results if r.get("rtf")]
     if rtfs:
         SUMMARY["stack_rtf_median"] = round(statistics.median(rtfs), 2)
         print(f"    median RTF {statistics.median(rtfs):.2f}x (min {min(rtfs):.2f}, max {max(rtfs):.2f})")
+    ratios = [r["rtf"] / r["transport_rtf"] for r in results if r.get("rtf") and r.get("transport_rtf")]
+    if ratios:
+        SUMMARY["stack_over_transport"] = round(statistics.median(ratios), 2)
+        print(f"    full stack / bare pymavlink pair, run by run: "
+              + ", ".join(f"{r['rtf']:.1f}/{r['transport_rtf']:.1f}" for r in results if r.get("transport_rtf"))
+              + f" -> median ratio {statistics.median(ratios):.2f}")
+    cpus = [r["rtf_cpu"] for r in results if r.get("rtf_cpu")]
+    if cpus:
+        SUMMARY["stack_rtf_cpu_median"] = round(statistics.median(cpus), 1)
+        print(f"    median CPU-bound RTF of the lockstep pair {statistics.median(cpus):.1f}x")
     return results
 
 
@@ -149,6 +179,9 @@ def bench_transport(seconds: float = 10.0) -> float:
 def report_compute(results: list[dict]) -> None:
     print("\n[3] per-sample compute of the autopilot (receive to send) and the SITL's cost split, from the flights")
     for k, r in enumerate(results):
+        if "ap_cpu_p50_us" in r:
+            print(f"    run {k + 1}: autopilot in CPU time p50 {r['ap_cpu_p50_us']} us, p99 {r['ap_cpu_p99_us']} us, "
+                  f"max {r['ap_cpu_max_us']} us")
         if "ap_p50_us" in r:
             print(f"    run {k + 1}: autopilot p50 {r['ap_p50_us']} us, p99 {r['ap_p99_us']} us, max {r['ap_max_us']} us"
                   f" | sitl per simulated s: physics {r.get('sitl_physics_ms')} ms, sensors {r.get('sitl_sensors_ms')}"
@@ -158,6 +191,10 @@ def report_compute(results: list[dict]) -> None:
         SUMMARY["ap_p50_us"] = statistics.median(r["ap_p50_us"] for r in results if "ap_p50_us" in r)
         SUMMARY["ap_p99_us"] = statistics.median(p99)
         SUMMARY["ap_max_us"] = max(r["ap_max_us"] for r in results if "ap_max_us" in r)
+    cpu99 = [r["ap_cpu_p99_us"] for r in results if "ap_cpu_p99_us" in r]
+    if cpu99:
+        SUMMARY["ap_cpu_p50_us"] = statistics.median(r["ap_cpu_p50_us"] for r in results if "ap_cpu_p50_us" in r)
+        SUMMARY["ap_cpu_p99_us"] = statistics.median(cpu99)
 
 
 def inprocess(seconds: float, **kw) -> dict:
@@ -204,6 +241,11 @@ def bench_growth(seconds: float, long_duration: float, short_duration: float, tm
               f"(ratio {ratio:.3f}); peak RSS sitl {short.get('sitl_rss_mb')} -> {long_.get('sitl_rss_mb')} MB, "
               f"autopilot {short.get('ap_rss_mb')} -> {long_.get('ap_rss_mb')} MB")
         SUMMARY["long_over_short_rtf"] = round(ratio, 3)
+    if short.get("rtf_cpu") and long_.get("rtf_cpu"):
+        ratio = long_["rtf_cpu"] / short["rtf_cpu"]
+        print(f"    CPU-bound RTF of the pair (independent of the machine's other load): {short['rtf_cpu']:.2f}x -> "
+              f"{long_['rtf_cpu']:.2f}x (ratio {ratio:.3f})")
+        SUMMARY["long_over_short_rtf_cpu"] = round(ratio, 3)
 
 
 # --- 5: memory and start-up ----------------------------------------------------------------------
@@ -303,10 +345,7 @@ def main() -> None:
         if only & {"stack", "compute", "memory"}:
             results = bench_stack(args.runs, args.duration, tmp)
         if "transport" in only:
-            base = bench_transport()
-            if SUMMARY.get("stack_rtf_median"):
-                SUMMARY["stack_over_transport"] = round(SUMMARY["stack_rtf_median"] / base, 2)
-                print(f"    full stack / transport floor = {SUMMARY['stack_over_transport']}")
+            bench_transport()
         if "compute" in only:
             report_compute(results)
             bench_inprocess(args.inprocess_seconds)

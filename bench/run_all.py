@@ -29,13 +29,17 @@ PATTERNS = [
 ]
 STACK_LABELS = {
     "stack_rtf_median": ("full stack lockstep RTF (median)", "x"),
+    "stack_rtf_cpu_median": ("full stack, CPU-bound RTF of the pair (median)", "x"),
     "transport_rtf": ("transport floor (bare pymavlink pair)", "x"),
     "stack_over_transport": ("full stack / transport floor", ""),
     "ap_p50_us": ("autopilot per-sample p50", "us"),
     "ap_p99_us": ("autopilot per-sample p99", "us"),
     "ap_max_us": ("autopilot per-sample max", "us"),
+    "ap_cpu_p50_us": ("autopilot per-sample p50, CPU time", "us"),
+    "ap_cpu_p99_us": ("autopilot per-sample p99, CPU time", "us"),
     "inprocess_rtf_cpu": ("one-process loop, compute-bound RTF", "x"),
     "long_over_short_rtf": ("RTF 10-min / 1-min flight", ""),
+    "long_over_short_rtf_cpu": ("CPU-bound RTF 10-min / 1-min flight", ""),
     "rss_sitl_mb": ("quad-sitl peak RSS", "MB"),
     "rss_autopilot_mb": ("quad-autopilot peak RSS", "MB"),
     "rss_gcs_mb": ("quad-gcs peak RSS", "MB"),

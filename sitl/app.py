@@ -115,6 +115,7 @@ class Runner:
         self.stream_start: float | None = None   # wall time of the first autopilot HEARTBEAT
         # where the loop's time goes (seconds of perf_counter; printed on exit, docs/performance.md)
         self.cost_sample = self.cost_link = self.cost_physics = 0.0
+        self.cpu_start = 0.0                     # CPU seconds used before the autopilot came
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "SIM_LOCKSTEP_TMO":
@@ -150,6 +151,7 @@ class Runner:
                     ap.peer = addr
                     if self.stream_start is None:
                         self.stream_start = self.clock()
+                        self.cpu_start = _cpu_s()
                     self._last_echo_wall = self.clock()
                     self.ctl.event(f"autopilot link: heard system {msg.get_srcSystem()} at {addr[0]}:{addr[1]}"
                                    if addr else "autopilot link: heard an autopilot")
@@ -303,6 +305,12 @@ class Runner:
                     self.ctl.event(f"actuator stream stopped: no HIL_ACTUATOR_CONTROLS for {STALL_AFTER_S:g} s; "
                                    f"using the last command", mavlink.MAV_SEVERITY_WARNING)
                 self._check_peer()
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process (the benchmark's load-independent figure)."""
+    t = os.times()
+    return t.user + t.system
 
 
 def _peak_rss_mb() -> float:
@@ -506,7 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         sim_s = sim.time_s
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
-        _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB")
+        _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB; "
+             f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came")
         _log("rejected input: " + ", ".join(f"{k} {v}" for k, v in rejected_input().items()))
     return code
 
