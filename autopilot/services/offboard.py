@@ -168,19 +168,28 @@ class OffboardLink(SimLink):
         """Engaged at last; or the board's own decisions: disarmed, or left the setpoint mode."""
         b = self.board
         v = self.vehicle
-        if b.armed and b.takes_setpoints and self._want_armed and not self._engaged and not self._handed_back:
+        if b.armed and b.takes_setpoints and self._want_armed and not self._engaged:
             self._engaged = True
             self._engage_since = None
-            self._announce(_INFO, f"board: engaged ({b.mode_name}, armed): it follows our setpoints")
+            if self._handed_back:
+                # someone (a pilot) switched the board back: it flies our live setpoints again
+                self._handed_back = False
+                self._announce(_NOTICE, f"board: back in {b.mode_name}: it follows our setpoints again")
+            else:
+                self._announce(_INFO, f"board: engaged ({b.mode_name}, armed): it follows our setpoints")
+            return
+        if was_armed and not b.armed:
+            if self._want_armed and (self._engaged or self._handed_back):
+                # its land detector, a kill switch, a pilot: we follow, not the other way round
+                self._announce(_CRITICAL, f"board: disarmed by itself ({b.mode_name}); disarming")
+                if v is not None and v.commander.armed:
+                    v.commander.disarm(force=True)
+            self._engaged = False
+            self._handed_back = False
             return
         if not self._engaged:
             return
-        if was_armed and not b.armed:
-            self._engaged = False
-            self._announce(_CRITICAL, f"board: disarmed by itself ({b.mode_name}); disarming")
-            if v is not None and v.commander.armed:
-                v.commander.disarm(force=True)
-        elif was_setpoint_mode and not b.takes_setpoints:
+        if was_setpoint_mode and not b.takes_setpoints:
             self._engaged = False
             self._handed_back = True
             self._announce(_CRITICAL, f"board: left {'OFFBOARD' if b.flavour == PX4 else 'GUIDED_NOGPS'} for "
@@ -263,8 +272,9 @@ class OffboardLink(SimLink):
         v = self.vehicle
         if b.flavour is not None and not b.lost and b.heard_wall is not None \
                 and wall - b.heard_wall > self._p("OFFB_BOARD_TMO"):
+            # announced only: whether the board still flies our setpoints we cannot know, and
+            # taking the setpoints away (the cascade held at rest) in flight would drop it
             b.lost = True
-            self._engaged = False
             self._announce(_CRITICAL, f"board: no HEARTBEAT for {self._p('OFFB_BOARD_TMO'):g} s")
         want = bool(v.commander.armed)
         if want != self._want_armed:
@@ -346,10 +356,11 @@ class OffboardLink(SimLink):
             return
         period = 1.0 / max(1.0, self._p("OFFB_RATE"))
         self._next_sp_t = self._next_sp_t + period if t - self._next_sp_t < period else t + period
-        if armed and not self._engaged:
-            # the board is not flying our setpoints yet (or any more): nothing may wind up in the
-            # cascade meanwhile (its integrators, the altitude setpoint's slew), so it starts from
-            # rest when the board engages, as it does from STANDBY
+        if armed and not self._engaged and not self._handed_back:
+            # the board is not flying our setpoints yet: nothing may wind up in the cascade
+            # meanwhile (its integrators, the altitude setpoint's slew), so it starts from rest
+            # when the board engages, as it does from STANDBY.  Once handed back (a pilot took
+            # over) the setpoints stay live, so that switching the board back is not a drop.
             v.cascade.reset()
         status = v.cascade.status if armed else None
         est = v.estimate

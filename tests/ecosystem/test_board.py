@@ -13,6 +13,8 @@
 * A board that refuses the mode change (the test plays it with pymavlink): the autopilot asks
   for the stream rates it needs, streams level zero-thrust setpoints while disarmed, says what
   the board refused and disarms after OFFB_ENGAGE_TMO.
+* A board a pilot takes over (played the same way): announced and not fought, setpoints kept
+  live, followed again when switched back; its own disarm disarms the autopilot.
 
 Free-running (a board does not lockstep) at 2x real time; every wait has a wall-clock bound.
 """
@@ -284,50 +286,83 @@ def test_hardware_profile_tracks_a_moving_target_seen_by_the_camera_node(start_p
         rig.close()
 
 
-def test_a_board_that_refuses_offboard_makes_the_autopilot_disarm(start_process, tmp_path):
+class ScriptedBoard:
+    """A PX4 board played by the test with pymavlink, at rest: HEARTBEAT at 5 Hz with its mode
+    and armed state, HIGHRES_IMU at 100 Hz, COMMAND_ACK for every command (mode changes refused
+    unless ``accept_mode``); everything the autopilot sends is kept in ``got``."""
+
+    def __init__(self, port: int, gcs: Station, *, accept_mode: bool):
+        self.link = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1, max_clients=1)
+        self.gcs = gcs
+        self.accept_mode = accept_mode
+        self.mode = 1 << 16          # MANUAL
+        self.armed = False
+        self.got = []
+        self._t_us = 0
+        self._next_hb = 0.0
+        self._next_imu = 0.0
+
+    def wait_for_companion(self, timeout: float = 15.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.link.has_peer and time.monotonic() < deadline:
+            self.link.recv(0.1)
+        assert self.link.has_peer, "the autopilot never spoke on the board link"
+
+    def heartbeat(self) -> None:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.link.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.mode,
+                                     mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
+
+    def serve(self, duration: float) -> None:
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= self._next_hb:
+                self._next_hb = now + 0.2
+                self.heartbeat()
+            if now >= self._next_imu:
+                self._next_imu = now + 0.01
+                self._t_us += 10_000
+                self.link.mav.highres_imu_send(self._t_us, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43,
+                                               0, 0, 0, 25.0, 0x1FF)
+            for m in self.link.recv(0.005):
+                self.got.append(m)
+                if m.get_type() == "COMMAND_LONG":
+                    result = mavlink.MAV_RESULT_ACCEPTED
+                    if m.command == mavlink.MAV_CMD_DO_SET_MODE:
+                        if self.accept_mode:
+                            self.mode = int(m.param2) << 16
+                        else:
+                            result = mavlink.MAV_RESULT_DENIED
+                    elif m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                        self.armed = m.param1 == 1.0
+                    self.link.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+            self.gcs.pump(0.0)
+
+    def commands(self, command: int) -> list:
+        return [m for m in self.got if m.get_type() == "COMMAND_LONG" and m.command == command]
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _autopilot_on_a_scripted_board(start_process, tmp_path, params: str):
     board_port, gcs_port = free_udp_ports(2)
     pfile = tmp_path / "hw.parm"
-    pfile.write_text("OFFB_ENGAGE_TMO 1.0\nOFFB_IMU_RATE 200\n")
+    pfile.write_text(params)
     start_process(AUTOPILOT + ["--profile", "hardware", "--sim", f"udpout:127.0.0.1:{board_port}", "--gcs",
                                f"udpin:127.0.0.1:{gcs_port}", "--params", str(pfile)], name="quad-autopilot-hw")
-    board = open_link(f"udpin:127.0.0.1:{board_port}", system=1, component=1, max_clients=1)
-    gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
-    got = []
+    return board_port, Station(f"udpout:127.0.0.1:{gcs_port}")
+
+
+def test_a_board_that_refuses_offboard_makes_the_autopilot_disarm(start_process, tmp_path):
+    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path, "OFFB_ENGAGE_TMO 1.0\nOFFB_IMU_RATE 200\n")
+    board = ScriptedBoard(board_port, gcs, accept_mode=False)
     try:
-        clock = {"t_us": 0}
-
-        def serve(duration: float) -> None:
-            """A PX4 board at rest in MANUAL: HEARTBEAT, HIGHRES_IMU at 100 Hz; it refuses mode changes."""
-            end = time.monotonic() + duration
-            next_hb = 0.0
-            next_imu = [0.0]
-            while time.monotonic() < end:
-                now = time.monotonic()
-                if board.has_peer and now >= next_hb:
-                    next_hb = now + 0.2
-                    board.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1 << 16,
-                                             mavlink.MAV_STATE_STANDBY)
-                if now >= next_imu[0]:
-                    next_imu[0] = now + 0.01
-                    clock["t_us"] += 10_000
-                    board.mav.highres_imu_send(clock["t_us"], 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43,
-                                               0, 0, 0, 25.0, 0x1FF)
-                for m in board.recv(0.005):
-                    got.append(m)
-                    if m.get_type() == "COMMAND_LONG":
-                        refuse = m.command == mavlink.MAV_CMD_DO_SET_MODE
-                        board.mav.command_ack_send(m.command, mavlink.MAV_RESULT_DENIED if refuse
-                                                   else mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
-                                                   m.get_srcComponent())
-                gcs.pump(0.0)
-
-        deadline = time.monotonic() + 15.0
-        while not board.has_peer and time.monotonic() < deadline:
-            board.recv(0.1)
-        serve(1.5)
-        intervals = {int(m.param1): m.param2 for m in got
-                     if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL}
+        board.wait_for_companion()
+        board.serve(1.5)
+        got = board.got
+        intervals = {int(m.param1): m.param2 for m in board.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)}
         assert intervals.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e6 / 200)
         assert mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION in intervals
         sps = [m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
@@ -337,17 +372,54 @@ def test_a_board_that_refuses_offboard_makes_the_autopilot_disarm(start_process,
 
         result, _ = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)   # no sensors: forced
         assert result == mavlink.MAV_RESULT_ACCEPTED
-        serve(3.0)
-        modes = [m for m in got if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE]
+        board.serve(3.0)
+        modes = board.commands(mavlink.MAV_CMD_DO_SET_MODE)
         assert modes and all(m.param2 == 6 for m in modes)   # PX4 OFFBOARD
         texts = [t for _, _, t in gcs.texts]
         assert gcs.text_seen("board: refused mode change"), texts
         assert gcs.text_seen("board: not engaged after 1 s"), texts
         hb = gcs.msg(AP, "HEARTBEAT")
         assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        arms = [m for m in got if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-                and m.param1 == 1.0]
+        arms = [m for m in board.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 1.0]
         assert arms == []   # never asked to arm outside OFFBOARD
+    finally:
+        board.close()
+        gcs.close()
+
+
+def test_a_pilot_taking_the_board_over_is_not_fought_and_its_disarm_is_followed(start_process, tmp_path):
+    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path, "ARM_AUTO_DISARM 0\n")
+    board = ScriptedBoard(board_port, gcs, accept_mode=True)
+    try:
+        board.wait_for_companion()
+        board.serve(0.5)
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)[0] == mavlink.MAV_RESULT_ACCEPTED
+        board.serve(1.5)
+        assert board.mode == 6 << 16 and board.armed
+        assert gcs.text_seen("board: engaged"), [t for _, _, t in gcs.texts]
+        # a pilot switches the board to POSCTL: announced, and not asked back
+        board.mode = 3 << 16
+        board.heartbeat()
+        board.serve(1.5)
+        assert gcs.text_seen("board: left OFFBOARD for POSCTL")
+        asked = len(board.commands(mavlink.MAV_CMD_DO_SET_MODE))
+        setpoints = sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in board.got)
+        board.serve(1.5)
+        assert len(board.commands(mavlink.MAV_CMD_DO_SET_MODE)) == asked
+        assert sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in board.got) > setpoints + 50   # still streamed
+        # ... and back: we follow it again
+        board.mode = 6 << 16
+        board.heartbeat()
+        board.serve(0.5)
+        assert gcs.text_seen("board: back in OFFBOARD")
+        # the board disarms by itself (its land detector, a kill switch): so do we
+        board.armed = False
+        board.heartbeat()
+        board.serve(1.5)
+        assert gcs.text_seen("board: disarmed by itself")
+        hb = gcs.msg(AP, "HEARTBEAT")
+        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert [m for m in board.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 0.0] == []
     finally:
         board.close()
         gcs.close()
