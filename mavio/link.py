@@ -15,8 +15,9 @@ and owns the sockets:
   The port is bound without SO_REUSEADDR, so a port another process holds is refused with
   :class:`PortInUseError` instead of being shared.
 * ``udpout:HOST:PORT`` send to a fixed address from an ephemeral port; replies are read
-  from that address only (anything else that reaches the port is dropped unread and
-  counted in ``stats["rx_foreign"]``).
+  from that address only: the socket is connected to it, so the kernel drops anyone else's
+  datagrams before they take room in the receive buffer (what would still get through is
+  dropped unread and counted in ``stats["rx_foreign"]``).
 * ``tcp:HOST:PORT`` (client), ``tcpin:HOST:PORT`` (server) and serial devices
   (``/dev/ttyUSB0[,BAUD]`` or ``serial:/dev/x:BAUD``) go through pymavlink's port classes,
   but frames are still parsed here.
@@ -143,6 +144,13 @@ class Link:
                 raise LinkError(f"cannot resolve {self.url}: {exc}") from exc
             # A loopback peer gets a loopback source address: nothing leaves the machine.
             sock.bind(("127.0.0.1" if self._dest[0].startswith("127.") else "", 0))
+            try:
+                # connected: the kernel drops datagrams from anyone but the peer before they take
+                # room in the receive buffer (a flood of strangers cannot starve the peer's stream)
+                sock.connect(self._dest)
+            except OSError as exc:
+                sock.close()
+                raise LinkError(f"cannot use {self.url}: {exc}") from exc
             self._sock = sock
         else:
             from pymavlink import mavutil  # only for tcp / serial ports
@@ -178,6 +186,13 @@ class Link:
     def _sendto(self, buf: bytes, addr) -> None:
         try:
             self._sock.sendto(buf, addr)
+        except ConnectionRefusedError:
+            # a connected udpout reports the peer's last "port unreachable" on this send, which
+            # then did not go out: once more (a peer that has just come up gets it)
+            try:
+                self._sock.sendto(buf, addr)
+            except OSError:
+                self.stats["tx_errors"] += 1
         except OSError:
             # Nobody listening, buffer full: a real link just loses the frame.
             self.stats["tx_errors"] += 1

@@ -28,8 +28,9 @@ program, or a line on the command's standard input (``set up loss=0.3``, ``set b
 loss=0,jitter=0``, ``stats``, ``quit``). ``stats`` (and the end of the program, after
 SIGINT or SIGTERM) prints one JSON object with the counters of both directions; with
 ``--mavlink`` the datagrams are also parsed and the frames counted per message type (with
-the latest ``time_usec`` of each type), which lets a test count, e.g., the
-HIL_ACTUATOR_CONTROLS an autopilot sent per simulated second.
+the latest ``time_usec`` of each type) and per type and sending system ("sources":
+``"HIL_ACTUATOR_CONTROLS/1"``), which lets a test count, e.g., the HIL_ACTUATOR_CONTROLS an
+autopilot sent per simulated second.
 
 Loopback only by default: ``--listen`` must be a 127.x address unless ``--any-address``.
 """
@@ -137,6 +138,7 @@ class _Lane:
         self.counters = {"received": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "delivered": 0,
                          "bytes": 0, "send_errors": 0}
         self.types: dict[str, list] = {}
+        self.sources: dict[str, int] = {}   # "TYPE/system": frames (a stranger's frames apart)
         self._parser = None
         if mavlink:
             os.environ.setdefault("MAVLINK20", "1")
@@ -160,6 +162,8 @@ class _Lane:
             if entry is None:
                 entry = self.types[kind] = [0, None]
             entry[0] += 1
+            source = f"{kind}/{m.get_srcSystem()}"
+            self.sources[source] = self.sources.get(source, 0) + 1
             t = getattr(m, "time_usec", None)
             if t is not None:
                 entry[1] = t
@@ -169,6 +173,7 @@ class _Lane:
         out["faults"] = asdict(self.faults)
         if self._parser is not None:
             out["types"] = {k: {"count": c, "time_usec": t} for k, (c, t) in sorted(self.types.items())}
+            out["sources"] = dict(sorted(self.sources.items()))
         return out
 
 

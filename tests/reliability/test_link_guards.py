@@ -30,7 +30,7 @@ def test_udpout_reads_only_its_destination():
             stranger.sendto(msg.pack(mav), client._sock.getsockname())
         server.mav.statustext_send(6, b"from the server")
         assert _types(client) == ["STATUSTEXT"]
-        assert client.stats["rx_foreign"] == 2
+        assert client.stats["rx_frames"] == 1      # (the connected socket: the kernel dropped them)
     finally:
         for link in (server, client):
             link.close()
@@ -59,3 +59,22 @@ def test_single_client_link_is_not_taken_while_its_peer_is_live():
     finally:
         for link in (server, peer, other):
             link.close()
+
+
+def test_udpout_to_a_peer_that_is_not_up_yet_reaches_it_once_it_is():
+    """A connected socket reports the peer's "port unreachable" on the next send, which then
+    fails; the link sends again, so the first heartbeat after the peer comes up arrives."""
+    port, = free_udp_ports(1)
+    client = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
+    try:
+        for _ in range(3):
+            client.mav.heartbeat_send(2, 12, 0, 0, 0)      # nobody there: ICMP errors
+            time.sleep(0.01)
+        server = open_link(f"udpin:127.0.0.1:{port}", system=200, component=1)
+        try:
+            client.mav.heartbeat_send(2, 12, 0, 0, 0)
+            assert _types(server, 0.2) == ["HEARTBEAT"]
+        finally:
+            server.close()
+    finally:
+        client.close()

@@ -249,6 +249,7 @@ def test_quad_proxy_command_counts_mavlink_changes_faults_on_stdin_and_stops_on_
         assert time.monotonic() - start < 2.0 and proc.returncode == 0
         stats = json.loads(out.strip().splitlines()[-1])
         assert stats["up"]["types"]["HIL_ACTUATOR_CONTROLS"] == {"count": 10, "time_usec": 10000}
+        assert stats["up"]["sources"]["HIL_ACTUATOR_CONTROLS/1"] == 10
         assert stats["up"]["dropped"] >= 1 and stats["up"]["delivered"] >= 10
     finally:
         if proc.poll() is None:

@@ -119,7 +119,7 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     assert s.ap.popen.poll() is None and s.sitl.popen.poll() is None
     assert len(s.gcs.messages("HEARTBEAT", AP)) - hb0 >= int(wall) - 1
     # the control loop's rate: HIL_ACTUATOR_CONTROLS per simulated second, against before the fuzz
-    acts = after["up"]["types"]["HIL_ACTUATOR_CONTROLS"]["count"] - before["up"]["types"]["HIL_ACTUATOR_CONTROLS"]["count"]
+    acts = after["up"]["sources"]["HIL_ACTUATOR_CONTROLS/1"] - before["up"]["sources"]["HIL_ACTUATOR_CONTROLS/1"]
     sim_s = (after["down"]["types"]["HIL_SENSOR"]["time_usec"] - before["down"]["types"]["HIL_SENSOR"]["time_usec"]) * 1e-6
     rate = acts / sim_s
     # the hover, from the simulator's truth
@@ -135,8 +135,11 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     assert rate >= 0.97 * 250.0                                 # every IMU sample answered
     assert worst <= 0.10
     assert s.mode() == HOLD and s.armed()
-    assert ap_counts["rx_bad"] > 0 and ap_counts["rx_foreign"] > 0 and ap_counts["cmd_refuse"] > 0 \
-        and ap_counts["prm_refuse"] > 0 and ap_counts["errors"] == 0
+    # the GCS port parsed and refused what it got; the sensor socket (connected to the
+    # simulator) never saw the strangers at all: the kernel dropped them
+    assert ap_counts["rx_bad"] > 0 and ap_counts["cmd_refuse"] > 0 and ap_counts["prm_refuse"] > 0
+    assert ap_counts["rx_foreign"] == 0 and ap_counts["errors"] == 0
+    # the simulator's single-client autopilot port dropped the strangers unread, its control port parsed them
     assert sim_counts["rx_bad"] > 0 and sim_counts["rx_foreign"] > 0
 
 
