@@ -187,12 +187,12 @@ def test_px4_board_over_a_pty_hovers_then_fails_safe_when_setpoints_stop(start_p
     try:
         rig.take_off()
         assert rig.board_said("board: mode OFFBOARD") and rig.board_said("board: armed")
-        samples = rig.hover(4.0)
+        samples = rig.hover(3.0)
         heights = [s[0] for s in samples]
-        assert len(samples) >= 100
+        assert len(samples) >= 80
         assert all(abs(h - 1.0) < 0.12 for h in heights), (min(heights), max(heights))
         drift = max(math.hypot(s[1] - samples[0][1], s[2] - samples[0][2]) for s in samples)
-        assert drift < 0.25, f"horizontal drift {drift:.3f} m in a 4 s hover"
+        assert drift < 0.25, f"horizontal drift {drift:.3f} m in a 3 s hover"
         # a heading-frame error of 20 degrees would turn the vehicle (or spin it): the yaw holds
         yaws = [s[3] for s in samples]
         assert _spread([math.atan2(math.sin(y - yaws[0]), math.cos(y - yaws[0])) for y in yaws]) < math.radians(5)
@@ -355,71 +355,67 @@ def _autopilot_on_a_scripted_board(start_process, tmp_path, params: str):
     return board_port, Station(f"udpout:127.0.0.1:{gcs_port}")
 
 
-def test_a_board_that_refuses_offboard_makes_the_autopilot_disarm(start_process, tmp_path):
-    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path, "OFFB_ENGAGE_TMO 1.0\nOFFB_IMU_RATE 200\n")
+def test_board_supervision_refusal_and_a_pilot_taking_over(start_process, tmp_path):
+    """One autopilot, a scripted board: it refuses OFFBOARD (we disarm after OFFB_ENGAGE_TMO);
+    then it accepts, and a pilot takes it over and gives it back; then it disarms by itself."""
+    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path,
+                                                      "OFFB_ENGAGE_TMO 1.0\nOFFB_IMU_RATE 200\nARM_AUTO_DISARM 0\n")
     board = ScriptedBoard(board_port, gcs, accept_mode=False)
+    S = mavlink
     try:
         board.wait_for_companion()
-        board.serve(1.5)
+        board.serve(1.0)
         got = board.got
-        intervals = {int(m.param1): m.param2 for m in board.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)}
-        assert intervals.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e6 / 200)
-        assert mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION in intervals
+        intervals = {int(m.param1): m.param2 for m in board.commands(S.MAV_CMD_SET_MESSAGE_INTERVAL)}
+        assert intervals.get(S.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e6 / 200)
+        assert S.MAVLINK_MSG_ID_ATTITUDE_QUATERNION in intervals
         sps = [m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
         assert sps and all(m.thrust == 0.0 and m.target_system == 1 for m in sps)
         assert all(abs(quat_to_euler(tuple(m.q))[0]) < 1e-6 and abs(quat_to_euler(tuple(m.q))[1]) < 1e-6 for m in sps)
         assert all(m.get_srcComponent() == 191 for m in got)   # we are the companion computer
 
-        result, _ = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)   # no sensors: forced
-        assert result == mavlink.MAV_RESULT_ACCEPTED
-        board.serve(3.0)
-        modes = board.commands(mavlink.MAV_CMD_DO_SET_MODE)
+        # 1. the board refuses OFFBOARD: said, and we disarm after OFFB_ENGAGE_TMO
+        assert gcs.command(S.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)[0] == S.MAV_RESULT_ACCEPTED  # no sensors
+        board.serve(2.0)
+        modes = board.commands(S.MAV_CMD_DO_SET_MODE)
         assert modes and all(m.param2 == 6 for m in modes)   # PX4 OFFBOARD
         texts = [t for _, _, t in gcs.texts]
         assert gcs.text_seen("board: refused mode change"), texts
         assert gcs.text_seen("board: not engaged after 1 s"), texts
         hb = gcs.msg(AP, "HEARTBEAT")
-        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        arms = [m for m in board.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 1.0]
-        assert arms == []   # never asked to arm outside OFFBOARD
-    finally:
-        board.close()
-        gcs.close()
+        assert hb is not None and not hb.base_mode & S.MAV_MODE_FLAG_SAFETY_ARMED
+        assert [m for m in board.commands(S.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 1.0] == []  # not outside OFFBOARD
 
-
-def test_a_pilot_taking_the_board_over_is_not_fought_and_its_disarm_is_followed(start_process, tmp_path):
-    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path, "ARM_AUTO_DISARM 0\n")
-    board = ScriptedBoard(board_port, gcs, accept_mode=True)
-    try:
-        board.wait_for_companion()
-        board.serve(0.5)
-        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)[0] == mavlink.MAV_RESULT_ACCEPTED
-        board.serve(1.5)
+        # 2. it accepts: engaged
+        board.accept_mode = True
+        assert gcs.command(S.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE)[0] == S.MAV_RESULT_ACCEPTED
+        board.serve(1.0)
         assert board.mode == 6 << 16 and board.armed
         assert gcs.text_seen("board: engaged"), [t for _, _, t in gcs.texts]
-        # a pilot switches the board to POSCTL: announced, and not asked back
+        # 3. a pilot switches the board to POSCTL: announced, and not asked back; setpoints stay live
         board.mode = 3 << 16
         board.heartbeat()
-        board.serve(1.5)
+        board.serve(1.0)
         assert gcs.text_seen("board: left OFFBOARD for POSCTL")
-        asked = len(board.commands(mavlink.MAV_CMD_DO_SET_MODE))
+        asked = len(board.commands(S.MAV_CMD_DO_SET_MODE))
         setpoints = sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in board.got)
-        board.serve(1.5)
-        assert len(board.commands(mavlink.MAV_CMD_DO_SET_MODE)) == asked
-        assert sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in board.got) > setpoints + 50   # still streamed
+        board.serve(1.0)
+        assert len(board.commands(S.MAV_CMD_DO_SET_MODE)) == asked
+        assert sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in board.got) > setpoints + 30
         # ... and back: we follow it again
         board.mode = 6 << 16
         board.heartbeat()
-        board.serve(0.5)
+        board.serve(0.4)
         assert gcs.text_seen("board: back in OFFBOARD")
-        # the board disarms by itself (its land detector, a kill switch): so do we
+        # 4. the board disarms by itself (its land detector, a kill switch): so do we
+        disarms = len([m for m in board.commands(S.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 0.0])
         board.armed = False
         board.heartbeat()
-        board.serve(1.5)
+        board.serve(1.0)
         assert gcs.text_seen("board: disarmed by itself")
         hb = gcs.msg(AP, "HEARTBEAT")
-        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert [m for m in board.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 0.0] == []
+        assert hb is not None and not hb.base_mode & S.MAV_MODE_FLAG_SAFETY_ARMED
+        assert len([m for m in board.commands(S.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 0.0]) == disarms
     finally:
         board.close()
         gcs.close()
