@@ -113,6 +113,7 @@ class Link:
                       "rx_foreign": 0}
         self._sock: socket.socket | None = None
         self._port = None  # pymavlink port object for tcp / serial
+        self._serial_fd: int | None = None   # serial: written here, without blocking
         self._dest: tuple[str, int] | None = None
         self._last_sender: tuple[str, int] | None = None
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
@@ -165,6 +166,13 @@ class Link:
             except Exception as exc:  # pymavlink raises many kinds here
                 raise LinkError(f"cannot open {self.url}: {exc}") from exc
             self._port = conn
+            if ep.kind == "serial" and getattr(conn, "fd", None) is not None:
+                # pyserial's write waits until the bytes are out: a peer that stops reading a
+                # pseudo-terminal (or a stalled USB adapter) would freeze our loop, SIGTERM
+                # included.  Non-blocking instead: what does not fit is dropped and counted,
+                # as a UART drops it (the receiver resynchronises on the next frame).
+                self._serial_fd = conn.fd
+                os.set_blocking(conn.fd, False)
 
     # --- file protocol used by pymavlink's MAVLink.send ------------------------------------
     def write(self, buf: bytes) -> None:
@@ -177,6 +185,12 @@ class Link:
             else:
                 for addr in self.live_clients():
                     self._sendto(buf, addr)
+        elif self._serial_fd is not None:
+            try:
+                if os.write(self._serial_fd, buf) < len(buf):
+                    self.stats["tx_errors"] += 1
+            except OSError:           # BlockingIOError (buffer full), EIO (device gone)
+                self.stats["tx_errors"] += 1
         elif self._port is not None:
             try:
                 self._port.write(buf)
@@ -393,6 +407,7 @@ class Link:
             self._sock.close()
             self._sock = None
         if self._port is not None:
+            self._serial_fd = None
             try:
                 self._port.close()
             except Exception:
