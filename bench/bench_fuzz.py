@@ -82,7 +82,9 @@ def phase(s: Stack, hold, seconds: float | None, fuzz_cmd: list[str] | None) -> 
     if fuzz_cmd is None:
         s.pump(seconds)
     else:
-        fz = subprocess.Popen(fuzz_cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+        # niced: on this shared 2-core machine the attacker's CPU must not be the vehicle's (a real
+        # one is elsewhere); what receiving the frames costs the programs is all still here
+        fz = subprocess.Popen(fuzz_cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=lambda: os.nice(19))
         while fz.poll() is None:
             s.pump(0.5)
             # keep the ground station's log short on a long run: the figures need truth only
@@ -145,6 +147,8 @@ def main() -> int:
     print(f"autopilot refused: {ap_c}")
     print(f"simulator refused: {sim_c}")
     print(f"alive after the run: {alive}; mode {'HOLD' if mode == HOLD else mode}; logs in {log_dir}")
+    print(f"load average at the end (1, 5, 15 min): {', '.join(f'{v:.1f}' for v in os.getloadavg())} on "
+          f"{os.cpu_count()} CPUs")
     return 0
 
 

@@ -7,7 +7,9 @@ import time
 
 import pytest
 
-from tests.integration.flight_helpers import AP, SIM, Station
+from mavio.link import mavlink as M
+
+from tests.integration.flight_helpers import AP, HOLD, SIM, TARGET, Station
 
 from .stack import Stack
 
@@ -18,6 +20,13 @@ def test_killed_simulator_then_killed_autopilot_are_announced_and_replaced(start
     s = Stack(start_process, tmp_path)
     try:
         s.arm_and_take_off()
+        # 0. an unsafe request first: TRACK with the camera failed (no target estimate)
+        assert s.sim.param_set("SIM_CAM_FAIL", 1.0, target=SIM).param_value == 1.0
+        s.wait(lambda: _estimate_gone(s), 10.0, "the target estimate to lapse")
+        mark = time.monotonic()
+        assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_DENIED
+        s.wait(lambda: s.gcs.text_seen("TRACK refused: no target estimate", AP, since=mark), 2.0, "the reason")
+        assert s.mode() == HOLD
         # 1. SIGKILL the simulator mid-flight: the autopilot announces the loss, keeps running
         mark = time.monotonic()
         s.sitl.popen.send_signal(signal.SIGKILL)
@@ -58,3 +67,9 @@ def test_killed_simulator_then_killed_autopilot_are_announced_and_replaced(start
         s.wait(lambda: s.gcs.msg(AP, "HEARTBEAT") is not None, 5.0, "the new autopilot's heartbeat")
     finally:
         s.close()
+
+
+def _estimate_gone(s) -> bool:
+    """No LANDING_TARGET estimate from the autopilot for 0.3 s (it streams one while valid)."""
+    last = [w for w, m in s.gcs.log if m.get_type() == "LANDING_TARGET" and m.get_srcSystem() == AP]
+    return not last or time.monotonic() - last[-1] > 0.3

@@ -9,6 +9,7 @@ trip): the vision height loop limit-cycles, so that case is a documented limit, 
 """
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -105,7 +106,8 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     since = time.monotonic()
     fuzzer = subprocess.Popen([sys.executable, "-m", "tests.reliability.fuzzer", *[str(p) for _, p in ports],
                                "--frames", str(FUZZ_FRAMES), "--seconds", "15", "--rate", str(FUZZ_RATE),
-                               "--seed", "11"], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+                               "--seed", "11"], stdout=subprocess.PIPE, text=True, cwd=ROOT,
+                              preexec_fn=lambda: os.nice(19))   # the attacker's CPU is not the vehicle's
     try:
         s.wait(lambda: fuzzer.poll() is not None, 30.0, "the fuzzer to finish")
     finally:
