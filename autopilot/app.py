@@ -23,7 +23,7 @@ import time
 from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode, PrearmInputs, Severity,
                                  mode_from_px4, prearm_failures)
 from autopilot.control import Cascade, Mixer, frame_rotors
-from autopilot.estimation import Ekf
+from autopilot.estimation import Ekf, ekf_kernels
 from autopilot.hardware import MAV_COMP_ID_CAMERA
 from autopilot.inputs import InputGate, InputLimits, Verdict
 from autopilot.navigator import Navigator, NavigatorConfig, control_input
@@ -106,6 +106,10 @@ class Autopilot:
 
         # flight stack
         self.gate = InputGate(profile, InputLimits.from_params(p))
+        if profile == "sitl":
+            # beside the simulator (a desktop): the EKF's compiled kernels; not on a companion
+            # computer, where numba's ~140 MB of LLVM is not worth their ~17 us (docs/performance.md)
+            ekf_kernels.enable()
         self.ekf = Ekf(p.ekf_params(), camera=self._camera(), target_length_m=p["TGT_LENGTH"])
         self.commander = Commander(CommanderConfig.from_params(p))
         self.navigator = Navigator(NavigatorConfig.from_params(p))

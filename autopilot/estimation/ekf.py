@@ -19,8 +19,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from . import ekf_model as m
-from .ekf_kernels import KERNELS
-from .ekf_kernels import warm as ekf_warm
+from . import ekf_kernels
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 from .types import EkfParams, NavEstimate, TestRatios
 
@@ -68,7 +67,7 @@ class Ekf:
         self._H = {k: np.zeros((k, N_STATES)) for k in (1, 2, 3)}
         self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
         self.counters: dict[str, int] = {}
-        ekf_warm()          # the compiled kernels, loaded now rather than at the first sample
+        ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -196,8 +195,9 @@ class Ekf:
         kf.x[I_V:I_R + 2] = (*vel, *pos, bgx, bgy, bgz, x[I_BAZ], *rel)
         f_ned = (acc[0], acc[1], acc[2] - p.gravity)
         # filterpy's predict is P = F P F^T + Q (plus copies of the prior nobody reads)
-        if KERNELS is not None:
-            kf.P = KERNELS["propagate"](kf.P, r, f_ned[0], f_ned[1], f_ned[2], dt, p.gyro_noise ** 2,
+        kernels = ekf_kernels.KERNELS
+        if kernels is not None:
+            kf.P = kernels["propagate"](kf.P, r, f_ned[0], f_ned[1], f_ned[2], dt, p.gyro_noise ** 2,
                                         p.accel_noise ** 2, p.gyro_bias_rw ** 2, p.accel_bias_rw ** 2,
                                         p.target_accel_noise ** 2)
         else:
@@ -238,9 +238,10 @@ class Ekf:
                 y0 = float(z[0]) - float(hx[0])
             else:
                 y0 = float(residual(np.array(z, dtype=float), np.array(hx, dtype=float))[0])
-            if KERNELS is not None:
+            kernels = ekf_kernels.KERNELS
+            if kernels is not None:
                 # gate and (if accepted) apply in one compiled call, in place
-                ratio, s = KERNELS["fuse_scalar"](P, kf.x, h, float(R[0, 0]), y0, g2)
+                ratio, s = kernels["fuse_scalar"](P, kf.x, h, float(R[0, 0]), y0, g2)
                 kf.y = np.array((y0,))
                 kf.S = np.array(((s,),))
                 return self._fused(kind, ratio_key, ratio, P)
@@ -566,8 +567,9 @@ class Ekf:
         kf = self._kf
         x = kf.x.tolist()
         P = kf.P
-        if KERNELS is not None:
-            diag, finite, asym = KERNELS["stats"](P)
+        kernels = ekf_kernels.KERNELS
+        if kernels is not None:
+            diag, finite, asym = kernels["stats"](P)
             d = diag.tolist()
         else:
             d = P.diagonal().tolist()

@@ -11,9 +11,12 @@ array, so the algebra itself was a small part of the time):
   y^2 / (g2 S) <= 1, x += K y, P <- P - K S K^T symmetrised), in place; returns (ratio, S).
 * ``stats(P)``: the diagonal, whether P is finite and its largest asymmetry (``output``).
 
-``ekf.py`` falls back to the numpy forms without numba (``QUADTRACK_NO_NUMBA=1``);
-``tests/autopilot/test_ekf_kernels.py`` holds the two together. Cached on disk like
-``sitl.dynamics_kernel`` (``make venv`` warms both).
+Off until ``enable()``: the numpy forms in ``ekf.py`` are the default, and quad-autopilot
+enables the kernels for its ``sitl`` profile only. On a desktop beside the simulator the
+~17 us a sample they save count; on a companion computer (``--profile hardware``) numba's
+LLVM would cost about 140 MB of its memory for them (docs/performance.md).
+``QUADTRACK_NO_NUMBA=1`` (or numba missing) keeps them off. ``tests/autopilot/test_ekf_kernels.py``
+holds the two forms together. Cached on disk like ``sitl.dynamics_kernel`` (``make venv`` warms both).
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ import numpy as np
 
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 
-__all__ = ["KERNELS", "warm"]
+__all__ = ["KERNELS", "enable", "warm"]
 
 
 def propagate(P, r, fn, fe, fd, dt, qa, qv, qbg, qba, s2):
@@ -132,11 +135,20 @@ def _compile():
     return {"propagate": jit(propagate), "fuse_scalar": jit(fuse_scalar), "stats": jit(stats)}
 
 
-KERNELS = _compile()
+KERNELS = None
+
+
+def enable() -> bool:
+    """Use the compiled kernels from now on (compiled, or loaded from the cache, now).
+    False when numba is not there (or QUADTRACK_NO_NUMBA is set): the numpy forms stay."""
+    global KERNELS
+    if KERNELS is None:
+        KERNELS = _compile()
+    return warm()
 
 
 def warm() -> bool:
-    """Compile or load the kernels now (at start-up, not at the first sample)."""
+    """Load the enabled kernels now (at start-up, not at the first sample)."""
     if KERNELS is None:
         return False
     P = np.eye(N_STATES)

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from autopilot.estimation import ekf_model as m
-from autopilot.estimation.ekf_kernels import KERNELS
+from autopilot.estimation import ekf_kernels
 
+KERNELS = ekf_kernels._compile()      # this module's own handle: the Ekf's stays as it is
 pytestmark = pytest.mark.skipif(KERNELS is None, reason="numba not available")
 
 
@@ -72,3 +73,28 @@ def test_stats_match_numpy():
     assert asym == pytest.approx(float(np.abs(P - P.T).max()))
     P[5, 5] = math.nan
     assert not KERNELS["stats"](P)[1]
+
+
+def test_the_filter_is_the_same_with_and_without_the_kernels(monkeypatch):
+    """The same samples through Ekf with the kernels and with the numpy forms."""
+    from autopilot.estimation import Ekf, EkfParams
+
+    def run():
+        ekf = Ekf(EkfParams())
+        t = 1_000_000
+        for k in range(600):
+            t += 4000
+            ekf.predict(t, (0.002, -0.001, 0.01), (0.05 * math.sin(k / 50), -0.02, -9.80665))
+            ekf.update_mag((0.21, 0.01, 0.42))
+            if k % 5 == 0:
+                ekf.update_range(0.01 + 0.002 * k)
+                ekf.update_flow(0.001, -0.002, 0.0, 0.0, 0.02, 255, 0.01 + 0.002 * k)
+        return ekf.output()
+
+    monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+    with_kernels = run()
+    monkeypatch.setattr(ekf_kernels, "KERNELS", None)
+    without = run()
+    for name in ("roll", "pitch", "yaw", "height", "std_attitude", "std_yaw", "std_vel", "std_height"):
+        assert getattr(with_kernels, name) == pytest.approx(getattr(without, name), rel=1e-9, abs=1e-12), name
+    assert with_kernels.healthy == without.healthy and with_kernels.converged == without.converged
