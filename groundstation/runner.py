@@ -395,13 +395,15 @@ class _Flight:
     def _ramp_target_speed(self, speed: float, accel: float) -> None:
         """--target-accel: raise SIM_TGT_SPEED along the path already uploaded, in steps of at
         most RAMP_STEP_MPS paced on the simulated clock, instead of a step to ``speed`` (no
-        new upload: that would send the target back to waypoint 1 first)."""
+        new upload: that would send the target back to waypoint 1 first). Never more than one
+        step at a time: if this process is late (a busy host, while the lockstep simulation runs
+        on), the target speeds up more gently, never in a jump."""
         t0 = self.t_track_start
         current = [0.0]
 
         def reached():
-            want = min(speed, accel * max(0.0, self.sim_time() - t0))
-            if want >= speed or want - current[0] >= RAMP_STEP_MPS:
+            want = min(speed, accel * max(0.0, self.sim_time() - t0), current[0] + RAMP_STEP_MPS)
+            if want >= speed or want - current[0] >= RAMP_STEP_MPS - 1e-9:
                 current[0] = self.sim.param_set("SIM_TGT_SPEED", want, system=SIM_SYSTEM).value
             return current[0] >= speed - 1e-6
         self.wait_until(reached, 20.0 * speed / accel + 60.0, "target speed ramp")
