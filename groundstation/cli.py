@@ -186,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=None, metavar="N", help="local flights at a time (default: cores)")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                     help="run the flights on this Dask distributed scheduler (quadtrack[cluster])")
+    sw.add_argument("--retry-failed", action="store_true",
+                    help="fly the flights whose row in DIR/results.csv failed again (default: skip every flight with a row)")
     sw.add_argument("--no-plots", action="store_true")
     sw.add_argument("--no-progress", action="store_true")
 

@@ -17,8 +17,10 @@ writing its run directory under ``DIR/flights/``. Flights run
 and every figure of the flight's report.json flattened with dots (``tracking.rms_m``). It is
 rewritten atomically after every flight, so an interrupted sweep loses only the flights in
 progress. A failed flight is a row with ``status`` = ``error`` and the reason, never dropped.
-Re-running into the same DIR skips the flights whose row is ``ok`` (a flight's identity is
-its whole scenario: ``flight_id``) and flies the failed and missing ones again.
+Re-running into the same DIR skips the flights that have a row (a flight's identity is its
+whole scenario: ``flight_id``) and flies the missing ones; ``--retry-failed`` flies the failed
+ones again too (a flight that lost the target fails the same way again, so that is not the
+default: a campaign does not pay for its known failures twice).
 
 ``DIR/summary.json``: the counts, the sweep's settings, per-group statistics over the seeds,
 the incremental tracking error percentage (below), Frenet on against off, and the quality
@@ -448,13 +450,33 @@ def frenet_comparison(groups) -> list[dict]:
         on_rms, off_rms = g["rms_m_mean"], off["rms_m_mean"]
         change = (None if on_rms is None or off_rms is None or off_rms == 0
                   else round(100.0 * (on_rms - off_rms) / off_rms, 1))
+        verdict = _verdict(g, off)
         out.append({"trajectory": g["trajectory"], "speed_mps": g["speed_mps"], "wind_mps": g["wind_mps"],
                     "gust_mps": g["gust_mps"], "rms_on_m": on_rms, "rms_off_m": off_rms,
                     "in_view_on_pct": g["in_view_pct_mean"], "in_view_off_pct": off["in_view_pct_mean"],
                     "failed_on": g["failed"], "failed_off": off["failed"], "lost_on": g["lost"],
                     "lost_off": off["lost"], "rms_change_pct": change,
-                    "frenet_better": (None if change is None else change < 0)})
+                    "frenet_better": (None if change is None else change < 0), "verdict": verdict})
     return out
+
+
+CLEAR_DIFFERENCE = 0.05   # a difference of the mean RMS below 5 % is no difference in practice
+
+
+def _verdict(on: dict, off: dict) -> str:
+    """'better' / 'worse' (Frenet on against off) when the means differ by more than twice
+    their standard error over the seeds and by more than CLEAR_DIFFERENCE; 'no clear
+    difference' otherwise. A side whose flights lost the target counts as the worse one."""
+    if on["rms_m_mean"] is None or off["rms_m_mean"] is None:
+        if on["lost"] != off["lost"]:
+            return "better" if on["lost"] < off["lost"] else "worse"
+        return "no data"
+    n_on, n_off = on["flights"] - on["lost"], off["flights"] - off["lost"]
+    se = math.sqrt((on["rms_m_std"] or 0.0) ** 2 / max(1, n_on) + (off["rms_m_std"] or 0.0) ** 2 / max(1, n_off))
+    diff = on["rms_m_mean"] - off["rms_m_mean"]
+    if abs(diff) <= max(2.0 * se, CLEAR_DIFFERENCE * off["rms_m_mean"]):
+        return "no clear difference"
+    return "better" if diff < 0 else "worse"
 
 
 @dataclass(frozen=True)
@@ -519,8 +541,9 @@ def _close(a, b, tol=1e-9) -> bool:
 
 def paper_claim(comparison, speeds=(0.5, 0.75, 1.0)) -> list[dict]:
     """The paper's claim that Frenet improves tracking from 0.5 to 1 m/s, per trajectory and
-    wind (steady wind, no gust): holds where Frenet-on's mean RMS is below Frenet-off's at
-    every one of those speeds that was flown."""
+    wind (steady wind, no gust): ``holds`` where Frenet on is clearly better (``_verdict``) at
+    every one of those speeds that was flown; ``partly`` where it is better at some and worse
+    at none; ``no`` otherwise."""
     out = []
     keys = sorted({(c["trajectory"], c["wind_mps"]) for c in comparison if not c["gust_mps"]})
     for traj, wind in keys:
@@ -528,10 +551,13 @@ def paper_claim(comparison, speeds=(0.5, 0.75, 1.0)) -> list[dict]:
               and any(_close(c["speed_mps"], s) for s in speeds)]
         if not cs:
             continue
-        holds = all(c["frenet_better"] for c in cs)
+        verdicts = [c["verdict"] for c in cs]
+        holds = ("holds" if all(v == "better" for v in verdicts)
+                 else "partly" if "better" in verdicts and "worse" not in verdicts else "no")
         out.append({"trajectory": traj, "wind_mps": wind, "holds": holds,
                     "speeds": [{"speed_mps": c["speed_mps"], "rms_on_m": c["rms_on_m"], "rms_off_m": c["rms_off_m"],
-                                "rms_change_pct": c["rms_change_pct"]} for c in sorted(cs, key=lambda c: c["speed_mps"])]})
+                                "rms_change_pct": c["rms_change_pct"], "verdict": c["verdict"]}
+                               for c in sorted(cs, key=lambda c: c["speed_mps"])]})
     return out
 
 
@@ -636,7 +662,8 @@ def _raise_interrupt(signum, frame):
 
 
 def run_sweep(scenarios: list[Scenario], out_dir: str, *, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True, settings: dict | None = None, plots: bool = True) -> dict:
+              progress: bool = True, settings: dict | None = None, plots: bool = True,
+              retry_failed: bool = False) -> dict:
     """Fly what is not done yet, keep results.csv current, then write summary.json and the
     plots. Returns {"counts", "summary", "files", "interrupted"}."""
     os.makedirs(out_dir, exist_ok=True)
@@ -646,14 +673,18 @@ def run_sweep(scenarios: list[Scenario], out_dir: str, *, workers: int | None = 
     planned_ids = [s.flight_id for s in scenarios]
     if len(set(planned_ids)) != len(planned_ids):
         raise GcsError("the sweep lists the same flight twice (repeated values in a list?)")
-    todo = [s for s in scenarios if rows.get(s.flight_id, {}).get("status") != "ok"]
+    todo = [s for s in scenarios
+            if s.flight_id not in rows or (retry_failed and rows[s.flight_id].get("status") != "ok")]
     skipped = len(scenarios) - len(todo)
     order = {fid: i for i, fid in enumerate(planned_ids)}
 
     def ordered():
         return sorted(rows.values(), key=lambda r: (order.get(r["flight_id"], len(order)), r["flight_id"]))
 
-    counts = {"planned": len(scenarios), "skipped_done": skipped, "flown": 0, "ok": 0, "failed": 0}
+    counts = {"planned": len(scenarios), "skipped_done": skipped,
+              "skipped_failed": sum(1 for s in scenarios if s not in todo
+                                    and rows[s.flight_id].get("status") != "ok"),
+              "flown": 0, "ok": 0, "failed": 0}
     bar = None
     if progress and todo:
         from tqdm import tqdm
@@ -781,10 +812,12 @@ def cmd_sweep(args) -> Result:
         print(f"quad-gcs sweep: {len(scenarios)} flights of {args.duration:g} s on {where}; results in {args.out}",
               file=sys.stderr, flush=True)
     out = run_sweep(scenarios, args.out, workers=args.workers, scheduler=args.scheduler,
-                    progress=not args.no_progress and not args.json, settings=settings, plots=not args.no_plots)
+                    progress=not args.no_progress and not args.json, settings=settings, plots=not args.no_plots,
+                    retry_failed=args.retry_failed)
     c = out["counts"]
-    lines = [f"flights planned {c['planned']}: skipped (done before) {c['skipped_done']}, flown {c['flown']} "
-             f"(ok {c['ok']}, failed {c['failed']}) in {c['wall_s']:g} s"]
+    lines = [f"flights planned {c['planned']}: skipped (done before) {c['skipped_done']}"
+             + (f" of which failed {c['skipped_failed']} (--retry-failed flies them again)" if c["skipped_failed"] else "")
+             + f", flown {c['flown']} (ok {c['ok']}, failed {c['failed']}) in {c['wall_s']:g} s"]
     for t in out["summary"]["targets"]:
         lines.append(f"target {t['target']} ({t['trajectory']}): {'PASS' if t['passed'] else 'FAIL'} "
                      f"worst RMS {t['rms_m_worst']} m, worst in view {t['in_view_pct_worst']} %, "

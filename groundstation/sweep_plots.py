@@ -188,11 +188,12 @@ def results_tables(summary: dict) -> str:
                 cells.append(f"{fmt(on)} / {fmt(off)}")
             out.append(f"| {traj} | {v:g} | " + " | ".join(cells) + " |")
     out.append("\n### The paper's claim: Frenet improves tracking from 0.5 to 1 m/s\n")
-    out.append("| trajectory | wind [m/s] | 0.5 / 0.75 / 1.0 m/s: change of RMS with Frenet | holds |")
+    out.append("| trajectory | wind [m/s] | change of the mean RMS with Frenet, per speed (verdict) | claim |")
     out.append("|---|---|---|---|")
     for c in summary["paper_claim_frenet_0.5_to_1"]:
-        ch = ", ".join(f"{s['rms_change_pct']:+.0f} %" if s["rms_change_pct"] is not None else "-" for s in c["speeds"])
-        out.append(f"| {c['trajectory']} | {c['wind_mps']:g} | {ch} | {'yes' if c['holds'] else 'no'} |")
+        ch = ", ".join(f"{s['speed_mps']:g} m/s: " + (f"{s['rms_change_pct']:+.0f} %" if s["rms_change_pct"] is not None
+                                                        else "-") + f" ({s['verdict']})" for s in c["speeds"])
+        out.append(f"| {c['trajectory']} | {c['wind_mps']:g} | {ch} | {c['holds']} |")
     return "\n".join(out) + "\n"
 
 

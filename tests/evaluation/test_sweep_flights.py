@@ -129,3 +129,10 @@ def test_failed_flight_is_a_row_and_a_resumed_sweep_skips_done_flights(local_swe
     assert summary["counts"]["skipped_done"] == 4 and summary["counts"]["failed"] == 2
     g9 = [g for g in summary["groups"] if g["speed_mps"] == 9.0]
     assert all(g["failed"] == 1 and g["lost"] == 1 and g["rms_m_mean"] is None for g in g9)
+    # the same sweep again: every flight has its row, nothing is flown; --retry-failed flies the 2
+    again = _sweep(*grid, "--out", out, "--no-progress", "--no-plots")
+    assert "skipped (done before) 6 of which failed 2" in again.stderr + again.stdout and "flown 0" in again.stderr
+    assert again.returncode == 1   # the failed rows are still there
+    retry = _sweep(*grid, "--out", out, "--no-progress", "--no-plots", "--retry-failed")
+    assert "skipped (done before) 4, flown 2 (ok 0, failed 2)" in retry.stderr + retry.stdout
+    assert len(read_results(str(out / "results.csv"))) == 6

@@ -109,9 +109,24 @@ def test_frenet_comparison_and_the_papers_claim():
             _row(v=1.0, frenet="off", rms=0.10), _row(v=1.0, frenet="on", rms=0.12)]
     comp = sweep.frenet_comparison(sweep.aggregate(rows))
     assert [(c["speed_mps"], c["frenet_better"]) for c in comp] == [(0.5, True), (1.0, False)]
+    assert [c["verdict"] for c in comp] == ["better", "worse"]
     assert comp[0]["rms_change_pct"] == pytest.approx(-25.0)
     (claim,) = sweep.paper_claim(comp)
-    assert claim["holds"] is False and [s["speed_mps"] for s in claim["speeds"]] == [0.5, 1.0]
+    assert claim["holds"] == "no" and [s["speed_mps"] for s in claim["speeds"]] == [0.5, 1.0]
+
+
+def test_frenet_verdict_needs_a_difference_beyond_the_seed_noise():
+    # 0.5 m/s: 3 % apart (no clear difference); 1 m/s: means 0.05 / 0.10 with a large spread
+    rows = [_row(v=0.5, frenet="off", rms=0.040, seed=1), _row(v=0.5, frenet="on", rms=0.0388, seed=1),
+            _row(v=1.0, frenet="off", rms=0.02, seed=1), _row(v=1.0, frenet="off", rms=0.18, seed=2),
+            _row(v=1.0, frenet="on", rms=0.05, seed=1), _row(v=1.0, frenet="on", rms=0.05, seed=2),
+            _row(v=0.75, frenet="off", rms=0.06), _row(v=0.75, frenet="on", rms=0.03)]
+    comp = {c["speed_mps"]: c for c in sweep.frenet_comparison(sweep.aggregate(rows))}
+    assert comp[0.5]["verdict"] == "no clear difference"
+    assert comp[1.0]["verdict"] == "no clear difference"    # 2 standard errors = 0.08 m > 0.05 m
+    assert comp[0.75]["verdict"] == "better"
+    (claim,) = sweep.paper_claim(list(comp.values()))
+    assert claim["holds"] == "partly"
 
 
 def test_quality_targets_compare_the_worst_flight_and_fail_on_a_failed_one():
@@ -159,7 +174,7 @@ def test_results_tables_and_plots_from_rows(tmp_path):
     assert "| 1 | off | 0.100 (100.0 %) |" in text
     assert "lost 1/1" in text
     assert "| figure8 | 1 | 0.050 / 0.100, -50 % |" in text
-    assert "| figure8 | 0.55 | -25 %, -50 % | yes |" in text
+    assert "| figure8 | 0.55 | 0.5 m/s: -25 % (better), 1 m/s: -50 % (better) | holds |" in text
     files = sweep_plots.make_sweep_plots(str(tmp_path), rows, summary["groups"])
     assert [p.rsplit("/", 1)[1] for p in files] == ["fig11_incremental_error.png", "rms_vs_speed.png",
                                                     "in_view_vs_speed.png", "error_vs_wind.png"]
