@@ -52,6 +52,9 @@ class ProxyProcess:
             if b"quad-proxy:" in self.stderr_path.read_bytes():
                 return
             time.sleep(0.02)
+        if self.popen.poll() is None:
+            self.popen.kill()
+            self.popen.wait(3)
         raise AssertionError(f"quad-proxy did not start: {self.stderr_path.read_text(errors='replace')}")
 
     @property
@@ -76,6 +79,7 @@ class ProxyProcess:
     def stop(self) -> dict | None:
         """SIGTERM; the final stats (None if it had to be killed)."""
         if self.popen.poll() is not None:
+            self._err.close()
             return None
         self.popen.send_signal(signal.SIGTERM)
         try:
@@ -107,22 +111,27 @@ class Stack:
         self.params_file.write_text("".join(f"{k} {v}\n" for k, v in (ap_params or {}).items()))
         self.sim_proxy = None
         self.gcs_proxy = None
-        if sim_faults is not None:
-            self.sim_proxy = self._proxy(self.sim_proxy_port, self.sim_port, sim_faults, proxy_seed)
-        if gcs_faults is not None:
-            self.gcs_proxy = self._proxy(self.gcs_proxy_port, self.gcs_port, gcs_faults, proxy_seed + 1)
         self.sitl = None
         self.ap = None
-        self.start_sitl()
-        self.start_autopilot()
-        gcs_target = self.gcs_proxy_port if self.gcs_proxy is not None else self.gcs_port
-        self.gcs = Station(f"udpout:127.0.0.1:{gcs_target}")
-        self.sim = Station(f"udpout:127.0.0.1:{self.ctl_port}")
-        key = gcs_key_path or key_path
-        if key is not None:
-            k = load_key(str(key))
-            enable_signing(self.gcs.link, k, 7)
-            enable_signing(self.sim.link, k, 8)
+        self.gcs = self.sim = None
+        try:
+            if sim_faults is not None:
+                self.sim_proxy = self._proxy(self.sim_proxy_port, self.sim_port, sim_faults, proxy_seed)
+            if gcs_faults is not None:
+                self.gcs_proxy = self._proxy(self.gcs_proxy_port, self.gcs_port, gcs_faults, proxy_seed + 1)
+            self.start_sitl()
+            self.start_autopilot()
+            gcs_target = self.gcs_proxy_port if self.gcs_proxy is not None else self.gcs_port
+            self.gcs = Station(f"udpout:127.0.0.1:{gcs_target}")
+            self.sim = Station(f"udpout:127.0.0.1:{self.ctl_port}")
+            key = gcs_key_path or key_path
+            if key is not None:
+                k = load_key(str(key))
+                enable_signing(self.gcs.link, k, 7)
+                enable_signing(self.sim.link, k, 8)
+        except BaseException:
+            self.close()       # the proxies are ours to end (the programs: start_process's)
+            raise
 
     def _proxy(self, listen, upstream, faults, seed) -> ProxyProcess:
         p = ProxyProcess(listen, upstream, faults, seed=seed, log_dir=self.tmp_path)
@@ -228,5 +237,6 @@ class Stack:
     def close(self) -> None:
         for p in self.proxies:
             p.stop()
-        self.gcs.close()
-        self.sim.close()
+        for st in (self.gcs, self.sim):
+            if st is not None:
+                st.close()

@@ -31,6 +31,8 @@ class Endpoints:
 
     def __init__(self, up=None, down=None, seed=1, echo=False, **kw):
         self.server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # the statistics are the proxy's: our own sockets must not drop on a busy machine
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.server.bind(("127.0.0.1", 0))
         self.server.settimeout(0.2)
         port, = free_udp_ports(1)
