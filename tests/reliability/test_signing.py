@@ -15,7 +15,7 @@ from mavio.signing import (SIGNING_EPOCH, KeyFileError, SigningKey, enable_signi
                            new_key, rejections, signing_timestamp, write_key)
 
 from tests.integration.conftest import console_command, free_udp_ports
-from tests.integration.flight_helpers import AP, HOLD, SIM, Station
+from tests.integration.flight_helpers import AP, HOLD, LAND, SIM, Station
 
 from .stack import Stack
 
@@ -230,7 +230,8 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
     # lockstep through a proxy that loses, duplicates and reorders on the simulator link: a
     # duplicate of a signed frame is a replay (refused); a lost one is resent
     faults = Faults(loss=0.05, duplicate=0.05, reorder=0.02)
-    s = Stack(start_process, tmp_path, sim_faults=faults, key_path=key_path)
+    s = Stack(start_process, tmp_path, sim_faults=faults, gcs_faults=Faults(), key_path=key_path,
+              ap_params={"FS_GCS_ENABLE": 1, "FS_GCS_TMO": 1.0, "FS_GCS_LAND_T": 1.0})
     strangers = []
     try:
         s.wait(lambda: s.sim.msg(SIM, "HEARTBEAT") is not None, 20.0, "the simulator's heartbeat (signed)")
@@ -270,6 +271,20 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         assert counters["unsigned"] >= 2 and counters["bad_sig"] >= 2      # heartbeats and the LANDs
         assert counters["replayed"] >= 1 + proxy["down"]["duplicated"] // 2
         assert sim_counters["replayed"] >= proxy["up"]["duplicated"] // 2
+        # the uplink fails (the proxy drops everything from us to the autopilot): the strangers
+        # still send, but refused heartbeats are no ground station: HOLD, then LAND
+        mark = time.monotonic()
+        s.gcs_proxy.set("up", Faults(loss=1.0))
+
+        def strangers_keep_talking():
+            for st in strangers:
+                st.pump(0.0)      # their (refused) heartbeats, twice a second
+            return True
+
+        s.wait(lambda: strangers_keep_talking() and s.gcs.text_seen("ground-station link lost", AP, since=mark),
+               10.0, "the GCS-loss failsafe")
+        s.wait(lambda: strangers_keep_talking() and s.mode() == LAND, 10.0, "LAND after FS_GCS_LAND_T")
+        s.wait(lambda: -s.truth().z < 0.1, 30.0, "the descent")
     finally:
         for st in strangers:
             st.close()
