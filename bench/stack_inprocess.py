@@ -54,6 +54,9 @@ class InProcessStack:
         from sitl.vehicle import load_vehicle
         from sitl.world import load_world
 
+        import cv2
+
+        cv2.setNumThreads(1)      # as quad-sitl does
         vehicle, world = load_vehicle(), load_world()
         if imu_hz is not None:
             rates = dataclasses.replace(world.rates, imu_hz=float(imu_hz), physics_hz=max(1000.0, float(imu_hz)))
@@ -176,9 +179,10 @@ def main() -> None:
         for name, t in stack.cost.items():
             print(f"  {name:12s} {t / sim_s * 1e3:7.1f} ms per simulated s  {t / stack.ticks * 1e6:7.1f} us/tick")
         sim = stack.sim
-        print(f"  of sim.sample: camera {sim.camera_s / sim_s * 1e3:.1f} ms per simulated s "
-              f"({sim.camera_s / max(sim.frame_index, 1) * 1e6:.0f} us a frame, wall clock)")
-        print(f"  autopilot per-sample compute: {stack.ap.compute_times.summary()}")
+        print(f"  of sim.sample: camera {getattr(sim, 'camera_s', 0.0) / sim_s * 1e3:.1f} ms per simulated s "
+              f"({getattr(sim, 'camera_s', 0.0) / max(sim.frame_index, 1) * 1e6:.0f} us a frame, wall clock)")
+        if hasattr(stack.ap, "compute_times"):
+            print(f"  autopilot per-sample compute: {stack.ap.compute_times.summary()}")
     finally:
         stack.close()
 

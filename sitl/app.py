@@ -403,6 +403,12 @@ def _heading(text: str) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import cv2
+
+    # one OpenCV thread: a frame (or the tracking window) is too small for a second thread's
+    # wake-up to pay on this kind of VM, and the other CPU belongs to the autopilot and the
+    # ground station (docs/performance.md)
+    cv2.setNumThreads(1)
     try:
         from sitl.vehicle import load_vehicle
         from sitl.world import load_world
@@ -479,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
         return out
 
     ctl.rejected_input = rejected_input
+    if saver is not None:
+        sim.full_frames = True      # saved frames are whole (otherwise only the tracking window is drawn)
     runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6)
 
     def on_signal(signum, frame):

@@ -690,6 +690,7 @@ def run_board(args, sim, vehicle, on_mission, world, log) -> int:
         if args.save_frames:
             from sitl.app import FrameSaver
             saver = FrameSaver(args.save_frames)
+            sim.full_frames = True      # saved frames whole (else only the tracking window is drawn)
     except (LinkError, ConfigError) as exc:
         log(f"cannot start: {exc}")
         for lk in (link, camera):

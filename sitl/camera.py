@@ -189,8 +189,18 @@ class CameraRenderer(FailureMixin):
         L = self.target_length
         return [(tn + L * (x * ch - y * sh), te + L * (x * sh + y * ch), td) for x, y in ARROW_POLYGON]
 
-    def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0) -> np.ndarray | None:
-        """One frame (H, W, 3) uint8 BGR; None while the camera is stopped."""
+    def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
+               roi: tuple[int, int, int, int] | None = None) -> np.ndarray | None:
+        """One frame (H, W, 3) uint8 BGR; None while the camera is stopped.
+
+        ``roi`` = (x0, y0, x1, y1): render only that rectangle of the frame (floor, horizon,
+        arrow, noise), the rest black. The pixels are the full frame's, except that the
+        warp's rounding of the translated homography can pick the neighbouring floor texel on
+        a few pixels (about 1 in 20000); the floor has no green, so the extractor's features
+        are the same (398 of 399 random views identical, the other within 3e-4 px). The SITL
+        renders the extractor's tracking window this way (docs/performance.md): the pixels
+        nobody reads cost nothing.
+        """
         pn, pe, pd = vehicle_pos_ned
         check_finite("CameraRenderer.render vehicle_pos_ned", pn, pe, pd)
         q = check_quaternion(vehicle_q)
@@ -211,8 +221,14 @@ class CameraRenderer(FailureMixin):
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
         # nearest texel: the floor is 1-2 texels per pixel at flight height and carries no
         # green, so bilinear filtering bought looks only, at twice the cost of the whole frame
-        frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_NEAREST,
-                                    borderMode=self._border_mode(h_idx))
+        border = self._border_mode(h_idx)
+        if roi is None:
+            frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_NEAREST, borderMode=border)
+        else:
+            x0, y0, x1, y1 = roi
+            frame = np.zeros((H, W, 3), np.uint8)
+            frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, _translate(-x0, -y0) @ h_idx, (x1 - x0, y1 - y0),
+                                                      flags=cv2.INTER_NEAREST, borderMode=border)
         self._paint_above_horizon(frame, q, pd)
         if target_pos_ned is not None:
             check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
@@ -220,11 +236,18 @@ class CameraRenderer(FailureMixin):
             self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading)
         if self._noise and self.noise_scale > 0.0:
             pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
+            if roi is not None:
+                x0, y0, x1, y1 = roi
+                pos, neg = pos[y0:y1, x0:x1], neg[y0:y1, x0:x1]
             if self.noise_scale != 1.0:
                 pos = cv2.convertScaleAbs(pos, alpha=self.noise_scale)
                 neg = cv2.convertScaleAbs(neg, alpha=self.noise_scale)
-            cv2.add(frame, pos, dst=frame)
-            cv2.subtract(frame, neg, dst=frame)
+            if roi is None:
+                cv2.add(frame, pos, dst=frame)
+                cv2.subtract(frame, neg, dst=frame)
+            else:
+                view = frame[y0:y1, x0:x1]
+                view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
 
     def _border_mode(self, h_idx: np.ndarray) -> int:

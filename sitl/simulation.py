@@ -103,7 +103,8 @@ class BatteryOut:
 class FrameOut:
     time_usec: int
     index: int                          # 0, 1, 2 ... per rendered frame
-    image: Any                          # (H, W, 3) uint8 BGR (the renderer's; copy to keep)
+    image: Any                          # (H, W, 3) uint8 BGR (the renderer's; copy to keep); only the
+                                        # extractor's window is drawn unless Simulation.full_frames
     features: TargetFeatures | None     # the onboard extractor's output (None: no detection)
     landing_target: dict | None         # LANDING_TARGET fields (landing_target_send kwargs, no time)
     position: tuple[float, float, float]          # vehicle NED at capture [m]
@@ -217,6 +218,8 @@ class Simulation:
         # the onboard extractor in its tracking mode (a window around the last detection;
         # the same features as a full search, at a fraction of the cost: docs/performance.md)
         self._tracker = TargetTracker()
+        # True: every frame rendered whole (--save-frames); False: the tracking window only
+        self.full_frames = False
         self.target_length = world.target_length
         tgt = world.target
         self.target = GroundTarget(tgt.north_m, tgt.east_m, math.radians(tgt.heading_deg), tgt.speed_mps)
@@ -387,14 +390,27 @@ class Simulation:
 
     def _camera_frame(self, t: int, q) -> FrameOut | None:
         tgt = self.target
-        image = self.camera.render(self.dynamics.position, q, (tgt.north, tgt.east, 0.0), tgt.heading)
-        if image is None:
-            return None  # camera stopped: no frame at all
+        cam, tracker = self.camera, self._tracker
+        pose = (self.dynamics.position, q, (tgt.north, tgt.east, 0.0), tgt.heading)
         # The extractor takes its moments on the floor plane given the floor's normal in the
         # body frame (removes the perspective bias of tilted views). A real camera node gets it
         # from its attitude estimate; here the true attitude stands in (a 2 degree error would
         # move the ~1 px correction by ~0.1 px).
-        features = self._tracker.extract(image, intr=self.intrinsics, down_body=down_in_body(q))
+        down = down_in_body(q)
+        features = None
+        window = None if self.full_frames else tracker.window
+        if window is not None:
+            # only the extractor's tracking window is rendered (the features are those of the
+            # whole frame: the window search reads nothing else); a miss renders everything
+            image = cam.render(*pose, roi=window)
+            if image is None:
+                return None  # camera stopped: no frame at all
+            features = tracker.search_window(image, intr=self.intrinsics, down_body=down)
+        if features is None:
+            image = cam.render(*pose)
+            if image is None:
+                return None
+            features = tracker.full_search(image, intr=self.intrinsics, down_body=down)
         if features is not None and self.camera_bias_on and self.camera_bias_px != 0.0:
             b = self.camera_bias_px
             features = dataclasses.replace(features, u=features.u + b, v=features.v + b,

@@ -163,24 +163,44 @@ class TargetTracker:
 
     def extract(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
                 down_body=None) -> TargetFeatures | None:
-        H, W = image_bgr.shape[:2]
-        feat = None
-        if self.window is not None and self.window[2] <= W and self.window[3] <= H:
-            self.window_searches += 1
-            feat, complete = _extract(image_bgr, self.window, self.cfg, intr, down_body)
-            if feat is None or not complete:
-                feat = None
+        """The window first, then (on a miss) the whole image."""
+        feat = self.search_window(image_bgr, intr=intr, down_body=down_body)
         if feat is None:
-            self.full_searches += 1
-            feat = extract_target(image_bgr, self.cfg, intr=intr, down_body=down_body)
+            feat = self.full_search(image_bgr, intr=intr, down_body=down_body)
+        return feat
+
+    def search_window(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
+                      down_body=None) -> TargetFeatures | None:
+        """The target found complete inside the window (the window follows it), or None: no
+        window, or a miss (then only ``full_search`` can tell; the window is kept for it).
+        Reads nothing of the image outside the window."""
+        H, W = image_bgr.shape[:2]
+        if self.window is None or self.window[2] > W or self.window[3] > H:
+            return None
+        self.window_searches += 1
+        feat, complete = _extract(image_bgr, self.window, self.cfg, intr, down_body)
+        if feat is None or not complete:
+            return None
+        self._follow(feat, W, H)
+        return feat
+
+    def full_search(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
+                    down_body=None) -> TargetFeatures | None:
+        """``extract_target`` on the whole image; the window moves to what it found (or goes)."""
+        self.full_searches += 1
+        feat = extract_target(image_bgr, self.cfg, intr=intr, down_body=down_body)
         if feat is None:
             self.window = None
         else:
-            m = max(self.margin_px, int(max(feat.bbox_w, feat.bbox_h)))
-            x, y = int(feat.bbox_left), int(feat.bbox_top)
-            self.window = (max(0, x - m), max(0, y - m), min(W, x + int(feat.bbox_w) + m),
-                           min(H, y + int(feat.bbox_h) + m))
+            H, W = image_bgr.shape[:2]
+            self._follow(feat, W, H)
         return feat
+
+    def _follow(self, feat: TargetFeatures, W: int, H: int) -> None:
+        m = max(self.margin_px, int(max(feat.bbox_w, feat.bbox_h)))
+        x, y = int(feat.bbox_left), int(feat.bbox_top)
+        self.window = (max(0, x - m), max(0, y - m), min(W, x + int(feat.bbox_w) + m),
+                       min(H, y + int(feat.bbox_h) + m))
 
 
 def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: ExtractorConfig,

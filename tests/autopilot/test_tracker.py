@@ -70,3 +70,34 @@ def test_jumps_and_losses_fall_back_to_a_full_search(renderer):
             assert got is not None, f"frame {k}: the target is in view and must be found"
         if k in (30, 31, 32, 33):
             assert got is None and tracker.window is None
+
+
+def test_window_render_gives_the_full_frames_features(renderer):
+    """The SITL renders only the tracking window (CameraRenderer.render(roi=...)): the window
+    search on that partial frame finds what the full search finds on the whole frame."""
+    import copy
+
+    tracker = TargetTracker()
+    compared = 0
+    for k in range(40):
+        t = k / 30.0
+        q = quat_from_euler(math.radians(15) * math.sin(2.1 * t), math.radians(12) * math.cos(1.7 * t), 0.4 * t)
+        vehicle = (0.3 * math.cos(t), 0.3 * math.sin(t), -1.0 - 0.1 * math.sin(0.5 * t))
+        target = (0.2 * math.sin(0.8 * t), 0.5 * t - 0.3 * t * t, 0.0)
+        down = down_in_body(q)
+        state = copy.deepcopy(renderer._rng.bit_generator.state)   # the same noise draw for both
+        full = renderer.render(vehicle, q, target, 0.9 * t)
+        ref = extract_target(full, intr=renderer.intr, down_body=down)
+        if tracker.window is not None and ref is not None:
+            renderer._rng.bit_generator.state = state
+            roi = tracker.window
+            part = renderer.render(vehicle, q, target, 0.9 * t, roi=roi)
+            got = tracker.search_window(part, intr=renderer.intr, down_body=down)
+            assert got is not None, f"frame {k}: the window holds the target"
+            assert abs(got.u - ref.u) < 1e-3 and abs(got.v - ref.v) < 1e-3
+            assert abs(got.length_px - ref.length_px) < 1e-3 and abs(got.heading - ref.heading) < 1e-4
+            assert part[: roi[1]].max(initial=0) == 0 and part[roi[3]:].max(initial=0) == 0   # not drawn
+            compared += 1
+        else:
+            tracker.full_search(full, intr=renderer.intr, down_body=down)
+    assert compared >= 30
