@@ -185,6 +185,8 @@ def test_px4_board_over_a_pty_hovers_then_fails_safe_when_setpoints_stop(start_p
     rig = BoardRig(start_process, tmp_path, flavour="px4", board_url=f"{cable.path_a},921600",
                    autopilot_url=f"serial:{cable.path_b}:921600", heading_deg=20.0)
     try:
+        rig.wait(lambda: rig.truth.msg(SIM, "HIL_STATE_QUATERNION") is not None, 15.0, "truth")
+        yaw0 = rig.yaw()                      # HOLD keeps the heading of the take-off
         rig.take_off()
         assert rig.board_said("board: mode OFFBOARD") and rig.board_said("board: armed")
         samples = rig.hover(3.0)
@@ -194,8 +196,10 @@ def test_px4_board_over_a_pty_hovers_then_fails_safe_when_setpoints_stop(start_p
         drift = max(math.hypot(s[1] - samples[0][1], s[2] - samples[0][2]) for s in samples)
         assert drift < 0.25, f"horizontal drift {drift:.3f} m in a 3 s hover"
         # a heading-frame error of 20 degrees would turn the vehicle (or spin it): the yaw holds
-        yaws = [s[3] for s in samples]
-        assert _spread([math.atan2(math.sin(y - yaws[0]), math.cos(y - yaws[0])) for y in yaws]) < math.radians(5)
+        # in the board's frame our heading is 20 degrees off: sent unaligned (or aligned the wrong
+        # way) the vehicle would settle 20 (40) degrees away from the take-off heading
+        turned = [abs(math.atan2(math.sin(s[3] - yaw0), math.cos(s[3] - yaw0))) for s in samples]
+        assert max(turned) < math.radians(5), f"heading {math.degrees(max(turned)):.1f} deg off the take-off's"
         assert rig.sitl.wait_for_output("companion heard (system 1 component 191)", 1.0)
         assert cable.bytes["a->b"] > 50_000 and cable.bytes["b->a"] > 10_000   # it all went over the pty
 
