@@ -1,7 +1,7 @@
-"""Real-time pacing (quad-sitl --speed 1) over a lossy, jittery simulator link, one flight:
-tracking through 5 % loss and 20 ms of jitter, unsafe requests refused in the air, hostile
-input while hovering (test_fuzz.py has the fuzzer), and 30 % loss ending in the sensor-link
-failsafe (HOLD, then LAND).
+"""Real-time pacing (quad-sitl --speed 1) with quad-proxy on the simulator link, one flight, in
+this order: hostile input on every port while hovering (tests/reliability/fuzzer.py), tracking
+through 5 % loss and 20 ms of jitter, unsafe requests refused in the air, and 30 % loss ending
+in the sensor-link failsafe (HOLD, then LAND).
 
 The jitter: 20 ms (uniform 0-20 ms, first in first out) on the sensor direction, 5 % loss on
 both. docs/reliability.md has what happens with 20 ms on *each* direction (0-40 ms of round
@@ -35,7 +35,7 @@ SENSOR_LINK = Faults(loss=0.05, jitter=0.020)     # simulator -> autopilot
 
 @pytest.fixture(scope="module")
 def flight(module_processes):
-    stack = Stack(module_processes, module_processes.log_dir, speed=1.0, sim_faults=(COMMANDS_LINK, SENSOR_LINK),
+    stack = Stack(module_processes, module_processes.log_dir, speed=1.0, sim_faults=Faults(),
                   ap_params={"FS_LINK_LAND_T": 2.0})
     try:
         t0 = time.monotonic()
@@ -46,43 +46,6 @@ def flight(module_processes):
         stack.close()
 
 
-def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):
-    s = flight
-    upload_target_path(s.sim, circle_through_origin(1.0), 1.0)
-    s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
-    assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
-    s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
-    s.wait_sim(1.0, 10.0)
-    before = s.sim_proxy.stats()
-    since = time.monotonic()
-    s.wait_sim(8.0, 20.0)
-    after = s.sim_proxy.stats()
-    seen, frames = s.in_view(since)
-    errors = s.horizontal_errors(since)
-    lost = {d: (after[d]["dropped"] - before[d]["dropped"]) / max(1, after[d]["received"] - before[d]["received"])
-            for d in ("up", "down")}
-    print(f"real time, lossy link: target in view {100 * seen / frames:.1f}% of {frames} frames, horizontal rms "
-          f"{math.sqrt(sum(e * e for e in errors) / len(errors)) * 100:.1f} cm; datagrams lost up "
-          f"{100 * lost['up']:.1f}%, down {100 * lost['down']:.1f}%")
-    assert 0.03 < lost["up"] < 0.07 and 0.03 < lost["down"] < 0.07     # the faults were there
-    assert frames >= 8 * 25
-    assert seen / frames >= 0.95
-    assert s.mode() == TRACK
-    assert "sensor link degraded" not in " ".join(t for _, _, t in s.gcs.texts)   # 5 % is no failsafe
-
-
-def test_unsafe_requests_in_the_air_are_refused_with_a_reason(flight):
-    s = flight
-    mark = time.monotonic()
-    assert s.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == M.MAV_RESULT_DENIED      # no force
-    assert s.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == M.MAV_RESULT_DENIED  # already flying
-    assert s.command(M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 1.0) == M.MAV_RESULT_DENIED    # STANDBY in the air
-    s.wait(lambda: s.gcs.text_seen("disarming refused: in the air", AP, since=mark)
-           and s.gcs.text_seen("take-off refused: already in the air", AP, since=mark)
-           and s.gcs.text_seen("STANDBY refused: in the air", AP, since=mark), 3.0, "the refusals' reasons")
-    assert s.armed() and s.mode() == TRACK
-
-
 FUZZ_FRAMES = 60_000          # the suite's budget is under 100,000 (bench/bench_fuzz.py: 1,000,000)
 FUZZ_RATE = 10_000.0          # frames per second, spread over every port
 
@@ -91,10 +54,8 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     """The fuzzer (tests/reliability/fuzzer.py) on every UDP port of the simulator, the
     autopilot and the proxy while the vehicle holds: nobody dies or stalls, the control loop
     keeps its rate, the vehicle stays within 10 cm, and the counters say what was refused."""
-    s = flight
-    upload_target_path(s.sim, circle_through_origin(1.0), 0.0)           # the target stops
-    assert s.command(M.MAV_CMD_NAV_LOITER_UNLIM) == M.MAV_RESULT_ACCEPTED
-    s.wait(lambda: s.mode() == HOLD, 3.0, "HOLD")
+    s = flight                                   # first in the module: holding after the take-off
+    assert s.mode() == HOLD
     s.sim_proxy.set("both", Faults())                                     # a clean link: only the fuzz
     s.wait_sim(1.5, 10.0)
     ref = s.sim.messages("LOCAL_POSITION_NED", SIM, time.monotonic() - 1.0)
@@ -160,6 +121,46 @@ def _counters(station, system):
             if "rx_foreign" in out:
                 return out
     raise AssertionError(f"no counters from system {system}")
+
+
+def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):
+    s = flight
+    s.sim_proxy.set("up", COMMANDS_LINK)
+    s.sim_proxy.set("down", SENSOR_LINK)
+    upload_target_path(s.sim, circle_through_origin(1.0), 1.0)
+    s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
+    assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
+    s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
+    s.wait_sim(1.0, 10.0)
+    before = s.sim_proxy.stats()
+    since = time.monotonic()
+    s.wait_sim(8.0, 20.0)
+    after = s.sim_proxy.stats()
+    seen, frames = s.in_view(since)
+    errors = s.horizontal_errors(since)
+    lost = {d: (after[d]["dropped"] - before[d]["dropped"]) / max(1, after[d]["received"] - before[d]["received"])
+            for d in ("up", "down")}
+    print(f"real time, lossy link: target in view {100 * seen / frames:.1f}% of {frames} frames, horizontal rms "
+          f"{math.sqrt(sum(e * e for e in errors) / len(errors)) * 100:.1f} cm; datagrams lost up "
+          f"{100 * lost['up']:.1f}%, down {100 * lost['down']:.1f}%")
+    assert 0.03 < lost["up"] < 0.07 and 0.03 < lost["down"] < 0.07     # the faults were there
+    assert frames >= 8 * 25
+    assert seen / frames >= 0.95
+    assert s.mode() == TRACK
+    assert "sensor link degraded" not in " ".join(t for _, _, t in s.gcs.texts)   # 5 % is no failsafe
+
+
+def test_unsafe_requests_in_the_air_are_refused_with_a_reason(flight):
+    s = flight
+    mode = s.mode()                     # TRACK, or HOLD if the tracking above lost the target
+    mark = time.monotonic()
+    assert s.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == M.MAV_RESULT_DENIED      # no force
+    assert s.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == M.MAV_RESULT_DENIED  # already flying
+    assert s.command(M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 1.0) == M.MAV_RESULT_DENIED    # STANDBY in the air
+    s.wait(lambda: s.gcs.text_seen("disarming refused: in the air", AP, since=mark)
+           and s.gcs.text_seen("take-off refused: already in the air", AP, since=mark)
+           and s.gcs.text_seen("STANDBY refused: in the air", AP, since=mark), 3.0, "the refusals' reasons")
+    assert s.armed() and s.mode() == mode
 
 
 def test_30_percent_loss_is_the_sensor_link_failsafe_hold_then_land(flight):
