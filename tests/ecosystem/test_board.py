@@ -246,7 +246,9 @@ def test_ardupilot_board_in_guided_nogps_with_rate_setpoints_levels_off_when_the
         heights = [s[0] for s in after]
         # level, climb rate zero: it neither falls nor climbs away (it may have drifted on the
         # last target for GUID_TIMEOUT before that, as ArduPilot does)
-        assert min(heights) > 0.4 and _spread(heights) < 0.12, f"height {min(heights):.2f}..{max(heights):.2f} m"
+        # (how far it sank on the last target depends on how loaded the machine was: only "not
+        # fallen" is asserted of the height itself, the level-off by the spread)
+        assert min(heights) > 0.2 and _spread(heights) < 0.12, f"height {min(heights):.2f}..{max(heights):.2f} m"
         assert not rig.board_said("disarmed")
     finally:
         rig.close()

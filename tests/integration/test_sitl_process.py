@@ -421,12 +421,18 @@ def test_free_running_streams_on_the_clock_and_saves_frames(start_process, tmp_p
         ap.heartbeat()
         first = ap.wait_for(is_sensor, 5.0)
         assert first is not None
+        # Let start-up (first frames written, caches warmed) pass, then take the newest sample
+        # as the reference: a pacer catching up after a stall must not count as a faster clock.
+        settle = time.monotonic()
+        ref = first.time_usec
+        while time.monotonic() - settle < 0.5:
+            ref = max([ref] + [m.time_usec for m in ap.drain(0.05) if is_sensor(m)])
         t0 = time.monotonic()
         times = []
-        while time.monotonic() - t0 < 1.0:
+        while time.monotonic() - t0 < 2.0:
             times += [m.time_usec for m in ap.drain(0.05) if is_sensor(m)]   # never echoed
         wall = time.monotonic() - t0
-        sim = (times[-1] - first.time_usec) * 1e-6
+        sim = (times[-1] - ref) * 1e-6
         assert sim / wall == pytest.approx(2.0, rel=0.15)
         assert times == sorted(set(times))               # no resends when free-running
     finally:
