@@ -766,7 +766,8 @@ def main(argv=None) -> int:
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
         print(f"quad-autopilot: per-sample compute in CPU time: {ap.compute_cpu.summary()}", file=sys.stderr)
         print(f"quad-autopilot: per-sample compute (receive to send): {ap.compute_times.summary()}; "
-              f"peak RSS {rss_mb:.0f} MB; CPU {_cpu_s() - (ap.cpu_start or _cpu_s()):.2f} s since the first sample",
+              f"peak RSS {rss_mb:.0f} MB; CPU {_cpu_s() - (ap.cpu_start or _cpu_s()):.2f} s since the first sample "
+              f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)",
               file=sys.stderr, flush=True)
     return 0
 

@@ -150,6 +150,7 @@ class Runner:
                     ap.heard = True
                     ap.peer = addr
                     if self.stream_start is None:
+                        self.sim.warm()          # the compiled physics, before the first sample
                         self.stream_start = self.clock()
                         self.cpu_start = _cpu_s()
                     self._last_echo_wall = self.clock()
@@ -523,7 +524,8 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
         _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB; "
-             f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came")
+             f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came "
+             f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)")
         _log("rejected input: " + ", ".join(f"{k} {v}" for k, v in rejected_input().items()))
     return code
 

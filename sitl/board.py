@@ -646,6 +646,7 @@ class BoardRunner:
 
     def run(self) -> None:
         sim, board, clock = self.sim, self.board, self.clock
+        sim.warm()      # the compiled physics loaded before the schedule starts (no stall, no burst)
         self.wall_start = clock()
         pacer = FreeRunPacer(self.speed, self.wall_start, sim.time_s)
         dt = sim.imu_dt

@@ -298,6 +298,18 @@ class Simulation:
         # SIM_LOCKSTEP_TMO is the app's; SIM_SEED is read at start.
 
     # ------------------------------------------------------------------ stepping
+    def warm(self) -> None:
+        """Load the compiled physics step now (numba's import and cache load take up to a
+        second). The app calls this when the autopilot is first heard, before the first
+        sample and before a free-running schedule starts: the program answers its ground
+        stations sooner, and no autopilot sees a stall between two samples (nor a burst
+        that catches up with the schedule after one). ``sample()`` calls it otherwise."""
+        if not self._warm:
+            from sitl import dynamics_kernel
+
+            dynamics_kernel.warm()
+            self._warm = True
+
     @property
     def time_s(self) -> float:
         return self.time_usec * 1e-6
@@ -333,13 +345,7 @@ class Simulation:
         if last is not None and last.time_usec == t:
             return last
         if not self._warm:
-            # numba's import and cache load take about a second: before the first sample goes
-            # out (the program is ready for its ground stations sooner, and no autopilot sees a
-            # stall between two samples)
-            from sitl import dynamics_kernel
-
-            dynamics_kernel.warm()
-            self._warm = True
+            self.warm()
         dyn = self.dynamics
         q = dyn.quaternion
         height = -dyn.position[2]
