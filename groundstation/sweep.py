@@ -69,7 +69,7 @@ FLIGHTS = "flights"
 SCENARIO_COLUMNS = ("trajectory", "speed_mps", "wind_mps", "wind_dir_deg", "wind_n_mps", "wind_e_mps",
                     "gust_mps", "frenet", "seed", "duration_s", "altitude_m", "size_m", "center_n_m",
                     "center_e_m", "target_accel_mps2", "params")
-LEAD_COLUMNS = ("flight_id",) + SCENARIO_COLUMNS + ("status", "error")
+LEAD_COLUMNS = ("flight_id",) + SCENARIO_COLUMNS + ("status", "error", "track_complete")
 TAIL_COLUMNS = ("notes", "host", "run_dir", "flight_wall_s")
 # Set on every flight of a sweep (not part of a scenario): the IMU-loss failsafe runs on the wall
 # clock (0.5 s), but in lockstep the simulated clock stops with the IMU, so a busy host (parallel
@@ -187,7 +187,8 @@ def flatten(obj: dict, prefix: str = "") -> dict:
 
 def row_from_report(scn: Scenario, report: dict, run_dir: str) -> dict:
     row = {"flight_id": scn.flight_id, **scn.columns(),
-           "status": report.get("status", "error"), "error": report.get("error") or ""}
+           "status": report.get("status", "error"), "error": report.get("error") or "",
+           "track_complete": int(_track_complete(report, scn.duration_s))}
     row.update(flatten({k: v for k, v in report.items() if k not in NOT_FIGURES}))
     row["notes"] = " | ".join(str(n) for n in report.get("notes") or ())
     row["host"] = socket.gethostname()
@@ -195,8 +196,18 @@ def row_from_report(scn: Scenario, report: dict, run_dir: str) -> dict:
     return row
 
 
+def _track_complete(report: dict, duration_s: float) -> bool:
+    """The flight flew its whole TRACK phase: TRACK for the scenario's duration, ended by the
+    ground station's LAND (TRACK -> LAND), not by a lost target (TRACK -> HOLD) or an error
+    during it (no LAND: e.g. a target speed refused while it ramped up)."""
+    phases = [p.get("mode") for p in report.get("phases") or () if isinstance(p, dict)]
+    ended_by_land = any(a == "TRACK" and b == "LAND" for a, b in zip(phases, phases[1:]))
+    track_s = (report.get("timing") or {}).get("track_s")
+    return ended_by_land and isinstance(track_s, (int, float)) and track_s >= duration_s - 0.5
+
+
 def error_row(scn: Scenario, error: str, run_dir: str = "") -> dict:
-    return {"flight_id": scn.flight_id, **scn.columns(), "status": "error", "error": error,
+    return {"flight_id": scn.flight_id, **scn.columns(), "status": "error", "error": error, "track_complete": 0,
             "notes": "", "host": socket.gethostname(), "run_dir": run_dir}
 
 
@@ -310,6 +321,9 @@ def _atomic_write(path: str, text: str) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + "-", suffix=".tmp", dir=folder)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)     # mkstemp's 0600 would hide the results from others
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
             fh.flush()
@@ -374,7 +388,11 @@ def _r(x, nd=4):
 
 def tracked(row) -> bool:
     """The flight flew its whole TRACK phase and has figures: an ok flight, or one that failed
-    only afterwards (e.g. while landing). A flight that lost the target left TRACK early."""
+    only afterwards (e.g. while landing). A flight that lost the target left TRACK early.
+    ``track_complete`` (from the report's mode timeline) decides; rows without it fall back
+    on the TRACK phase's length."""
+    if row.get("track_complete") is not None:
+        return bool(row["track_complete"]) and row.get("tracking.rms_m") is not None
     track_s, duration = row.get("timing.track_s"), row.get("duration_s")
     return (row.get("tracking.rms_m") is not None and isinstance(track_s, (int, float))
             and isinstance(duration, (int, float)) and track_s >= duration - 0.5)

@@ -36,7 +36,7 @@ def _setup():
 
 def _panels(plt, trajectories, title):
     n = max(1, len(trajectories))
-    fig, axes = plt.subplots(1, n, figsize=(max(7.0, 5.2 * n), 4.2), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, n, figsize=(max(7.0, 5.2 * n) + 2.6, 4.2), squeeze=False, sharey=True)
     fig.suptitle(title, fontsize=11)
     return fig, list(axes[0])
 
@@ -114,7 +114,7 @@ def make_sweep_plots(out_dir: str, rows, groups) -> list[str]:
         handles, labels = axes[-1].get_legend_handles_labels()
         if handles:
             uniq = dict(zip(labels, handles))
-            axes[-1].legend(uniq.values(), uniq.keys(), fontsize=7, loc="best")
+            axes[-1].legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
         files.append(_save(fig, out_dir, name))
     return files
 

@@ -83,6 +83,20 @@ def test_groups_average_over_seeds_and_leave_failures_out():
     assert g["rms_m_worst"] == 0.06 and g["in_view_pct_worst"] == 100.0
 
 
+def test_track_complete_needs_track_ended_by_land_after_the_duration():
+    scn = Scenario("figure8", 1.0, 0.3, "on", 1, duration_s=8.0)
+    phases = lambda *modes: [{"mode": m, "t_s": float(i)} for i, m in enumerate(modes)]
+    ok = {"status": "ok", "phases": phases("STANDBY", "TAKEOFF", "HOLD", "TRACK", "LAND", "STANDBY"),
+          "timing": {"track_s": 8.1}, "tracking": {"rms_m": 0.03}}
+    assert sweep.row_from_report(scn, ok, "/x")["track_complete"] == 1
+    ramp_refused = dict(ok, status="error", phases=phases("HOLD", "TRACK"), timing={"track_s": 9.0})
+    assert sweep.row_from_report(scn, ramp_refused, "/x")["track_complete"] == 0
+    lost = dict(ok, status="error", phases=phases("TRACK", "HOLD", "LAND", "STANDBY"), timing={"track_s": 3.0})
+    assert not sweep.tracked(sweep.row_from_report(scn, lost, "/x"))
+    landing_timeout = dict(ok, status="error")
+    assert sweep.tracked(sweep.row_from_report(scn, landing_timeout, "/x"))
+
+
 def test_a_failure_after_the_track_phase_keeps_its_tracking_figures():
     rows = [_row(seed=1, rms=0.04), _row(seed=2, rms=0.06, status="error")]   # e.g. a landing timeout
     (g,) = sweep.aggregate(rows)
