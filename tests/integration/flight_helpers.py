@@ -89,9 +89,14 @@ class Station:
         p = list(params) + [0.0] * (7 - len(params))
         start = time.monotonic()
         mark = len(self.log)
-        self.link.mav.command_long_send(target, 1, command, 0, *p)
         deadline = start + timeout
+        next_send, confirmation = start, 0
         while time.monotonic() < deadline:
+            # as a ground station does (MAVSDK, QGC): an un-acked command is sent again with the
+            # confirmation field counted up, so one datagram lost on a busy host is no failure
+            if time.monotonic() >= next_send:
+                self.link.mav.command_long_send(target, 1, command, confirmation, *p)
+                next_send, confirmation = time.monotonic() + 0.5, min(confirmation + 1, 255)
             self.pump(0.005)
             for w, m in self.log[mark:]:
                 if m.get_type() == "COMMAND_ACK" and m.command == command and m.get_srcSystem() == target:
