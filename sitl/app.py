@@ -22,6 +22,7 @@ from time import perf_counter
 
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
+from mavio.spin import SpinWait
 
 from sitl.config import ConfigError
 from sitl.link import AutopilotLink, ControlLink
@@ -102,6 +103,8 @@ class Runner:
         self.speed = speed                # None: lockstep
         self.saver = saver
         self.spin_s = spin_s
+        # --spin-us: the spin budget's cap; the waiter learns the budget from the hand-off times
+        self.spinner = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=spin_s) if spin_s > 0.0 else None
         self.clock = clock
         self.stop = False
         p = sim.params
@@ -226,22 +229,16 @@ class Runner:
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:
                     self._poll_control()
-            # Wait for the echo: right after a new sample a short spin (--spin-us; it saves the
-            # VM's sleep/wake-up when the autopilot answers fast), then block in select.
-            if fresh and self.spin_s > 0.0:
-                deadline = clock() + self.spin_s
-                advanced = False
-                while clock() < deadline:
-                    if self._autopilot_messages():
-                        advanced = True
-                        break
-                if advanced:
-                    self._advance()
-                    continue
+            # Wait for the echo: right after a new sample an adaptive spin (--spin-us, mavio.spin:
+            # it saves the VM's sleep and cross-CPU wake-up when the autopilot answers fast, and
+            # backs off to blocking when it does not pay), else block in select.
             now = clock()
             wait = ls.time_to_resend(now)
             if wait > 0.0:
-                self._wait(wait)
+                if fresh and self.spinner is not None:
+                    self.spinner.wait(min(wait, IDLE_WAIT_S))
+                else:
+                    self._wait(wait)
                 if self._autopilot_messages():
                     self._advance()
                     continue
@@ -375,7 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--save-frames", metavar="DIR", help="write frame_000123.png per frame and frames.csv")
     ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
     ap.add_argument("--spin-us", type=_spin, default=0.0, metavar="US",
-                    help="lockstep: poll for the echo this long before blocking (default 0)")
+                    help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
+                         "to the hand-off times and backs off when spinning does not pay (mavio.spin; default 0)")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")

@@ -108,8 +108,13 @@ def lockstep(ap: Peer, ticks: int, command: float = 0.0, armed: bool = False, gc
     return times
 
 
-def test_lockstep_handshake(start_process):
-    proc, ap_port, _ = start_sitl(start_process)
+# the lockstep contract holds with the blocking wait and with the adaptive spin (mavio.spin)
+WAITS = pytest.mark.parametrize("wait", [("--spin-us", "0"), ("--spin-us", "500")], ids=["block", "spin"])
+
+
+@WAITS
+def test_lockstep_handshake(start_process, wait):
+    proc, ap_port, _ = start_sitl(start_process, *wait)
     ap = Peer(ap_port, 1, 1)
     try:
         # A valid frame that is not a HEARTBEAT makes us known but does not start the stream.
@@ -367,8 +372,9 @@ def _cpu_seconds(pid: int) -> float:
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs Linux /proc for CPU times")
-def test_idle_and_stalled_loops_do_not_spin_and_sigint_is_quick(start_process):
-    proc, ap_port, _ = start_sitl(start_process)
+@WAITS
+def test_idle_and_stalled_loops_do_not_spin_and_sigint_is_quick(start_process, wait):
+    proc, ap_port, _ = start_sitl(start_process, *wait)
     time.sleep(0.3)
     # Waiting for an autopilot: blocked in select.
     c0 = _cpu_seconds(proc.pid)
