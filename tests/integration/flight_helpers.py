@@ -168,37 +168,18 @@ def circle_through_origin(radius: float, step: float = 0.05) -> list[tuple[float
     return [(radius - radius * math.cos(2 * math.pi * i / n), radius * math.sin(2 * math.pi * i / n)) for i in range(n)]
 
 
-@dataclass
-class Rig:
-    """quad-sitl + quad-autopilot on free ports, a ground station on each of their links."""
-    start_process: object
-    tmp_path: object
-    ap_params: dict = field(default_factory=dict)
-    gcs_udpout: bool = False       # the autopilot sends to us (udpout) instead of serving us (udpin)
-
-    def __post_init__(self):
-        self.sim_port, self.ctl_port, self.gcs_port = free_udp_ports(3)
-        self.params_file = self.tmp_path / "ap.parm"
-        self.params_file.write_text("".join(f"{k} {v}\n" for k, v in self.ap_params.items()))
-        self.sitl = None
-        self.start_sitl()
-        if self.gcs_udpout:
-            gcs_arg = f"udpout:127.0.0.1:{self.gcs_port}"
-            self.gcs = Station(f"udpin:127.0.0.1:{self.gcs_port}")
-        else:
-            gcs_arg = f"udpin:127.0.0.1:{self.gcs_port}"
-        self.ap = self.start_process(console_command("quad-autopilot", "autopilot.app")
-                                     + ["--sim", f"udpout:127.0.0.1:{self.sim_port}", "--gcs", gcs_arg,
-                                        "--params", str(self.params_file)], name="quad-autopilot")
-        if not self.gcs_udpout:
-            self.gcs = Station(f"udpout:127.0.0.1:{self.gcs_port}")
-        self.sim = Station(f"udpout:127.0.0.1:{self.ctl_port}")
-
-    def start_sitl(self):
-        self.sitl = self.start_process(console_command("quad-sitl", "sitl.app")
-                                       + ["--autopilot", f"udpin:127.0.0.1:{self.sim_port}",
-                                          "--control", f"udpin:127.0.0.1:{self.ctl_port}"], name="quad-sitl")
-        return self.sitl
+class FlyingStack:
+    """What a test reads and commands through a running stack's two ground stations: ``gcs`` on
+    the autopilot's link and ``sim`` on the simulator's control link. :class:`Rig` and the
+    reliability tests' ``Stack`` start the processes; this is the one place that waits, reads
+    the mode and commands (one command-resend mechanism: :meth:`Station.command`)."""
+    gcs: Station
+    sim: Station
+    # how long a command is resent (every 0.5 s) without its COMMAND_ACK, the ACK delay a
+    # take-off asserts (None: not asserted, e.g. on a lossy link), and the take-off's own limit
+    command_timeout = 2.0
+    take_off_ack_within: float | None = 0.5
+    take_off_timeout = 30.0
 
     def pump(self, duration: float) -> None:
         end = time.monotonic() + duration
@@ -215,7 +196,8 @@ class Rig:
             if value:
                 return value
         raise AssertionError(f"timed out after {timeout} s waiting for {what}; autopilot said: "
-                             f"{[t for _, _, t in self.gcs.texts[-10:]]}")
+                             f"{[t for _, _, t in self.gcs.texts[-10:]]}; simulator said: "
+                             f"{[t for _, _, t in self.sim.texts[-5:]]}")
 
     def mode(self):
         hb = self.gcs.msg(AP, "HEARTBEAT")
@@ -245,13 +227,54 @@ class Rig:
     def target_truth(self):
         return self.sim.msg(TARGET, "LOCAL_POSITION_NED")
 
-    def arm_and_take_off(self, timeout: float = 30.0) -> None:
+    def command(self, command: int, *params: float, timeout: float | None = None) -> int:
+        """COMMAND_LONG to the autopilot, resent until acknowledged; returns the result."""
+        result, _ = self.gcs.command(command, *params, timeout=timeout or self.command_timeout)
+        return result
+
+    def arm_and_take_off(self, timeout: float | None = None) -> None:
+        timeout = timeout or self.take_off_timeout
         self.wait(self.prearm_ok, timeout, "pre-arm checks to pass")
-        result, dt = self.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        assert result == mavlink.MAV_RESULT_ACCEPTED and dt < 0.5, (result, dt)
-        result, dt = self.gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
-        assert result == mavlink.MAV_RESULT_ACCEPTED and dt < 0.5, (result, dt)
+        for command, params in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)),
+                                (mavlink.MAV_CMD_NAV_TAKEOFF, (math.nan,) * 7)):
+            result, dt = self.gcs.command(command, *params, timeout=self.command_timeout)
+            assert result == mavlink.MAV_RESULT_ACCEPTED, (command, result)
+            if self.take_off_ack_within is not None:
+                assert dt < self.take_off_ack_within, (command, dt)
         self.wait(lambda: self.mode() == HOLD, timeout, "take-off complete (HOLD)")
+
+
+@dataclass
+class Rig(FlyingStack):
+    """quad-sitl + quad-autopilot on free ports, a ground station on each of their links."""
+    start_process: object
+    tmp_path: object
+    ap_params: dict = field(default_factory=dict)
+    gcs_udpout: bool = False       # the autopilot sends to us (udpout) instead of serving us (udpin)
+
+    def __post_init__(self):
+        self.sim_port, self.ctl_port, self.gcs_port = free_udp_ports(3)
+        self.params_file = self.tmp_path / "ap.parm"
+        self.params_file.write_text("".join(f"{k} {v}\n" for k, v in self.ap_params.items()))
+        self.sitl = None
+        self.start_sitl()
+        if self.gcs_udpout:
+            gcs_arg = f"udpout:127.0.0.1:{self.gcs_port}"
+            self.gcs = Station(f"udpin:127.0.0.1:{self.gcs_port}")
+        else:
+            gcs_arg = f"udpin:127.0.0.1:{self.gcs_port}"
+        self.ap = self.start_process(console_command("quad-autopilot", "autopilot.app")
+                                     + ["--sim", f"udpout:127.0.0.1:{self.sim_port}", "--gcs", gcs_arg,
+                                        "--params", str(self.params_file)], name="quad-autopilot")
+        if not self.gcs_udpout:
+            self.gcs = Station(f"udpout:127.0.0.1:{self.gcs_port}")
+        self.sim = Station(f"udpout:127.0.0.1:{self.ctl_port}")
+
+    def start_sitl(self):
+        self.sitl = self.start_process(console_command("quad-sitl", "sitl.app")
+                                       + ["--autopilot", f"udpin:127.0.0.1:{self.sim_port}",
+                                          "--control", f"udpin:127.0.0.1:{self.ctl_port}"], name="quad-sitl")
+        return self.sitl
 
     def close(self):
         self.gcs.close()

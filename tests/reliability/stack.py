@@ -16,16 +16,13 @@ import subprocess
 import time
 from pathlib import Path
 
-from mavio.link import mavlink
 from mavio.proxy import Faults
 from mavio.signing import enable_signing, load_key
 
 from tests.integration.conftest import console_command, free_udp_ports
-from tests.integration.flight_helpers import AP, HOLD, SIM, TARGET, Station
+from tests.integration.flight_helpers import SIM, TARGET, FlyingStack, Station
 
 __all__ = ["ProxyProcess", "Stack", "faults_arg"]
-
-M = mavlink
 
 
 def faults_arg(f: Faults) -> str:
@@ -94,8 +91,14 @@ class ProxyProcess:
         return json.loads(lines[-1]) if lines else None
 
 
-class Stack:
-    """quad-sitl + quad-autopilot (+ proxies), a ground station on each link."""
+class Stack(FlyingStack):
+    """quad-sitl + quad-autopilot (+ proxies), a ground station on each link; waiting, modes and
+    commands are the integration rig's (:class:`FlyingStack`)."""
+    # a lossy link may drop the command and its ACK many times: resent every 0.5 s for 8 s,
+    # and the ACK's delay is no verdict here
+    command_timeout = 8.0
+    take_off_ack_within = None
+    take_off_timeout = 40.0
 
     def __init__(self, start_process, tmp_path: Path, *, speed: float | None = None, sim_faults: Faults | None = None,
                  gcs_faults: Faults | None = None, key_path: Path | None = None, ap_params: dict | None = None,
@@ -156,68 +159,6 @@ class Stack:
                                         f"udpin:127.0.0.1:{self.gcs_port}", "--params", str(self.params_file)]
                                      + self._signing_args(), name="quad-autopilot")
         return self.ap
-
-    # --- waiting ---------------------------------------------------------------------------------
-    def pump(self, duration: float) -> None:
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            self.gcs.pump(0.01)
-            self.sim.pump(0.0)
-
-    def wait(self, predicate, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.gcs.pump(0.01)
-            self.sim.pump(0.0)
-            value = predicate()
-            if value:
-                return value
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}; autopilot said: "
-                             f"{[t for _, _, t in self.gcs.texts[-10:]]}; simulator said: "
-                             f"{[t for _, _, t in self.sim.texts[-5:]]}")
-
-    def mode(self):
-        hb = self.gcs.msg(AP, "HEARTBEAT")
-        return None if hb is None else hb.custom_mode
-
-    def armed(self) -> bool:
-        hb = self.gcs.msg(AP, "HEARTBEAT")
-        return bool(hb is not None and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    def prearm_ok(self) -> bool:
-        st = self.gcs.msg(AP, "SYS_STATUS")
-        return bool(st is not None and st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
-
-    def sim_time(self) -> float:
-        m = self.sim.msg(SIM, "LOCAL_POSITION_NED")
-        return -1.0 if m is None else m.time_boot_ms * 1e-3
-
-    def wait_sim(self, seconds: float, timeout: float) -> None:
-        self.wait(lambda: self.sim_time() >= 0, timeout, "SITL truth stream")
-        t_end = self.sim_time() + seconds
-        self.wait(lambda: self.sim_time() >= t_end, timeout, f"{seconds} s of simulated time")
-
-    def command(self, command: int, *params: float, timeout: float = 2.0, retries: int = 3) -> int:
-        """COMMAND_LONG, retried on a lost ACK (lossy links); returns the result."""
-        for _ in range(retries + 1):
-            try:
-                result, _ = self.gcs.command(command, *params, timeout=timeout)
-                return result
-            except AssertionError:
-                continue
-        raise AssertionError(f"no COMMAND_ACK for {command} after {retries + 1} tries")
-
-    def arm_and_take_off(self, timeout: float = 40.0) -> None:
-        self.wait(self.prearm_ok, timeout, "pre-arm checks to pass")
-        assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == M.MAV_RESULT_ACCEPTED
-        assert self.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == M.MAV_RESULT_ACCEPTED
-        self.wait(lambda: self.mode() == HOLD, timeout, "take-off complete (HOLD)")
-
-    def truth(self):
-        return self.sim.msg(SIM, "LOCAL_POSITION_NED")
-
-    def target_truth(self):
-        return self.sim.msg(TARGET, "LOCAL_POSITION_NED")
 
     def horizontal_errors(self, since: float) -> list[float]:
         """Vehicle - target horizontal distance of every 50 Hz truth sample since ``since`` (wall)."""

@@ -174,7 +174,7 @@ def test_30_percent_loss_is_the_sensor_link_failsafe_hold_then_land(flight):
     assert time.monotonic() - t_hold >= 1.6                 # FS_LINK_LAND_T = 2 s of flight time
     assert s.gcs.text_seen("still degraded after 2 s", AP)
     s.wait(lambda: not s.armed() and s.mode() == STANDBY, 30.0, "touchdown and disarm")
-    v = s.truth()
+    v = s.vehicle_truth()
     assert -v.z < 0.1
     assert s.ap.popen.poll() is None and s.sitl.popen.poll() is None     # nothing crashed
     st = s.sim_proxy.stats()

@@ -246,7 +246,7 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         t_sim = s.sim_time()
         s.wait_sim(1.0, 30.0)
         assert s.sim_time() >= t_sim + 1.0                      # lockstep moved on through the losses
-        v = s.truth()
+        v = s.vehicle_truth()
         assert abs(-v.z - 1.0) < 0.15
         for st in strangers:
             st.link.mav.command_long_send(1, 1, M.MAV_CMD_NAV_LAND, 0, *([0.0] * 7))
@@ -284,7 +284,7 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         s.wait(lambda: strangers_keep_talking() and s.gcs.text_seen("ground-station link lost", AP, since=mark),
                10.0, "the GCS-loss failsafe")
         s.wait(lambda: strangers_keep_talking() and s.mode() == LAND, 10.0, "LAND after FS_GCS_LAND_T")
-        s.wait(lambda: -s.truth().z < 0.1, 30.0, "the descent")
+        s.wait(lambda: -s.vehicle_truth().z < 0.1, 30.0, "the descent")
     finally:
         for st in strangers:
             st.close()
