@@ -14,13 +14,7 @@ from autopilot.vision.extractor import TargetTracker, extract_target
 from autopilot.vision.pinhole import down_in_body
 from sitl.camera import CameraConfig, CameraRenderer
 
-
-def quat_from_euler(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+from tests.helpers import quat_from_euler
 
 
 @pytest.fixture(scope="module")

@@ -12,22 +12,10 @@ from autopilot.vision import (CameraIntrinsics, TargetFeatures, extract_target, 
 from autopilot.vision.features import ARROW_AREA, ARROW_K2, ARROW_K3, ARROW_POLYGON, ARROW_TAIL
 from autopilot.vision.pinhole import body_to_pixel, down_in_body, ned_to_body
 
+from tests.helpers import dcm_from_euler as dcm
+from tests.helpers import quat_from_euler
+
 INTR = CameraIntrinsics(320, 240, math.pi / 2)
-
-
-def quat_from_euler(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def dcm(roll, pitch, yaw):
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - sr * cy],
-                     [-sp, cp * sr, cp * cr]])
 
 
 # ----------------------------------------------------------------------------- pinhole

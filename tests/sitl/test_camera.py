@@ -17,23 +17,11 @@ from autopilot.vision.pinhole import down_in_body, ground_point, pixel_to_body_r
 from sitl.camera import CameraConfig, CameraRenderer
 from sitl.sensors.failure import Failure
 
+from tests.helpers import dcm_from_euler as dcm
+from tests.helpers import quat_from_euler
+
 W, H, F = 320, 240, 160.0
 L = 0.20
-
-
-def quat_from_euler(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def dcm(roll, pitch, yaw):
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - sr * cy],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def project(point_ned, vehicle_ned, euler):

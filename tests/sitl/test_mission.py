@@ -4,23 +4,9 @@ import pytest
 from mavio.link import mavlink
 from sitl.mission import MissionPlan, MissionServer
 
+from tests.helpers import Wire, arrived
+
 GCS = (255, 190)
-
-
-class Wire:
-    def __init__(self):
-        self.frames: list[bytes] = []
-        self._parser = mavlink.MAVLink(None)
-
-    def write(self, buf):
-        self.frames.append(bytes(buf))
-
-    def messages(self):
-        out = []
-        for f in self.frames:
-            out.extend(self._parser.parse_buffer(f) or [])
-        self.frames.clear()
-        return out
 
 
 class Clock:
@@ -46,7 +32,7 @@ _enc = mavlink.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
 
 
 def _arrive(msg):
-    return mavlink.MAVLink(None).parse_buffer(msg.pack(_enc))[0]
+    return arrived(msg, _enc)
 
 
 def _item(seq, command, frame=mavlink.MAV_FRAME_LOCAL_NED, p1=0.0, p2=0.0, x=0, y=0, target=201):

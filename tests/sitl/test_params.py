@@ -3,28 +3,12 @@ import pytest
 from mavio.link import mavlink
 from sitl.params import PARAM_TABLE, ParamError, ParamServer, SimParams, param_table_markdown, real32
 
+from tests.helpers import Wire, arrived
+
 REQUIRED = ["SIM_WIND_N", "SIM_WIND_E", "SIM_WIND_D", "SIM_GUST", "SIM_NOISE_SCALE", "SIM_IMU_FAIL", "SIM_MAG_FAIL",
             "SIM_RNG_FAIL", "SIM_FLOW_FAIL", "SIM_CAM_FAIL", "SIM_IMU_BIAS_X", "SIM_IMU_BIAS_Y", "SIM_IMU_BIAS_Z",
             "SIM_MAG_DIST_N", "SIM_MAG_DIST_E", "SIM_MAG_DIST_D", "SIM_MOT1_EFF", "SIM_MOT2_EFF", "SIM_MOT3_EFF",
             "SIM_MOT4_EFF", "SIM_TGT_SPEED", "SIM_FLOOR_TEX", "SIM_LOCKSTEP_TMO", "SIM_SEED"]
-
-
-class Wire:
-    """The byte side of a real pymavlink encoder: collects frames, decodes them back."""
-
-    def __init__(self):
-        self.frames: list[bytes] = []
-        self._parser = mavlink.MAVLink(None)
-
-    def write(self, buf):
-        self.frames.append(bytes(buf))
-
-    def messages(self):
-        out = []
-        for f in self.frames:
-            out.extend(self._parser.parse_buffer(f) or [])
-        self.frames.clear()
-        return out
 
 
 def _server():
@@ -39,7 +23,7 @@ def _client_msg(builder):
     """A message as a ground station would send it (packed and parsed, so it is what arrives)."""
     enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     msg = builder(enc)
-    return mavlink.MAVLink(None).parse_buffer(msg.pack(enc))[0]
+    return arrived(msg, enc)
 
 
 def test_table_has_the_required_parameters_with_sane_metadata():

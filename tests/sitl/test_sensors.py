@@ -9,26 +9,11 @@ from sitl.config import ConfigError, load_section, load_toml
 from sitl.sensors import (Failure, FlowConfig, Imu, ImuConfig, MagConfig, Magnetometer, OpticalFlow, Rangefinder,
                           RangefinderConfig)
 
+from tests.helpers import dcm_from_euler, quat_from_euler
+
 G = 9.80665
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 REST_FORCE = (0.0, 0.0, -G)
-
-
-def quat_from_euler(roll, pitch, yaw):
-    """Z-Y-X Euler angles -> (w, x, y, z) body-to-NED, written out independently of the code."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def dcm_from_euler(roll, pitch, yaw):
-    """Eq. 1: R = Rz(yaw) Ry(pitch) Rx(roll), body to NED."""
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - sr * cy],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def quiet_imu_cfg(**kw):
