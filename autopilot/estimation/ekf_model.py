@@ -4,13 +4,16 @@ Everything here is plain floats and `math` (hot path: one call per IMU sample), 
 functions that fill a preallocated numpy matrix in place.  The state layout is documented
 in docs/estimation.md; indices are the constants below.
 
-The camera math (line of sight, ground intersection of eq. 7 in its exact pinhole form)
-is written here because `autopilot.vision` does not exist yet in this tree; it is the same
-convention as docs/internal-interfaces.md (body line of sight (-tan angle_y, tan angle_x, 1)).
+The rotations and the camera's ray geometry (line of sight, the ground intersection of
+eq. 7 in its exact pinhole form) are `autopilot.geometry`'s, the one copy the vision code
+uses too; they are imported here so the filter reads them as `ekf_model.<name>`.
 """
 from __future__ import annotations
 
 import math
+
+from autopilot.geometry import (Mat3, dcm_to_euler, line_of_sight, quat_from_euler, quat_from_rotvec,  # noqa: F401
+                                quat_mul, quat_normalize, quat_to_dcm, ray_to_floor, rotate, rotate_t, wrap_pi)
 
 # error-state indices (the attitude is a 3-vector rotation error in NED, see ekf.py)
 I_TH = 0     # 0,1,2: attitude error (rotation vector, NED axes)
@@ -21,80 +24,6 @@ I_BAZ = 12   # 12: accelerometer z bias, body
 I_R = 13     # 13,14: target minus vehicle, NED north/east
 I_VT = 15    # 15,16: target velocity, NED north/east
 N_STATES = 17
-
-Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-
-
-def quat_normalize(q):
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not n > 0.0 or not math.isfinite(n):
-        raise ValueError(f"quaternion {q!r} has no direction")
-    if w < 0.0:  # keep the scalar part positive: one representative per attitude
-        n = -n
-    return (w / n, x / n, y / n, z / n)
-
-
-def quat_mul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-def quat_from_rotvec(rx, ry, rz):
-    """Exponential map: rotation vector [rad] -> unit quaternion."""
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-9:
-        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)  # first order, renormalised by callers
-    s = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
-
-
-def quat_to_dcm(q) -> Mat3:
-    """Body -> NED rotation matrix R(q) (v_ned = R v_body)."""
-    w, x, y, z = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-
-
-def quat_from_euler(roll, pitch, yaw):
-    """Z-Y-X Euler angles (eq. 1: R = Rz(yaw) Ry(pitch) Rx(roll)) -> quaternion body->NED."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
-
-
-def dcm_to_euler(r: Mat3):
-    """Z-Y-X Euler angles (roll, pitch, yaw) of a body->NED matrix (eq. 1)."""
-    roll = math.atan2(r[2][1], r[2][2])
-    pitch = math.asin(max(-1.0, min(1.0, -r[2][0])))
-    yaw = math.atan2(r[1][0], r[0][0])
-    return roll, pitch, yaw
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def rotate(r: Mat3, x, y, z):
-    return (r[0][0] * x + r[0][1] * y + r[0][2] * z,
-            r[1][0] * x + r[1][1] * y + r[1][2] * z,
-            r[2][0] * x + r[2][1] * y + r[2][2] * z)
-
-
-def rotate_t(r: Mat3, x, y, z):
-    """R^T (x, y, z): NED -> body."""
-    return (r[0][0] * x + r[1][0] * y + r[2][0] * z,
-            r[0][1] * x + r[1][1] * y + r[2][1] * z,
-            r[0][2] * x + r[1][2] * y + r[2][2] * z)
 
 
 def tilt_from_accel(ax, ay, az):
@@ -325,16 +254,10 @@ def ground_intersection(r: Mat3, ray_b, height: float):
     Returns the (north, east) offset of the ground point from the vehicle, or None when the
     ray does not point below the horizon.
     """
-    dn, de, dd = rotate(r, ray_b[0], ray_b[1], ray_b[2])
-    if dd <= 1e-3 or height <= 0.0:
+    if height <= 0.0:
         return None
-    s = height / dd
-    return dn * s, de * s
-
-
-def line_of_sight(angle_x: float, angle_y: float):
-    """Body line of sight of a LANDING_TARGET (the BRIEF's convention)."""
-    return (-math.tan(angle_y), math.tan(angle_x), 1.0)
+    # a ray within ~0.06 degrees of the horizon would put the target a kilometre or more away
+    return ray_to_floor(r, ray_b, height, 1e-3)
 
 
 def heading_from_quat_z(q) -> float:

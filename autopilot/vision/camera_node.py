@@ -40,7 +40,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from autopilot.control.attitude import quat_from_euler
+from autopilot.geometry import quat_from_euler
 from autopilot.vision.extractor import extract_target
 from autopilot.vision.landing_target import landing_target_fields
 from autopilot.vision.pinhole import CameraIntrinsics, down_in_body

@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import math
 
+from autopilot.geometry import line_of_sight
+
 from .features import TargetFeatures
 from .pinhole import CameraIntrinsics
 
 MAV_FRAME_BODY_FRD = 12
 LANDING_TARGET_TYPE_VISION_OTHER = 3
 
-
-def line_of_sight(angle_x: float, angle_y: float) -> tuple[float, float, float]:
-    """Body-frame direction to the target (z = 1) from LANDING_TARGET's angles."""
-    return (-math.tan(angle_y), math.tan(angle_x), 1.0)
+__all__ = ["line_of_sight", "depth_from_size", "landing_target_fields"]
 
 
 def depth_from_size(intr: CameraIntrinsics, length_px: float, target_length_m: float) -> float:

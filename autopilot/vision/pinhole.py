@@ -21,8 +21,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-Quaternion = tuple[float, float, float, float]
-Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+from autopilot.geometry import Mat3 as Matrix3
+from autopilot.geometry import Quaternion, ray_to_floor, rotate, rotate_t, rotation_matrix
+
+__all__ = ["CameraIntrinsics", "rotation_matrix", "body_to_ned", "ned_to_body", "down_in_body", "body_to_pixel",
+           "pixel_to_body_ray", "ground_point", "ground_to_image_homography"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,32 +62,15 @@ class CameraIntrinsics:
         return 2.0 * math.atan((self.height / 2.0) / self.f)
 
 
-def rotation_matrix(q: Quaternion) -> Matrix3:
-    """R(q), body to NED, for q = (w, x, y, z) Hamilton (need not be exactly unit)."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not n > 0.0 or not math.isfinite(n):
-        raise ValueError(f"quaternion must be finite and non-zero, got {q!r}")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return ((1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
-            (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),
-            (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)))
-
+# rotation_matrix(q): R(q), body to NED, for q = (w, x, y, z) Hamilton (need not be exactly
+# unit): autopilot.geometry's, named here for the camera's users.
 
 def body_to_ned(q: Quaternion, v) -> tuple[float, float, float]:
-    r = rotation_matrix(q)
-    x, y, z = v
-    return (r[0][0] * x + r[0][1] * y + r[0][2] * z,
-            r[1][0] * x + r[1][1] * y + r[1][2] * z,
-            r[2][0] * x + r[2][1] * y + r[2][2] * z)
+    return rotate(rotation_matrix(q), *v)
 
 
 def ned_to_body(q: Quaternion, v) -> tuple[float, float, float]:
-    r = rotation_matrix(q)
-    x, y, z = v
-    return (r[0][0] * x + r[1][0] * y + r[2][0] * z,
-            r[0][1] * x + r[1][1] * y + r[2][1] * z,
-            r[0][2] * x + r[1][2] * y + r[2][2] * z)
+    return rotate_t(rotation_matrix(q), *v)
 
 
 def down_in_body(q: Quaternion) -> tuple[float, float, float]:
@@ -112,11 +98,7 @@ def ground_point(ray_body, quaternion: Quaternion, height_agl: float) -> tuple[f
     the flat floor `height_agl` below the camera; None if the ray does not reach it."""
     if not (math.isfinite(height_agl) and height_agl >= 0.0):
         raise ValueError(f"ground_point height_agl must be finite and >= 0, got {height_agl!r}")
-    rn, re, rd = body_to_ned(quaternion, ray_body)
-    if rd <= 1e-9:
-        return None
-    t = height_agl / rd          # eq. 7, exact: scale the NED ray to reach the floor
-    return (t * rn, t * re)
+    return ray_to_floor(rotation_matrix(quaternion), ray_body, height_agl, 1e-9)   # eq. 7, exact
 
 
 def ground_to_image_homography(intr: CameraIntrinsics, quaternion: Quaternion, vehicle_pos_ned,

@@ -166,3 +166,21 @@ def test_vision_imports_nothing_of_sitl():
     code = "import sys, autopilot.vision; print(any(m == 'sitl' or m.startswith('sitl.') for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_estimator_and_camera_meet_the_floor_alike():
+    """The EKF's target initialisation and the camera's ground point are one ray geometry
+    (autopilot.geometry): the same floor offset for the same ray, attitude and height; the
+    estimator alone refuses a ray grazing the horizon (a target a kilometre away)."""
+    from autopilot.estimation import ekf_model
+    q = quat_from_euler(0.15, -0.2, 0.7)
+    r = dcm(0.15, -0.2, 0.7)
+    for ray in [(0.0, 0.0, 1.0), (0.3, -0.4, 1.0), (-0.7, 0.2, 1.0)]:
+        expected = r @ np.array(ray)
+        expected = expected[:2] * (1.2 / expected[2])
+        assert ground_point(ray, q, 1.2) == pytest.approx(tuple(expected), abs=1e-12)
+        assert ekf_model.ground_intersection(tuple(map(tuple, r)), ray, 1.2) == pytest.approx(tuple(expected), abs=1e-12)
+    level = dcm(0.0, 0.0, 0.0)
+    grazing = (1.0, 0.0, 5e-4)
+    assert ground_point(grazing, (1.0, 0.0, 0.0, 0.0), 1.0) == pytest.approx((2000.0, 0.0))
+    assert ekf_model.ground_intersection(tuple(map(tuple, level)), grazing, 1.0) is None
