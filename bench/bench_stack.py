@@ -75,13 +75,15 @@ def _peak_rss_mb(pid: int) -> float | None:
 
 
 # --- 1, 3, 5: one full-stack flight ------------------------------------------------------------
-def flight(duration: float, out: str, extra: list[str] | None = None) -> dict:
-    """One ``quad-gcs run`` of the demo flight; its report figures and the children's exit lines."""
+def flight(duration: float, out: str, extra: list[str] | None = None, env: dict | None = None) -> dict:
+    """One ``quad-gcs run`` of the demo flight; its report figures and the children's exit lines
+    (``env``: extra environment of the run and its children, e.g. QUADTRACK_SITL_SPIN_US)."""
     cmd = _program("quad-gcs") + ["run", "--trajectory", "figure8", "--speed", "1.0", "--altitude", "1.0",
                                    "--wind", "0.45,0.15", "--duration", str(duration), "--out", out,
                                    "--no-plots", "--no-progress"] + (extra or [])
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, **env) if env else None)
     gcs_rss = 0.0
     while proc.poll() is None:
         rss = _peak_rss_mb(proc.pid)
@@ -327,6 +329,29 @@ def bench_parallel(duration: float, tmp: str) -> None:
         SUMMARY["parallel_rtf"] = f"{rtfs[0]:.1f} + {rtfs[1]:.1f}"
 
 
+# --- 7: the lockstep waits: spin budgets A/B ------------------------------------------------------
+def bench_spin(duration: float, runs: int, budgets: list[float], tmp: str) -> None:
+    """Flights interleaved (budget after budget, ``runs`` rounds) at each quad-sitl spin cap
+    (QUADTRACK_SITL_SPIN_US; 0 = block in select): RTF, CPU-bound RTF, CPU of each program."""
+    print(f"\n[7] quad-sitl's lockstep wait: spin caps {budgets} us, {runs} interleaved rounds of {duration:g} s")
+    res: dict[float, list[dict]] = {b: [] for b in budgets}
+    for k in range(runs):
+        for b in budgets:
+            r = flight(duration, os.path.join(tmp, f"spin{b:g}_{k}"), env={"QUADTRACK_SITL_SPIN_US": f"{b:g}"})
+            res[b].append(r)
+            print(f"    spin {b:5g} us: RTF {r.get('rtf')}x, CPU-bound {r.get('rtf_cpu', 0):.1f}x (sitl "
+                  f"{r.get('cpu_sitl_s', 0):.1f} s + autopilot {r.get('cpu_ap_s', 0):.1f} s CPU), RMS {r.get('rms_m')} m, "
+                  f"load {os.getloadavg()[0]:.1f}", flush=True)
+    base = budgets[0]
+    med0 = statistics.median([r["rtf"] for r in res[base] if r.get("rtf")] or [float("nan")])
+    for b in budgets:
+        rtfs = [r["rtf"] for r in res[b] if r.get("rtf")]
+        if rtfs:
+            print(f"    spin {b:5g} us: median RTF {statistics.median(rtfs):.2f}x, "
+                  f"{statistics.median(rtfs) / med0:.2f} of spin {base:g}")
+            SUMMARY[f"spin_{b:g}_rtf"] = round(statistics.median(rtfs), 2)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -335,7 +360,9 @@ def main() -> None:
     ap.add_argument("--inprocess-seconds", type=float, default=20.0)
     ap.add_argument("--quick", action="store_true", help="1 run of 20 s, a 120 s long flight, 8 s in-process")
     ap.add_argument("--only", nargs="*", default=None,
-                    help="stack transport compute growth memory parallel (default: all)")
+                    help="stack transport compute growth memory parallel spin (default: all but spin)")
+    ap.add_argument("--spin-us", type=float, nargs="*", default=[0.0, 500.0],
+                    help="[7] spin: the quad-sitl spin caps to compare (the first is the baseline)")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.duration, args.long, args.inprocess_seconds = 1, 20.0, 120.0, 8.0
@@ -355,6 +382,8 @@ def main() -> None:
             bench_startup(results)
         if "parallel" in only:
             bench_parallel(args.duration, tmp)
+        if "spin" in only:
+            bench_spin(args.duration, args.runs, args.spin_us, tmp)
     print("SUMMARY " + json.dumps(SUMMARY), flush=True)
 
 

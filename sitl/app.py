@@ -23,6 +23,7 @@ from time import perf_counter
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait
+from mavio.timing import LatencyHistogram
 
 from sitl.config import ConfigError
 from sitl.link import AutopilotLink, ControlLink
@@ -39,6 +40,10 @@ IDLE_WAIT_S = 0.1          # longest block in select: bounds the reaction to SIG
 STALL_AFTER_S = 1.0        # no echo for this long (wall): the actuator stream is announced stopped
 SLOW_RESEND_S = 0.5        # ... and the sample is then resent at this interval
 AUTOPILOT_LINK_ID, CONTROL_LINK_ID = 1, 2   # MAVLink 2 signing link ids of the two links
+# lockstep: the cap of the adaptive spin for the echo (mavio.spin; docs/performance.md has the
+# measurement behind it); the environment variable overrides it (benchmarks, quad-gcs run's children)
+DEFAULT_SPIN_US = 0.0
+SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -119,6 +124,9 @@ class Runner:
         # where the loop's time goes (seconds of perf_counter; printed on exit, docs/performance.md)
         self.cost_sample = self.cost_link = self.cost_physics = 0.0
         self.cpu_start = 0.0                     # CPU seconds used before the autopilot came
+        # the lockstep critical path per tick: the echo read (wake-up) -> the next HIL_SENSOR sent
+        self.critical_path = LatencyHistogram()
+        self._t_wake: float | None = None
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "SIM_LOCKSTEP_TMO":
@@ -221,11 +229,17 @@ class Runner:
                 out = sim.sample()
                 t1 = perf_counter()
                 ap.send_tick(out)
+                t2 = perf_counter()
+                if self._t_wake is not None:     # the critical path: echo read -> this sample out
+                    self.critical_path.add(int((t2 - self._t_wake) * 1e9))
+                    self._t_wake = None
+                ls.sent(out.time_usec, clock())
+                # Everything below is for the ground stations and the books: the autopilot is
+                # computing meanwhile (on the other CPU), so it costs the loop nothing there.
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
                 self.cost_link += perf_counter() - t1
                 self.cost_sample += t1 - t0
-                ls.sent(out.time_usec, clock())
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:
                     self._poll_control()
@@ -239,7 +253,9 @@ class Runner:
                     self.spinner.wait(min(wait, IDLE_WAIT_S))
                 else:
                     self._wait(wait)
+                t_wake = perf_counter()
                 if self._autopilot_messages():
+                    self._t_wake = t_wake
                     self._advance()
                     continue
                 now = clock()
@@ -371,9 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=_seed, default=None, help="seed of every noise generator (default SIM_SEED = 0)")
     ap.add_argument("--save-frames", metavar="DIR", help="write frame_000123.png per frame and frames.csv")
     ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
-    ap.add_argument("--spin-us", type=_spin, default=0.0, metavar="US",
+    ap.add_argument("--spin-us", type=_spin, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)), metavar="US",
                     help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
-                         "to the hand-off times and backs off when spinning does not pay (mavio.spin; default 0)")
+                         "to the hand-off times and backs off when spinning does not pay (mavio.spin; default "
+                         f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV})")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
@@ -524,6 +541,12 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB; "
              f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came "
              f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)")
+        if runner.critical_path.count:
+            _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
+        sp = runner.spinner
+        if sp is not None:
+            _log(f"lockstep wait: spin cap {args.spin_us:g} us, learnt budget {sp.budget_s * 1e6:.0f} us; "
+                 + ", ".join(f"{k} {v}" for k, v in sp.stats.items()))
         _log("rejected input: " + ", ".join(f"{k} {v}" for k, v in rejected_input().items()))
     return code
 
