@@ -38,6 +38,7 @@ from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
+from mavio.spin import SpinWait
 
 __all__ = ["Autopilot", "main", "DEFAULT_SIM", "DEFAULT_GCS"]
 
@@ -51,6 +52,11 @@ MAV_CMD_GET_HOME_POSITION = 410
 NAMED_VALUE_INT_ID = 252            # REQUEST_MESSAGE of it: the rejected-input counters
 MIN_INTERVAL_US, MAX_INTERVAL_US = 1000.0, 1e8   # SET_MESSAGE_INTERVAL: at most 1 kHz, at least every 100 s
 SIM_LINK_ID = 1                     # MAVLink 2 signing link ids of our links (the GCS links follow)
+# lockstep: the cap of the adaptive spin for the next sample after a command went out (mavio.spin;
+# docs/autopilot.md has the measurement behind the default); the environment variable overrides it
+# (benchmarks, quad-gcs run's children)
+DEFAULT_SPIN_US = 0.0
+SPIN_ENV = "QUADTRACK_AP_SPIN_US"
 
 _S = mavlink
 _SENSOR_IMU = _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -81,7 +87,7 @@ class Autopilot:
 
     def __init__(self, params: ParamTable, *, sim_url: str = DEFAULT_SIM, gcs_urls=DEFAULT_GCS,
                  profile: str = "sitl", params_path: str | None = None,
-                 origin: tuple[float, float, float] | None = None, log=sys.stderr):
+                 origin: tuple[float, float, float] | None = None, log=sys.stderr, spin_us: float = 0.0):
         self.params = params
         self.params_path = params_path
         self.profile = profile
@@ -115,6 +121,14 @@ class Autopilot:
         self.navigator = Navigator(NavigatorConfig.from_params(p))
         self.cascade = Cascade(p.control_params(), self._mixer(), gravity=p["EKF_GRAV"])
         self._frame_pending = False
+        # lockstep (the sitl profile): what the command does not need runs after it is sent;
+        # a board (hardware) reads the estimate while sending its setpoint, so it keeps one order
+        self._split_sample = profile == "sitl"
+        # lockstep: after answering a sample, poll the links briefly before blocking (mavio.spin:
+        # bounded, yields, learns the simulator's turn, backs off when it does not pay)
+        self.spin_s = spin_us * 1e-6 if profile == "sitl" else 0.0
+        self.spinner: SpinWait | None = None
+        self._answered = False
 
         # state seen by telemetry (the VehicleView of services.telemetry)
         self.estimate = None
@@ -162,6 +176,7 @@ class Autopilot:
         # receive-to-send time of every new sample (printed on exit; docs/performance.md)
         self.compute_times = LatencyHistogram()
         self.compute_cpu = LatencyHistogram()    # the same span in this thread's CPU time (no preemption)
+        self.after_send_cpu = LatencyHistogram()  # the sample's work done after the send (CPU time)
         self._t_rx_cpu_ns = 0
         self.cpu_start: float | None = None     # CPU seconds used before the first sample
         self._t_rx_ns = 0
@@ -330,9 +345,18 @@ class Autopilot:
         self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
 
         ekf = self.ekf
-        ekf.predict(t_usec, sample.gyro, sample.accel)
-        if sample.mag is not None:
-            ekf.update_mag(sample.mag)
+        split = self._split_sample
+        # lockstep: a sample with no aiding measurement pending sends its command from the
+        # propagated state; the covariance step and the magnetometer's heading update (the
+        # filter's same operations in the same order) run after the send, overlapping the
+        # simulator's turn. With aiding pending they come first, as the aiding needs them.
+        deferred = split and self._pending_range is None and not self._pending_flow and not self._pending_target
+        if deferred:
+            ekf.predict_state(t_usec, sample.gyro, sample.accel)
+        else:
+            ekf.predict(t_usec, sample.gyro, sample.accel)
+            if sample.mag is not None:
+                ekf.update_mag(sample.mag)
         if self._pending_range is not None:
             ekf.update_range(self._pending_range)
             self._pending_range = None
@@ -352,8 +376,11 @@ class Autopilot:
                     self._target_size_px = self.cascade.params.TRK_FOCAL_PX * self.cascade.params.TRK_TGT_LEN / depth
                     self._t_target = t
             self._pending_target.clear()
-        est = ekf.output()
-        self.estimate = est
+        if split:
+            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
+        else:
+            est = ekf.output()
+            self.estimate = est
 
         com = self.commander
         nav = self.navigator
@@ -381,8 +408,17 @@ class Autopilot:
             self._last_thrust = status.thrust_sp if status is not None else None
         self._last_motors = motors
         self.sim.send_actuators(t_usec, motors, armed)
+        self._answered = True
         self.compute_times.add(time.perf_counter_ns() - self._t_rx_ns)
-        self.compute_cpu.add(time.thread_time_ns() - self._t_rx_cpu_ns)
+        t_sent_cpu = time.thread_time_ns()
+        self.compute_cpu.add(t_sent_cpu - self._t_rx_cpu_ns)
+        if split:
+            if deferred:
+                ekf.predict_covariance()
+                if sample.mag is not None:
+                    ekf.update_mag(sample.mag)
+            self.estimate = ekf.output()
+            self.after_send_cpu.add(time.thread_time_ns() - t_sent_cpu)
 
     # ------------------------------------------------------------------ checks
     def _gcs_lost(self, wall: float) -> bool:
@@ -613,10 +649,19 @@ class Autopilot:
         """One iteration: wait for data (at most ``timeout``), handle it, run the periodic work."""
         links = [self.sim.link] + self.gcs_links
         fds = [l.fileno() for l in links]
+        live = [f for f in fds if f >= 0]
         try:
-            readable, _, _ = select.select([f for f in fds if f >= 0], [], [], timeout)
+            if self._answered and self.spin_s > 0.0 and timeout > 0.0:
+                # a command just went out: the next sample follows the simulator's turn
+                spinner = self.spinner
+                if spinner is None or spinner.fds != live:
+                    spinner = self.spinner = SpinWait(live, max_spin_s=self.spin_s)
+                readable = select.select(live, [], [], 0)[0] if spinner.wait(timeout) else []
+            else:
+                readable, _, _ = select.select(live, [], [], timeout)
         except InterruptedError:
             readable = []
+        self._answered = False
         self._t_rx_ns = time.perf_counter_ns()
         self._t_rx_cpu_ns = time.thread_time_ns()
         wall = time.monotonic()
@@ -696,6 +741,16 @@ def _parse_origin(text: str) -> tuple[float, float, float]:
     return parts[0], parts[1], parts[2]
 
 
+def _parse_spin(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--spin-us needs a number of microseconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
+        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="quad-autopilot",
                                  description="quadtrack onboard software: EKF, Frenet references, PID cascade, "
@@ -714,6 +769,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign every link with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
+    ap.add_argument("--spin-us", type=_parse_spin, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)),
+                    metavar="US",
+                    help="lockstep (sitl profile): after each command, poll the links for the next sample at "
+                         "most this long before blocking; the budget adapts to the simulator's turn and backs "
+                         "off when spinning does not pay (mavio.spin; default "
+                         f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV}; 0 = always block)")
     ap.add_argument("--origin", metavar="LAT,LON[,ALT]", type=_parse_origin, default=None,
                     help="NED origin for GLOBAL_POSITION_INT / HOME_POSITION (default the ORIGIN_* parameters: "
                          "47.397742,8.545594,0)")
@@ -745,7 +806,7 @@ def main(argv=None) -> int:
             return 2
     try:
         ap = Autopilot(params, sim_url=args.sim, gcs_urls=tuple(args.gcs) if args.gcs else DEFAULT_GCS,
-                       profile=args.profile, params_path=args.params, origin=args.origin)
+                       profile=args.profile, params_path=args.params, origin=args.origin, spin_us=args.spin_us)
     except LinkError as exc:
         print(f"quad-autopilot: {exc}", file=sys.stderr)
         return 2
@@ -765,6 +826,12 @@ def main(argv=None) -> int:
 
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
         print(f"quad-autopilot: per-sample compute in CPU time: {ap.compute_cpu.summary()}", file=sys.stderr)
+        if ap.spinner is not None:
+            print("quad-autopilot: lockstep spin: " + ", ".join(f"{k} {v}" for k, v in ap.spinner.stats.items())
+                  + f"; budget {ap.spinner.budget_s * 1e6:.0f} us", file=sys.stderr)
+        if ap.after_send_cpu.count:
+            print(f"quad-autopilot: per-sample work after the send in CPU time: {ap.after_send_cpu.summary()}",
+                  file=sys.stderr)
         print(f"quad-autopilot: per-sample compute (receive to send): {ap.compute_times.summary()}; "
               f"peak RSS {rss_mb:.0f} MB; CPU {_cpu_s() - (ap.cpu_start or _cpu_s()):.2f} s since the first sample "
               f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)",

@@ -85,6 +85,35 @@ def main() -> None:
     print(f"baseline: 300 float multiply-adds      p50 {b50:6.1f} us  p99 {b99:6.1f} us   cascade / baseline = {p50 / b50:.2f}")
     print(f"baseline: numpy 3x3 matmul             p50 {n50:6.2f} us  p99 {n99:6.2f} us   cascade / matmul = {p50 / n50:.1f}")
     print(f"share of a 250 Hz period (4000 us): {100 * p50 / 4000:.2f} %")
+    bench_decode()
+
+
+def bench_decode() -> None:
+    """The lockstep sample's decode on the autopilot: pymavlink's MAVLink.decode against
+    mavio.fastparse.FrameDecoder (the same message, checks and counters), unsigned and signed."""
+    import types
+
+    from mavio.fastpack import FramePacker
+    from mavio.fastparse import FrameDecoder
+    from mavio.link import mavlink
+    from mavio.signing import enable_signing
+
+    cls = mavlink.MAVLink_hil_sensor_message
+    for key in (None, bytes(range(32))):
+        tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+        ref, fast = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+        if key is not None:
+            for i, mav in enumerate((tx, ref, fast)):
+                enable_signing(types.SimpleNamespace(mav=mav), key, i)
+        packer = FramePacker(tx, cls)
+        frames = [packer.pack(1_000_000 + 4000 * k, *(0.01 * k,) * 13, 0x1FFF, 0) for k in range(2 * N)]
+        dec = FrameDecoder(cls)
+        # interleaved halves so a change of load hits both alike; a signed stream must stay in order
+        p_ref, _ = time_calls(lambda f: ref.decode(bytearray(f)), [(f,) for f in frames[:N]])
+        p_fast, _ = time_calls(lambda f: dec.decode(fast, bytearray(f)), [(f,) for f in frames[:N]])
+        label = "signed" if key is not None else "unsigned"
+        print(f"HIL_SENSOR decode ({label:8s}): pymavlink p50 {p_ref:5.2f} us, mavio.fastparse p50 {p_fast:5.2f} us, "
+              f"ratio {p_ref / p_fast:.2f}")
 
 
 if __name__ == "__main__":

@@ -32,17 +32,24 @@ _CUT_STATUS = ControlStatus((0.0, 0.0), (0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0, (1.
 
 
 def _finite_input(dt: float, inp: ControlInput, sp: ControlSetpoint) -> bool:
-    isfinite = math.isfinite
-    if not (dt > 0.0 and isfinite(dt)):
+    # one expression instead of a loop of isfinite calls (it runs every sample): v - v is 0.0
+    # for a finite v and NaN for an infinite or NaN one, so the sum is 0.0 iff all are finite
+    if not (dt > 0.0 and dt - dt == 0.0):
         return False
-    values = (*inp.q, inp.roll, inp.pitch, inp.yaw, *inp.rates, *inp.vel_ned, inp.height, inp.climb_rate,
-              *sp.pos_err_ne, *sp.vel_ff_ne, *sp.acc_ff_ne, sp.yaw_sp)
-    for v in values:
-        if not isfinite(v):
-            return False
-    if sp.attitude_ff is not None and not (isfinite(sp.attitude_ff[0]) and isfinite(sp.attitude_ff[1])):
-        return False
-    return True
+    qw, qx, qy, qz = inp.q
+    p, q, r = inp.rates
+    vn, ve, vd = inp.vel_ned
+    en, ee = sp.pos_err_ne
+    fn, fe = sp.vel_ff_ne
+    an, ae = sp.acc_ff_ne
+    roll, pitch, yaw, h, climb, yaw_sp = inp.roll, inp.pitch, inp.yaw, inp.height, inp.climb_rate, sp.yaw_sp
+    total = ((qw - qw) + (qx - qx) + (qy - qy) + (qz - qz) + (roll - roll) + (pitch - pitch) + (yaw - yaw)
+             + (p - p) + (q - q) + (r - r) + (vn - vn) + (ve - ve) + (vd - vd) + (h - h) + (climb - climb)
+             + (en - en) + (ee - ee) + (fn - fn) + (fe - fe) + (an - an) + (ae - ae) + (yaw_sp - yaw_sp))
+    if sp.attitude_ff is not None:
+        ff_roll, ff_pitch = sp.attitude_ff
+        total += (ff_roll - ff_roll) + (ff_pitch - ff_pitch)
+    return total == 0.0
 
 
 class Cascade:

@@ -34,7 +34,7 @@ class Pid:
 
     __slots__ = (
         "kp", "ki", "kd", "i_limit", "out_min", "out_max", "d_cutoff_hz",
-        "_integral", "_prev_error", "_d_filtered", "_has_prev", "_output",
+        "_integral", "_prev_error", "_d_filtered", "_has_prev", "_output", "_d_tau",
     )
 
     def __init__(
@@ -87,6 +87,8 @@ class Pid:
         if math.isnan(d_cutoff_hz) or d_cutoff_hz < 0.0:
             raise ValueError(f"Pid.d_cutoff_hz must be >= 0, got {d_cutoff_hz!r}")
         self.d_cutoff_hz = d_cutoff_hz
+        # the filter's time constant, computed once (the same expression update() used per call)
+        self._d_tau = 1.0 / (2.0 * math.pi * d_cutoff_hz) if d_cutoff_hz > 0.0 else 0.0
 
     # -- state -------------------------------------------------------------------
     @property
@@ -115,20 +117,21 @@ class Pid:
         e.g. minus the gyro rate, so setpoint steps do not kick the output).
         ``freeze_integral``: hold the integrator (e.g. on the ground).
         """
-        if not (dt > 0.0) or math.isinf(dt) or not _finite(error) or not _finite(ff):
+        # finiteness inline (it runs six times a sample): x - x is 0.0 for a finite x and NaN
+        # for an infinite or NaN one
+        if not (dt > 0.0 and dt - dt == 0.0 and error - error == 0.0 and ff - ff == 0.0):
             return self._output
-        if derivative is not None and not _finite(derivative):
-            return self._output
-
         if derivative is None:
             d_raw = (error - self._prev_error) / dt if self._has_prev else 0.0
-        else:
+        elif derivative - derivative == 0.0:
             d_raw = derivative
+        else:
+            return self._output
         self._prev_error = error
 
         # first-order low-pass on the derivative (bilinear-free exponential form)
         if self.d_cutoff_hz > 0.0 and self._has_prev:
-            alpha = dt / (dt + 1.0 / (2.0 * math.pi * self.d_cutoff_hz))
+            alpha = dt / (dt + self._d_tau)
             self._d_filtered += alpha * (d_raw - self._d_filtered)
         else:
             self._d_filtered = d_raw
@@ -137,7 +140,10 @@ class Pid:
         p_term = self.kp * error
         d_term = self.kd * self._d_filtered
         unsat = p_term + self._integral + d_term + ff
-        out = min(self.out_max, max(self.out_min, unsat))
+        # min(out_max, max(out_min, unsat)), as the builtins compare
+        out = unsat if unsat > self.out_min else self.out_min
+        if not out < self.out_max:
+            out = self.out_max
 
         # conditional integration: integrate unless the output is saturated and the
         # error would push it further into the saturation

@@ -21,7 +21,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from . import ekf_model as m
 from . import ekf_kernels
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
-from .types import EkfParams, NavEstimate, TestRatios
+from .types import EkfParams, FlightEstimate, NavEstimate, TestRatios
 
 if TYPE_CHECKING:  # the vision module is optional at run time: only .f, .width, .height are read
     from autopilot.vision.pinhole import CameraIntrinsics
@@ -67,6 +67,7 @@ class Ekf:
         self._H = {k: np.zeros((k, N_STATES)) for k in (1, 2, 3)}
         self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
         self.counters: dict[str, int] = {}
+        self._flight = FlightEstimate()     # reused by flight_estimate() every sample
         ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
         self.reset()
 
@@ -81,6 +82,7 @@ class Ekf:
         self._kf = kf
         self._q = (1.0, 0.0, 0.0, 0.0)
         self._last_t: int | None = None
+        self._cov_owed = None     # (r, f_ned, dt, t_usec) of a predict_state whose covariance step is due
         self._t_usec = 0
         self._aligned = False
         self._t_aligned = 0
@@ -121,6 +123,8 @@ class Ekf:
     @property
     def P(self) -> np.ndarray:
         """The error-state covariance (read-only view for diagnostics and tests)."""
+        if self._cov_owed is not None:
+            self.predict_covariance()
         return self._kf.P
 
     # ------------------------------------------------------------------ alignment
@@ -151,17 +155,30 @@ class Ekf:
     # ------------------------------------------------------------------ prediction
     def predict(self, t_usec: int, gyro, accel) -> None:
         """Propagate with one IMU sample (gyro rad/s, accel = specific force m/s^2, body FRD)."""
+        if self.predict_state(t_usec, gyro, accel):
+            self.predict_covariance()
+
+    def predict_state(self, t_usec: int, gyro, accel) -> bool:
+        """The first half of `predict`: the nominal state (attitude, velocity, position) only.
+
+        True when the covariance step of this sample is owed: `predict_covariance` does it
+        (and the zero-velocity fusion that follows it). Lockstep calls it after sending the
+        command, which needs only the propagated state; every update, `output` and `P` pay
+        an owed step first, so the filter's arithmetic and its order are those of `predict`.
+        """
+        if self._cov_owed is not None:
+            self.predict_covariance()
         gx, gy, gz = gyro
         ax, ay, az = accel
         if not _finite(gx, gy, gz, ax, ay, az):
             self.counters["nan_refused"] += 1
-            return
+            return False
         t_usec = int(t_usec)
         last = self._last_t
         self._last_t = t_usec
         if last is None:
             self._t_usec = t_usec
-            return
+            return False
         dt = (t_usec - last) * 1e-6
         if not 0.0 < dt <= 0.1:
             # a repeated, out-of-order or long-gap sample: restart the propagation step
@@ -169,7 +186,7 @@ class Ekf:
             self.counters["dt_rejected"] += 1
             if dt <= 0.0:
                 self._last_t = max(last, t_usec) if dt == 0.0 else t_usec
-            return
+            return False
         self._t_usec = t_usec
         p = self.params
         if not self._aligned:
@@ -180,7 +197,7 @@ class Ekf:
             self._align_time += dt
             if self._align_time >= p.align_time_s:
                 self._try_align(force_yaw=self._align_time >= p.align_time_s + 1.0)
-            return
+            return False
         kf = self._kf
         x = kf.x.tolist()
         bgx, bgy, bgz = x[I_BG], x[I_BG + 1], x[I_BG + 2]
@@ -193,7 +210,19 @@ class Ekf:
         self._rates = gyro_c
         self._acc_ned = acc
         kf.x[I_V:I_R + 2] = (*vel, *pos, bgx, bgy, bgz, x[I_BAZ], *rel)
-        f_ned = (acc[0], acc[1], acc[2] - p.gravity)
+        self._cov_owed = (r, (acc[0], acc[1], acc[2] - p.gravity), dt, t_usec)
+        return True
+
+    def predict_covariance(self) -> None:
+        """The second half of `predict` (a no-op unless `predict_state` left it owed):
+        P = F P F^T + Q, then the zero-velocity fusion when no flow aids the filter."""
+        owed = self._cov_owed
+        if owed is None:
+            return
+        self._cov_owed = None
+        r, f_ned, dt, t_usec = owed
+        p = self.params
+        kf = self._kf
         # filterpy's predict is P = F P F^T + Q (plus copies of the prior nobody reads)
         kernels = ekf_kernels.KERNELS
         if kernels is not None:
@@ -338,6 +367,8 @@ class Ekf:
     # ------------------------------------------------------------------ measurements
     def update_range(self, distance: float) -> bool:
         """Rangefinder distance along body +z [m]; None / out of range is ignored."""
+        if self._cov_owed is not None:
+            self.predict_covariance()
         if distance is None:
             return False
         if not _finite(distance):
@@ -370,6 +401,8 @@ class Ekf:
     def update_flow(self, integrated_x, integrated_y, integrated_xgyro, integrated_ygyro,
                     integration_time_s, quality, distance) -> bool:
         """HIL_OPTICAL_FLOW: gyro-compensated flow times the distance -> body velocity."""
+        if self._cov_owed is not None:
+            self.predict_covariance()
         if distance is None:
             distance = -1.0
         if not _finite(integrated_x, integrated_y, integrated_xgyro, integrated_ygyro,
@@ -417,6 +450,8 @@ class Ekf:
 
     def update_mag(self, mag) -> bool:
         """Magnetometer (gauss, body): fused as a tilt-compensated heading."""
+        if self._cov_owed is not None:
+            self.predict_covariance()
         mx, my, mz = mag
         if not _finite(mx, my, mz):
             self.counters["nan_refused"] += 1
@@ -479,6 +514,8 @@ class Ekf:
         box size allows one), the depth along the optical axis (eq. 14 corrected); the arrow
         heading is exposed and, while the target moves, fused as its course.
         """
+        if self._cov_owed is not None:
+            self.predict_covariance()
         opt = [v for v in (distance, size_x, size_y) if v is not None]
         if heading_q is not None:
             opt.extend(heading_q)
@@ -562,11 +599,11 @@ class Ekf:
                    residual=_wrapped_residual)
 
     # ------------------------------------------------------------------ output
-    def output(self) -> NavEstimate:
+    def _health(self):
+        """The covariance's verdicts as `output` gives them: (diagonal, tilt, velocity,
+        height and target stds, healthy, target age, target valid), from P as it is."""
         p = self.params
-        kf = self._kf
-        x = kf.x.tolist()
-        P = kf.P
+        P = self._kf.P
         kernels = ekf_kernels.KERNELS
         if kernels is not None:
             diag, finite, asym = kernels["stats"](P)
@@ -575,23 +612,63 @@ class Ekf:
             d = P.diagonal().tolist()
             finite = math.isfinite(float(P.sum()))
             asym = float(np.abs(P - P.T).max())
-        q = self._q
-        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
         std_tilt = math.sqrt(max(d[0] + d[1], 0.0))
-        std_yaw = math.sqrt(max(d[2], 0.0))
         std_vel = math.sqrt(max(d[3] + d[4] + d[5], 0.0))
         std_h = math.sqrt(max(d[8], 0.0))
         std_t = math.sqrt(max(d[I_R] + d[I_R + 1], 0.0))
-        std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
         healthy = (self._aligned and finite and min(d) > 0.0
                    and asym <= 1e-9 * max(d)
                    and std_tilt < p.health_tilt_std and std_vel < p.health_vel_std
                    and std_h < p.health_height_std)
+        age = math.inf if self._t_target is None else (self._t_usec - self._t_target) * 1e-6
+        target_valid = (self._target_init and age <= p.target_timeout_s and std_t < p.target_std_limit)
+        return d, std_tilt, std_vel, std_h, std_t, healthy, age, target_valid
+
+    def flight_estimate(self) -> FlightEstimate:
+        """What the command needs of `output`, the same values, without the telemetry-only
+        fields: the filter's reused `FlightEstimate` (valid until the next sample).
+
+        Unlike `output` it does not pay an owed covariance step: lockstep calls it between
+        `predict_state` and `predict_covariance`, so ``healthy`` and ``target_valid`` are then
+        judged on the covariance as the previous sample left it (one sample, 4 ms, earlier).
+        """
+        x = self._kf.x.tolist()
+        q = self._q
+        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
+        _d, _st, _sv, _sh, _stt, healthy, age, target_valid = self._health()
+        e = self._flight
+        e.t_usec = self._t_usec
+        e.q = q
+        e.roll = roll
+        e.pitch = pitch
+        e.yaw = yaw
+        e.rates = self._rates
+        e.vel_ned = (x[I_V], x[I_V + 1], x[I_V + 2])
+        e.acc_ned = self._acc_ned
+        e.pos_ned = (x[I_P], x[I_P + 1], x[I_P + 2])
+        e.height = -x[I_P + 2]
+        e.target_rel_ne = (x[I_R], x[I_R + 1])
+        e.target_vel_ne = (x[I_VT], x[I_VT + 1])
+        e.target_valid = target_valid
+        e.target_rel_heading = self._target_rel_heading
+        e.target_age_s = age
+        e.healthy = healthy
+        e.aligned = self._aligned
+        return e
+
+    def output(self) -> NavEstimate:
+        if self._cov_owed is not None:
+            self.predict_covariance()
+        p = self.params
+        x = self._kf.x.tolist()
+        d, std_tilt, std_vel, std_h, std_t, healthy, age, target_valid = self._health()
+        q = self._q
+        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
+        std_yaw = math.sqrt(max(d[2], 0.0))
+        std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
         converged = (healthy and (self._t_usec - self._t_aligned) * 1e-6 >= p.conv_min_time_s
                      and std_tilt < p.conv_tilt_std and std_yaw < p.conv_yaw_std
                      and std_bg < p.conv_gyro_bias_std)
-        age = math.inf if self._t_target is None else (self._t_usec - self._t_target) * 1e-6
-        target_valid = (self._target_init and age <= p.target_timeout_s and std_t < p.target_std_limit)
         return NavEstimate(
             t_usec=self._t_usec, q=q, roll=roll, pitch=pitch, yaw=yaw, rates=self._rates,
             vel_ned=(x[I_V], x[I_V + 1], x[I_V + 2]), acc_ned=self._acc_ned,

@@ -141,6 +141,18 @@ class NavEstimate:
     aligned: bool
 
 
+class FlightEstimate:
+    """The part of `NavEstimate` the command needs (commander, navigator, cascade), filled in
+    place by `Ekf.flight_estimate` on the lockstep critical path: one record per filter,
+    reused every sample (no 28-field frozen dataclass built before the command goes out).
+    Same names and values as the `NavEstimate` fields; read it within the sample, never
+    keep it (the next sample overwrites it)."""
+
+    __slots__ = ("t_usec", "q", "roll", "pitch", "yaw", "rates", "vel_ned", "acc_ned", "pos_ned", "height",
+                 "target_rel_ne", "target_vel_ne", "target_valid", "target_rel_heading", "target_age_s",
+                 "healthy", "aligned")
+
+
 @dataclass(frozen=True, slots=True)
 class FrenetFrame:
     """Frenet-Serret frame of a path at one point (eqs. 9-12), NED.

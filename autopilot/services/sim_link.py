@@ -7,6 +7,7 @@ announced as lost; the next sample announces resumption.
 """
 from __future__ import annotations
 
+from mavio import fastparse
 from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
@@ -28,6 +29,8 @@ class SimLink:
         self._zero = [0.0] * 16
         self._controls = [0.0] * 16
         self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
+        # the lockstep sample decoded directly (the same checks and message; mavio.fastparse)
+        fastparse.install(self.link.mav, mavlink.MAVLink_hil_sensor_message)
 
     def fileno(self) -> int:
         return self.link.fileno()

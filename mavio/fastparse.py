@@ -1,0 +1,177 @@
+"""MAVLink 2 frames of chosen message types decoded directly (the lockstep frames).
+
+pymavlink's ``MAVLink.decode`` is generic: a header object built through ``struct``, the CRC
+through its ``x25crc`` object, the payload copied three times, field order maps walked for
+every frame. :class:`FrameDecoder` does the same steps for one message class, with what can
+be worked out once (its id, CRC extra, ``struct``, field layout) worked out at construction:
+HIL_SENSOR in about half the time (``bench/bench_control.py`` prints both). :func:`install` puts
+them in front of a link's ``mav.decode`` (an instance attribute: ``mavio.link`` looks
+``mav.decode`` up for every datagram, so it needs no change); other frames still go to
+pymavlink's ``decode``. It does what ``MAVLink.decode`` does, in the same order:
+
+* framing: a frame that is not MAVLink 2, not this message, or whose length disagrees with
+  its header is refused (:class:`FrameRejected`);
+* the CRC with the message's CRC extra (fastcrc, as pymavlink and ``mavio.fastpack`` use);
+* signing exactly as ``MAVLink.decode`` does it, statement for statement: ``sig_count``,
+  ``mav.check_signature`` (``mavio.signing`` replaces it with its own, with timestamps and
+  rejection counters), ``goodsig_count`` / ``badsig_count``, the ``allow_unsigned_callback``
+  with ``unsigned_count`` / ``reject_count``; a refused frame raises :class:`FrameRejected`;
+* the payload zero-padded (MAVLink 2 truncates trailing zeros), arrays and strings as
+  pymavlink returns them, and the same message object (``_header``, ``_crc``, ``_msgbuf``,
+  ``_payload``, ``_signed``, ``_link_id``).
+"""
+from __future__ import annotations
+
+from mavio.link import mavlink
+
+__all__ = ["FrameDecoder", "FrameRejected", "install"]
+
+try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is in pyproject's dependencies
+    _mcrf4xx = None
+
+_V2 = mavlink.PROTOCOL_MARKER_V2
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_HEADER_LEN = mavlink.HEADER_LEN_V2
+
+
+class FrameRejected(mavlink.MAVError):
+    """A frame this decoder refuses (framing, CRC, signature): the caller drops and counts it."""
+
+
+def _crc(buf: bytes, extra: int) -> int:
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes((extra,)), _mcrf4xx(buf, 0xFFFF))
+    return mavlink.x25crc(bytes(buf) + bytes((extra,))).crc
+
+
+class FrameDecoder:
+    """``decode(mav, frame)``: one ``msg_class`` message from a MAVLink 2 frame received by
+    the pymavlink ``MAVLink`` object ``mav`` (its signing state and counters)."""
+
+    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings")
+
+    def __init__(self, msg_class):
+        self.msg_class = msg_class
+        self.msg_id = int(msg_class.id)
+        self._extra = int(msg_class.crc_extra)
+        self._unpacker = msg_class.unpacker
+        self._size = msg_class.unpacker.size
+        orders, lengths = msg_class.orders, msg_class.lengths
+        if sum(lengths) == len(lengths):
+            # no arrays: field i is struct value orders[i] (None: already in order)
+            self._layout = None if list(orders) == list(range(len(orders))) else tuple(orders)
+        else:
+            # (first struct index, length) per field in declaration order, as decode() walks it
+            self._layout = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+        fmt = msg_class.unpacker.format
+        self._strings = "s" in (fmt.decode() if isinstance(fmt, bytes) else fmt)
+
+    def decode(self, mav, frame: bytearray):
+        n = len(frame)
+        if n < _HEADER_LEN + 2 or frame[0] != _V2:
+            raise FrameRejected("not a MAVLink 2 frame")
+        msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        if msg_id != self.msg_id:
+            raise FrameRejected(f"message {msg_id} is not {self.msg_class.msgname}")
+        flags = frame[2]
+        sig_len = _SIG_LEN if flags & _SIGNED else 0
+        mlen = frame[1]
+        if mlen != n - (_HEADER_LEN + 2 + sig_len):
+            raise FrameRejected(f"invalid MAVLink message length {n - (_HEADER_LEN + 2 + sig_len)}, header says {mlen}")
+        end = n - 2 - sig_len
+        crc = frame[end] | (frame[end + 1] << 8)
+        if crc != _crc(bytes(frame[1:end]), self._extra) and not mavlink.MAVLINK_IGNORE_CRC:
+            raise FrameRejected(f"invalid MAVLink CRC in msgID {msg_id}")
+        src_system, src_component = frame[5], frame[6]
+        signing = mav.signing
+        sig_ok = False
+        if sig_len:
+            signing.sig_count += 1
+        if signing.secret_key is not None:
+            # MAVLink.decode's policy, statement for statement (same counters, same callbacks)
+            accept = False
+            if sig_len:
+                sig_ok = mav.check_signature(frame, src_system, src_component)
+                accept = sig_ok
+                if sig_ok:
+                    signing.goodsig_count += 1
+                else:
+                    signing.badsig_count += 1
+                if not accept and signing.allow_unsigned_callback is not None:
+                    accept = signing.allow_unsigned_callback(mav, msg_id)
+                    if accept:
+                        signing.unsigned_count += 1
+                    else:
+                        signing.reject_count += 1
+            elif signing.allow_unsigned_callback is not None:
+                accept = signing.allow_unsigned_callback(mav, msg_id)
+                if accept:
+                    signing.unsigned_count += 1
+                else:
+                    signing.reject_count += 1
+            if not accept:
+                raise FrameRejected("Invalid signature")
+        size = self._size
+        payload = bytes(frame[_HEADER_LEN:end])
+        if len(payload) < size:
+            payload += bytes(size - len(payload))
+        t = self._unpacker.unpack(payload[:size])
+        layout = self._layout
+        if layout is None:
+            values = list(t)
+        elif isinstance(layout[0], int):
+            values = [t[o] for o in layout]
+        else:
+            values = []
+            for tip, length in layout:
+                field = t[tip]
+                values.append(field if length == 1 or isinstance(field, bytes) else list(t[tip:tip + length]))
+        if self._strings:
+            for i, v in enumerate(values):
+                if isinstance(v, bytes):
+                    values[i] = v.rstrip(b"\x00")
+        try:
+            m = self.msg_class(*values)
+        except Exception as exc:
+            raise FrameRejected(f"unable to instantiate {self.msg_class.msgname}: {exc}") from None
+        m._signed = sig_ok
+        if sig_ok:
+            m._link_id = frame[-13]
+        m._msgbuf = frame
+        m._payload = frame[6:end]          # as MAVLink.decode slices it
+        m._crc = crc
+        m._header = mavlink.MAVLink_header(msg_id, flags, frame[3], mlen, frame[4], src_system, src_component)
+        return m
+
+
+class _Dispatch:
+    """``mav.decode`` replaced: the chosen ids through their decoder, the rest as before."""
+
+    __slots__ = ("mav", "fallback", "decoders")
+
+    def __init__(self, mav, fallback):
+        self.mav = mav
+        self.fallback = fallback
+        self.decoders: dict[int, FrameDecoder] = {}
+
+    def __call__(self, frame):
+        if len(frame) >= _HEADER_LEN + 2 and frame[0] == _V2:
+            dec = self.decoders.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+            if dec is not None:
+                return dec.decode(self.mav, frame)
+        return self.fallback(frame)
+
+
+def install(mav, *msg_classes) -> None:
+    """From now on decode the MAVLink 2 frames of ``msg_classes`` that ``mav`` (a pymavlink
+    ``MAVLink``, e.g. ``link.mav``) receives with :class:`FrameDecoder`; a refused frame
+    raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before)."""
+    dispatch = mav.__dict__.get("decode")
+    if not isinstance(dispatch, _Dispatch):
+        dispatch = _Dispatch(mav, mav.decode)
+        mav.decode = dispatch
+    for cls in msg_classes:
+        dispatch.decoders[int(cls.id)] = FrameDecoder(cls)
