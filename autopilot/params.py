@@ -16,53 +16,33 @@ PX4 names that clients use for our features answer as aliases (``ALIASES``): MAV
 
 Values are stored as Python floats rounded to float32 (what REAL32 carries), so a value read
 back over MAVLink equals the stored one.  ``--params FILE`` uses MAVProxy's format: one
-``NAME VALUE`` per line (a comma also separates), ``#`` starts a comment.
+``NAME VALUE`` per line (a comma also separates), ``#`` starts a comment.  The table type
+(checks, listeners, files, atomic save) is ``mavio.params``', shared with the simulator's.
 """
 from __future__ import annotations
 
 import math
-import os
-import struct
-import tempfile
 from dataclasses import dataclass, fields
-from typing import Callable, Iterable
+from typing import Iterable
 
 from autopilot.control.types import ControlParams
 from autopilot.estimation.types import EkfParams
+from mavio import params as table
+from mavio.params import MAX_NAME, ParamError, ParamFileError, to_float32
 
 __all__ = ["ParamDef", "ParamTable", "ParamError", "ParamFileError", "ALIASES", "OWN_PARAMS",
            "ekf_param_name", "all_param_defs", "to_float32", "markdown_table", "DERIVED_CONTROL"]
 
-MAX_NAME = 16
-
-
-class ParamError(ValueError):
-    """A parameter set that is refused (unknown name, NaN, out of range, not an integer)."""
-
-
-class ParamFileError(ValueError):
-    """A parameter file that cannot be used; the message names the file and the line."""
-
-
-def to_float32(value: float) -> float:
-    """Round to the nearest IEEE single (what a MAVLink REAL32 parameter carries)."""
-    return struct.unpack("<f", struct.pack("<f", value))[0]
-
 
 @dataclass(frozen=True, slots=True)
-class ParamDef:
-    name: str
-    default: float
-    lo: float
-    hi: float
-    doc: str
+class ParamDef(table.ParamDef):
+    """mavio's definition (name, default, lo, hi, doc, integer) and where it comes from."""
     group: str = "autopilot"          # "ekf" | "control" | "autopilot"
     field: str | None = None          # the dataclass field behind it (ekf / control)
-    integer: bool = False             # only whole numbers (switches, enums, counts)
 
 
 def _own(name, default, lo, hi, doc, integer=False) -> ParamDef:
-    return ParamDef(name, float(default), float(lo), float(hi), doc, "autopilot", None, integer)
+    return ParamDef(name, float(default), float(lo), float(hi), doc, integer=integer)
 
 
 # The autopilot's own parameters (times on the flight clock unless the doc says wall clock).
@@ -184,11 +164,11 @@ def all_param_defs() -> tuple[ParamDef, ...]:
             continue
         lo, hi = f.metadata["range"]
         defs.append(ParamDef(f.name, float(f.default), float(lo), float(hi), f.metadata["doc"],
-                             "control", f.name, _is_integer_default(f.default)))
+                             group="control", field=f.name, integer=_is_integer_default(f.default)))
     for f in fields(EkfParams):
         lo, hi = f.metadata["range"]
         defs.append(ParamDef(ekf_param_name(f.name), float(f.default), float(lo), float(hi),
-                             f.metadata["doc"], "ekf", f.name, _is_integer_default(f.default)))
+                             f.metadata["doc"], group="ekf", field=f.name, integer=_is_integer_default(f.default)))
     seen: set[str] = set()
     for d in defs:
         if len(d.name) > MAX_NAME:
@@ -202,96 +182,22 @@ def all_param_defs() -> tuple[ParamDef, ...]:
     return tuple(defs)
 
 
-class ParamTable:
-    """The live values.  ``set`` validates; listeners hear every accepted change."""
+class ParamTable(table.ParamTable):
+    """The live values (mavio.params.ParamTable: ``set`` validates, listeners hear every
+    accepted change, MAVProxy files, atomic save), with the PX4 aliases and the owners'
+    cross-field rules."""
+
+    FILE_HEADER = "# quad-autopilot parameters (NAME VALUE; MAVProxy's format)"
 
     def __init__(self, defs: Iterable[ParamDef] | None = None):
-        self.defs: tuple[ParamDef, ...] = tuple(defs) if defs is not None else all_param_defs()
-        self._by_name = {d.name: d for d in self.defs}
-        self._index = {d.name: i for i, d in enumerate(self.defs)}
-        self._values = {d.name: to_float32(d.default) for d in self.defs}
-        self._listeners: list[Callable[[str, float], None]] = []
-        self.version = 0   # bumped on every accepted change (cheap "did anything change?")
+        super().__init__(defs if defs is not None else all_param_defs(), ALIASES)
 
-    # --- lookup
-    def __len__(self) -> int:
-        return len(self.defs)
-
-    def __contains__(self, name: str) -> bool:
-        return self.resolve(name) is not None
-
-    def resolve(self, name: str) -> str | None:
-        """Canonical name for a name or alias (case-sensitive, as MAVLink), None if unknown."""
-        if name in self._by_name:
-            return name
-        return ALIASES.get(name)
-
-    def definition(self, name: str) -> ParamDef:
-        canon = self.resolve(name)
-        if canon is None:
-            raise ParamError(f"unknown parameter {name!r}")
-        return self._by_name[canon]
-
-    def index(self, name: str) -> int:
-        return self._index[self.definition(name).name]
-
-    def by_index(self, i: int) -> ParamDef:
-        if not 0 <= i < len(self.defs):
-            raise ParamError(f"parameter index {i} out of range 0..{len(self.defs) - 1}")
-        return self.defs[i]
-
-    def get(self, name: str) -> float:
-        return self._values[self.definition(name).name]
-
-    def __getitem__(self, name: str) -> float:
-        return self._values[self.definition(name).name]
-
-    def items(self):
-        return ((d.name, self._values[d.name]) for d in self.defs)
-
-    # --- changing
-    def check(self, name: str, value) -> float:
-        """The float32 value that ``set`` would store, or ParamError with the reason."""
-        d = self.definition(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParamError(f"{d.name}: {value!r} is not a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ParamError(f"{d.name}: {value} is not a finite number")
-        v32 = to_float32(value)
-        # compare in float32 so a boundary value that went through REAL32 is still in range
-        if not to_float32(d.lo) <= v32 <= to_float32(d.hi):
-            raise ParamError(f"{d.name}: {value:g} is outside its range [{d.lo:g}, {d.hi:g}]")
-        if d.integer and v32 != round(v32):
-            raise ParamError(f"{d.name}: {value:g} must be a whole number")
-        return v32
-
-    def set(self, name: str, value) -> float:
-        """Set a parameter (or alias); returns the stored value.  Refusal raises ParamError
-        and keeps the old value."""
-        d = self.definition(name)
-        v32 = self.check(d.name, value)
-        old = self._values[d.name]
-        if old != v32:
-            self._values[d.name] = v32
-            if d.group in ("ekf", "control"):
-                # cross-field rules of the owners' dataclasses (e.g. MPC_THR_MIN < MPC_THR_MAX)
-                try:
-                    self.ekf_params() if d.group == "ekf" else self.control_params()
-                except ValueError as exc:
-                    self._values[d.name] = old
-                    raise ParamError(f"{d.name}: {value:g} refused: {exc}") from None
-            self.version += 1
-            for listener in self._listeners:
-                listener(d.name, v32)
-        return v32
-
-    def on_change(self, listener: Callable[[str, float], None]) -> None:
-        self._listeners.append(listener)
-
-    def reset_defaults(self) -> None:
-        for d in self.defs:
-            self.set(d.name, d.default)
+    def check_consistent(self, changed: ParamDef) -> None:
+        # cross-field rules of the owners' dataclasses (e.g. MPC_THR_MIN < MPC_THR_MAX)
+        if changed.group == "ekf":
+            self.ekf_params()
+        elif changed.group == "control":
+            self.control_params()
 
     # --- the objects the estimator and the cascade take
     def ekf_params(self) -> EkfParams:
@@ -310,78 +216,6 @@ class ParamTable:
         values["TRK_FOCAL_PX"] = self.camera_focal_px()
         values["TRK_TGT_LEN"] = self["TGT_LENGTH"]
         return ControlParams(**values)
-
-    # --- files
-    def load_file(self, path: str) -> int:
-        """Apply a MAVProxy-format parameter file; returns how many values were set.
-
-        The whole file is checked first: any bad line raises ParamFileError naming the file
-        and the line, and then nothing is applied.
-        """
-        try:
-            with open(path, encoding="utf-8") as fh:
-                lines = fh.readlines()
-        except UnicodeDecodeError as exc:
-            raise ParamFileError(f"{path}: not a text parameter file ({exc.reason})") from None
-        except OSError as exc:
-            raise ParamFileError(f"{path}: cannot read parameter file: {exc.strerror or exc}") from None
-        staged: list[tuple[str, float]] = []
-        for lineno, raw in enumerate(lines, 1):
-            line = raw.split("#", 1)[0].strip()
-            if not line:
-                continue
-            parts = line.replace(",", " ").replace("\t", " ").split()
-            if len(parts) != 2:
-                raise ParamFileError(f"{path}:{lineno}: expected 'NAME VALUE', got {raw.strip()!r}")
-            name, text = parts
-            try:
-                value = float(text)
-            except ValueError:
-                raise ParamFileError(f"{path}:{lineno}: {name}: value {text!r} is not a number") from None
-            try:
-                canon = self.definition(name).name
-                staged.append((lineno, canon, self.check(canon, value)))
-            except ParamError as exc:
-                raise ParamFileError(f"{path}:{lineno}: {exc}") from None
-        for lineno, name, value in staged:
-            try:
-                self.set(name, value)
-            except ParamError as exc:
-                raise ParamFileError(f"{path}:{lineno}: {exc}") from None
-        return len(staged)
-
-    def format_file(self) -> str:
-        out = ["# quad-autopilot parameters (NAME VALUE; MAVProxy's format)"]
-        for d in self.defs:
-            out.append(f"{d.name:<16} {self._values[d.name]!r}")
-        return "\n".join(out) + "\n"
-
-    def save_file(self, path: str) -> None:
-        """Write every parameter atomically: a temporary file in the same folder, fsync,
-        then os.replace, so an interruption leaves the old file or the new one, never half."""
-        text = self.format_file()
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".params-", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
-        try:  # make the rename itself durable
-            dfd = os.open(folder, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
 
 
 def markdown_table(table: ParamTable | None = None) -> str:

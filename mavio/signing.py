@@ -53,13 +53,14 @@ import os
 import secrets
 import stat
 import sys
-import tempfile
 import time
 import types
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mavio.files import write_text_atomic  # noqa: E402
 
 __all__ = ["KeyFileError", "SigningKey", "load_key", "write_key", "key_from_passphrase", "new_key",
            "enable_signing", "rejections", "signing_timestamp", "SIGNING_EPOCH", "REJECTION_NAMES",
@@ -169,21 +170,7 @@ def write_key(path: str, key: SigningKey, *, overwrite: bool = False, comment: s
     if comment:
         lines.append("# " + comment.replace("\n", " "))
     lines.append(bytes(key.secret).hex())
-    fd, tmp = tempfile.mkstemp(prefix=".key-", suffix=".tmp", dir=folder)   # created 0600
-    try:
-        with os.fdopen(fd, "w", encoding="ascii") as fh:
-            fh.write("\n".join(lines) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o600)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    return write_text_atomic(path, "\n".join(lines) + "\n", prefix=".key-", mode=0o600, encoding="ascii")
 
 
 # --- signing state on a link ---------------------------------------------------------------------

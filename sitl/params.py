@@ -13,24 +13,17 @@ answered with its unchanged PARAM_VALUE and a STATUSTEXT saying why.
 """
 from __future__ import annotations
 
-import math
-import struct
-from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from mavio.link import mavlink
+from mavio.params import ParamDef as ParamSpec
+from mavio.params import ParamError, ParamTable
+from mavio.params import to_float32 as real32
 
 __all__ = ["ParamSpec", "PARAM_TABLE", "ParamError", "SimParams", "ParamServer", "param_table_markdown", "real32"]
 
-
-@dataclass(frozen=True, slots=True)
-class ParamSpec:
-    name: str
-    default: float
-    lo: float
-    hi: float
-    doc: str
-    integer: bool = False
+# The table type, the checks (range, whole numbers, NaN refused, compared in REAL32) and
+# ParamError are mavio.params', shared with the autopilot's table.
 
 
 def _p(name, default, lo, hi, doc, integer=False) -> ParamSpec:
@@ -74,82 +67,24 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
 assert all(len(p.name) <= 16 for p in PARAM_TABLE)
 
 
-class ParamError(ValueError):
-    """A parameter that does not exist or a value it cannot take."""
-
-
-_F32 = struct.Struct("<f")
-
-
-def real32(value: float) -> float:
-    """``value`` as MAVLink REAL32 carries it (values and bounds are compared in REAL32, so a
-    ground station that sends a bound, e.g. 0.001, rounded to float32 is not refused)."""
-    return _F32.unpack(_F32.pack(value))[0]
-
-
-def _check_value(spec: ParamSpec, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParamError(f"{spec.name}: not a number: {value!r}") from None
-    if not math.isfinite(v):
-        raise ParamError(f"{spec.name}: refused {v!r} (NaN or infinite)")
-    try:
-        v = real32(v)
-    except OverflowError:
-        raise ParamError(f"{spec.name}: {v:g} out of range [{spec.lo:g}, {spec.hi:g}]") from None
-    if not real32(spec.lo) <= v <= real32(spec.hi):
-        raise ParamError(f"{spec.name}: {v:g} out of range [{spec.lo:g}, {spec.hi:g}]")
-    if spec.integer and v != int(v):
-        raise ParamError(f"{spec.name}: must be a whole number, got {v:g}")
-    return v
-
-
-class SimParams:
-    """The live values of the ``SIM_*`` table. ``params["SIM_WIND_N"]`` reads a value."""
+class SimParams(ParamTable):
+    """The live values of the ``SIM_*`` table. ``params["SIM_WIND_N"]`` reads a value;
+    ``set`` checks and tells the listeners of a change (mavio.params.ParamTable)."""
 
     def __init__(self, overrides: dict[str, float] | None = None, table: Iterable[ParamSpec] = PARAM_TABLE):
-        self.specs: tuple[ParamSpec, ...] = tuple(table)
-        self._index = {s.name: i for i, s in enumerate(self.specs)}
-        self._values = {s.name: real32(s.default) for s in self.specs}
-        self._listeners: list[Callable[[str, float], None]] = []
+        super().__init__(table)
         for name, value in (overrides or {}).items():
             self.set(name, value)
 
-    def __getitem__(self, name: str) -> float:
-        return self._values[name]
-
-    def __contains__(self, name: str) -> bool:
-        return name in self._values
-
-    def __len__(self) -> int:
-        return len(self.specs)
+    @property
+    def specs(self) -> tuple[ParamSpec, ...]:
+        return self.defs
 
     def spec(self, name: str) -> ParamSpec:
-        try:
-            return self.specs[self._index[name]]
-        except KeyError:
-            raise ParamError(f"unknown parameter {name!r}") from None
-
-    def index(self, name: str) -> int:
-        return self._index[name]
-
-    def items(self):
-        return ((s.name, self._values[s.name]) for s in self.specs)
+        return self.definition(name)
 
     def add_listener(self, fn: Callable[[str, float], None]) -> None:
-        self._listeners.append(fn)
-
-    def set(self, name: str, value) -> float:
-        """Set a value (checked); listeners hear of a change. Raises ParamError."""
-        spec = self.spec(name)
-        v = _check_value(spec, value)
-        old = self._values[name]
-        self._values[name] = v
-        if v != old:
-            for fn in self._listeners:
-                fn(name, v)
-        return v
+        self.on_change(fn)
 
 
 class ParamServer:

@@ -48,9 +48,9 @@ def test_bounds_sent_as_real32_are_accepted():
 def test_set_checks_range_nan_integers_and_names():
     p = SimParams()
     assert p.set("SIM_WIND_N", 0.55) == real32(0.55)
-    with pytest.raises(ParamError, match=r"SIM_WIND_N.*out of range"):
+    with pytest.raises(ParamError, match=r"SIM_WIND_N.*outside its range"):
         p.set("SIM_WIND_N", 100.0)
-    with pytest.raises(ParamError, match="NaN"):
+    with pytest.raises(ParamError, match="not a finite number"):
         p.set("SIM_GUST", float("nan"))
     with pytest.raises(ParamError, match="whole number"):
         p.set("SIM_IMU_FAIL", 1.5)
