@@ -20,7 +20,11 @@ and owns the sockets:
   dropped unread and counted in ``stats["rx_foreign"]``).
 * ``tcp:HOST:PORT`` (client), ``tcpin:HOST:PORT`` (server) and serial devices
   (``/dev/ttyUSB0[,BAUD]`` or ``serial:/dev/x:BAUD``) go through pymavlink's port classes,
-  but frames are still parsed here.
+  but frames are still parsed here.  A serial device that fails a read or a write (USB
+  unplugged: the device stays "readable" and returns nothing) is closed and reported, and
+  reopened by path on a later send or receive, with a back-off from 0.5 s doubling to 5 s,
+  as MAVProxy does; meanwhile ``fileno()`` is -1, ``has_peer`` False and frames sent are
+  dropped and counted (``stats["lost"]``, ``stats["reopened"]`` count the events).
 
 Every frame sent or received can be appended to a :class:`mavio.tlog.TlogWriter`.
 """
@@ -31,6 +35,7 @@ import errno
 import os
 import select
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -44,6 +49,11 @@ _V2, _V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
 _V2_HEADER, _V1_HEADER = mavlink.HEADER_LEN_V2, mavlink.HEADER_LEN_V1   # including the start marker
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_SERIAL_RETRY_S, _SERIAL_RETRY_MAX_S = 0.5, 5.0     # reopen back-off of a lost serial device
+
+
+def _report_to_stderr(text: str) -> None:
+    print(f"mavio: {text}", file=sys.stderr, flush=True)
 
 
 class LinkError(Exception):
@@ -101,8 +111,9 @@ class Link:
 
     def __init__(self, url: str, *, system: int, component: int, tlog=None,
                  client_timeout: float | None = 5.0, max_clients: int | None = None,
-                 takeover_after: float | None = None):
+                 takeover_after: float | None = None, report=_report_to_stderr):
         self.url = url
+        self.report = report     # report(text): a serial device lost or reopened
         self.endpoint = parse_url(url)
         self.tlog = tlog
         self.client_timeout = client_timeout
@@ -116,6 +127,10 @@ class Link:
         self._serial_fd: int | None = None   # serial: written here, without blocking
         self._dest: tuple[str, int] | None = None
         self._last_sender: tuple[str, int] | None = None
+        self._serial_retry_at: float | None = None    # serial device lost: when to try reopening
+        self._serial_backoff = _SERIAL_RETRY_S
+        if self.endpoint.kind == "serial":
+            self.stats.update(lost=0, reopened=0)
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self._open()
@@ -154,25 +169,30 @@ class Link:
                 raise LinkError(f"cannot use {self.url}: {exc}") from exc
             self._sock = sock
         else:
-            from pymavlink import mavutil  # only for tcp / serial ports
+            self._open_port()
 
-            try:
-                if ep.kind == "serial":
-                    conn = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)
-                elif ep.kind == "tcp":
-                    conn = mavutil.mavtcp(f"{ep.host}:{ep.port}", autoreconnect=True, retries=3)
-                else:
-                    conn = mavutil.mavtcpin(f"{ep.host}:{ep.port}")
-            except Exception as exc:  # pymavlink raises many kinds here
-                raise LinkError(f"cannot open {self.url}: {exc}") from exc
-            self._port = conn
-            if ep.kind == "serial" and getattr(conn, "fd", None) is not None:
-                # pyserial's write waits until the bytes are out: a peer that stops reading a
-                # pseudo-terminal (or a stalled USB adapter) would freeze our loop, SIGTERM
-                # included.  Non-blocking instead: what does not fit is dropped and counted,
-                # as a UART drops it (the receiver resynchronises on the next frame).
-                self._serial_fd = conn.fd
-                os.set_blocking(conn.fd, False)
+    def _open_port(self) -> None:
+        """tcp / tcpin / serial through pymavlink's port classes (again after a serial loss)."""
+        ep = self.endpoint
+        from pymavlink import mavutil  # only for tcp / serial ports
+
+        try:
+            if ep.kind == "serial":
+                conn = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)
+            elif ep.kind == "tcp":
+                conn = mavutil.mavtcp(f"{ep.host}:{ep.port}", autoreconnect=True, retries=3)
+            else:
+                conn = mavutil.mavtcpin(f"{ep.host}:{ep.port}")
+        except Exception as exc:  # pymavlink raises many kinds here
+            raise LinkError(f"cannot open {self.url}: {exc}") from exc
+        self._port = conn
+        if ep.kind == "serial" and getattr(conn, "fd", None) is not None:
+            # pyserial's write waits until the bytes are out: a peer that stops reading a
+            # pseudo-terminal (or a stalled USB adapter) would freeze our loop, SIGTERM
+            # included.  Non-blocking instead: what does not fit is dropped and counted,
+            # as a UART drops it (the receiver resynchronises on the next frame).
+            self._serial_fd = conn.fd
+            os.set_blocking(conn.fd, False)
 
     # --- file protocol used by pymavlink's MAVLink.send ------------------------------------
     def write(self, buf: bytes) -> None:
@@ -189,8 +209,14 @@ class Link:
             try:
                 if os.write(self._serial_fd, buf) < len(buf):
                     self.stats["tx_errors"] += 1
-            except OSError:           # BlockingIOError (buffer full), EIO (device gone)
+            except BlockingIOError:   # buffer full: dropped, as a UART drops it
                 self.stats["tx_errors"] += 1
+            except OSError as exc:    # EIO, ENXIO: the device is gone
+                self.stats["tx_errors"] += 1
+                self._serial_lost(exc)
+        elif self._serial_retry_at is not None:
+            self.stats["tx_errors"] += 1      # lost: dropped until the device is back
+            self._serial_reopen_due()
         elif self._port is not None:
             try:
                 self._port.write(buf)
@@ -276,6 +302,8 @@ class Link:
 
     def recv(self, timeout: float = 0.0) -> list:
         """All messages that have arrived (waiting up to ``timeout`` s for the first datagram)."""
+        if self._serial_retry_at is not None:
+            self._serial_reopen_due()
         if timeout > 0 and not self.wait(timeout):
             return []
         out: list = []
@@ -307,11 +335,39 @@ class Link:
         elif self._port is not None:
             try:
                 data = self._port.recv(4096)
-            except Exception:
+            except Exception as exc:
                 data = b""
+                if self.endpoint.kind == "serial":
+                    # pyserial: "readiness to read but returned no data" (unplugged) or EIO;
+                    # the fd would stay readable and a select loop spin on it forever
+                    self._serial_lost(exc)
             if data:
                 out.extend(self._parse(data))
         return out
+
+    # --- a lost serial device ----------------------------------------------------------------
+    def _serial_lost(self, exc: BaseException) -> None:
+        """Close the device and report it; it is reopened by path after the back-off."""
+        self.stats["lost"] += 1
+        self._close_port()
+        self._reset_parser()        # a frame cut by the loss is not glued to the next bytes
+        self._serial_backoff = _SERIAL_RETRY_S
+        self._serial_retry_at = time.monotonic() + self._serial_backoff
+        self.report(f"serial {self.endpoint.device}: lost ({exc}); closed, reopening every "
+                    f"{_SERIAL_RETRY_S:g}..{_SERIAL_RETRY_MAX_S:g} s")
+
+    def _serial_reopen_due(self) -> None:
+        if time.monotonic() < self._serial_retry_at:
+            return
+        try:
+            self._open_port()
+        except LinkError:
+            self._serial_backoff = min(2.0 * self._serial_backoff, _SERIAL_RETRY_MAX_S)
+            self._serial_retry_at = time.monotonic() + self._serial_backoff
+            return
+        self._serial_retry_at = None
+        self.stats["reopened"] += 1
+        self.report(f"serial {self.endpoint.device}: reopened")
 
     def _reset_parser(self) -> None:
         mav = self.mav
@@ -406,6 +462,10 @@ class Link:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+        self._close_port()
+        self._serial_retry_at = None
+
+    def _close_port(self) -> None:
         if self._port is not None:
             self._serial_fd = None
             try:
