@@ -448,22 +448,43 @@ class Multirotor:
             self._kw = np.zeros(n)
             self._kcmd = np.zeros(n)
             self._kscale = np.zeros(n)
+            self._kstate = None            # the state tuple the kernel's array holds
+            self._kw_list = None           # the rotor-speed list the kernel's array holds
+            self._kentry = None
         st, w, cmd, sc = self._ks, self._kw, self._kcmd, self._kscale
-        st[0:14] = (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy,
-                    self._qz, self._p, self._q, self._r, 1.0 if self._landed else 0.0)
-        w[:] = self._w
+        # The kernel's arrays still hold what the last call left unless something else moved
+        # the state since (set_state, step, a test): then they are refilled. Comparing the
+        # tuples costs less than refilling (the same float objects compare by identity).
+        state = (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy,
+                 self._qz, self._p, self._q, self._r, 1.0 if self._landed else 0.0)
+        if state != self._kstate:
+            st[0:14] = state
+        if self._w is not self._kw_list:
+            w[:] = self._w
         cmd[:] = commands
         sc[:] = thrust_scale
-        kernel(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
-               float(voltage_ratio))
+        entry = self._kentry
+        if entry is None:
+            kernel(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
+                   float(voltage_ratio))
+            # numba's compiled entry point for the one signature used here skips the
+            # dispatcher's type resolution of 12 arguments on every later call
+            overloads = getattr(kernel, "overloads", None)
+            if overloads is not None and len(overloads) == 1:
+                self._kentry = next(iter(overloads.values())).entry_point
+        else:
+            entry(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
+                  float(voltage_ratio))
+        out = st.tolist()
         (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy, self._qz,
-         self._p, self._q, self._r, landed, sfx, sfy, sfz, an, ae, ad, thrust, tx, ty, tz) = st.tolist()
+         self._p, self._q, self._r, landed, sfx, sfy, sfz, an, ae, ad, thrust, tx, ty, tz) = out
+        self._kstate = tuple(out[:14])
         self._landed = landed > 0.5
         self._sf = (sfx, sfy, sfz)
         self._acc = (an, ae, ad)
         self._thrust = thrust
         self._torque = (tx, ty, tz)
-        self._w = w.tolist()
+        self._w = self._kw_list = w.tolist()
 
     def _rk4(self, h, loads0, loads1, loads2, wn, we, wd) -> None:
         f = self._derivative
@@ -622,7 +643,9 @@ class Multirotor:
             voltage = 0.1                      # a dead battery: avoid dividing by zero
         k_q = self.cfg.k_torque
         scales = thrust_scale if thrust_scale is not None else (1.0,) * self._n
-        shaft = sum(k_q * max(s, 0.0) * w * w * w for s, w in zip(scales, self._w))
+        shaft = 0
+        for s, w in zip(scales, self._w):     # the sum's order and start (0) as sum() had them
+            shaft += k_q * max(s, 0.0) * w * w * w
         return shaft / (self.cfg.motor_efficiency * voltage) + self.cfg.avionics_current
 
 

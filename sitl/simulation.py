@@ -321,7 +321,7 @@ class Simulation:
         if armed:
             if len(commands) < n:
                 raise ValueError(f"need {n} motor commands, got {len(commands)}")
-            cmds = tuple(c if 0.0 <= c <= 1.0 else (0.0 if not c > 0.0 else 1.0) for c in commands[:n])
+            cmds = [c if 0.0 <= c <= 1.0 else (0.0 if not c > 0.0 else 1.0) for c in commands[:n]]
         else:
             cmds = self._zero
         vn, ve, vd = dyn.velocity

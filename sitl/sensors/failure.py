@@ -124,6 +124,16 @@ class NormalStream:
         self._i = i + 1
         return self._buf[i]
 
+    def take(self, count: int) -> list[float]:
+        """The next ``count`` draws: exactly what ``count`` calls of :meth:`next` return."""
+        i = self._i
+        j = i + count
+        if j <= len(self._buf):
+            self._i = j
+            return self._buf[i:j]
+        nxt = self.next
+        return [nxt() for _ in range(count)]
+
 
 def check_finite(name: str, *values: float) -> None:
     """Raise a ValueError naming the input when any value is NaN or infinite."""
@@ -180,7 +190,8 @@ def check_quaternion(q) -> tuple[float, float, float, float]:
     """A unit quaternion as four floats, or a ValueError (NaN, wrong length, not unit)."""
     if len(q) != 4:
         raise ValueError(f"quaternion must have 4 components (w, x, y, z), got {q!r}")
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = q
+    w, x, y, z = float(w), float(x), float(y), float(z)
     n2 = w * w + x * x + y * y + z * z
     if not math.isfinite(n2) or abs(n2 - 1.0) > 1e-3:
         raise ValueError(f"quaternion must be finite and of unit norm, got {q!r}")

@@ -155,11 +155,12 @@ class Imu(FailureMixin):
         [m/s^2] and body rates [rad/s] (body FRD), or None while the IMU is stopped."""
         fx, fy, fz = specific_force_b
         p, q, r = rates_b
-        check_finite("Imu.sample dt", dt)
+        if not math.isfinite(dt + fx + fy + fz + p + q + r):   # the usual case costs one test
+            check_finite("Imu.sample dt", dt)
+            check_finite("Imu.sample specific_force_b", fx, fy, fz)
+            check_finite("Imu.sample rates_b", p, q, r)
         if dt < 0.0:
             raise ValueError(f"Imu.sample dt must be >= 0, got {dt!r}")
-        check_finite("Imu.sample specific_force_b", fx, fy, fz)
-        check_finite("Imu.sample rates_b", p, q, r)
         cfg = self.cfg
         self._t += dt
         if temperature_c is None:
@@ -174,14 +175,24 @@ class Imu(FailureMixin):
         dT = self._temp - cfg.temperature_ref_c
         ns = self.noise_scale
         sqdt = math.sqrt(dt)
-        nxt = self._n.next
         walk = self._walk
-        truth = (fx, fy, fz, p, q, r)
-        out = [0.0] * 6
-        for i in range(6):
-            walk[i] += self._walk_density[i] * sqdt * ns * nxt()
-            v = (self._scale[i] * truth[i] + self._bias0[i] + self._tempco[i] * dT + walk[i]  # eq. 8
-                 + self._std[i] * ns * nxt())
-            out[i] = _clip(v, self._range[i])
-        fresh = ImuSample(out[0], out[1], out[2], out[3], out[4], out[5], self._temp)
+        wd, k, b0, tc, sd, lim = self._walk_density, self._scale, self._bias0, self._tempco, self._std, self._range
+        # per axis: a bias-walk draw, then a white-noise draw (12 draws in that order); written
+        # out axis by axis (the same arithmetic as a loop, statement for statement, without its
+        # indexing: this runs 250 times a simulated second on the lockstep's critical path)
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self._n.take(12)
+        w0 = walk[0] = walk[0] + wd[0] * sqdt * ns * n0
+        w1 = walk[1] = walk[1] + wd[1] * sqdt * ns * n2
+        w2 = walk[2] = walk[2] + wd[2] * sqdt * ns * n4
+        w3 = walk[3] = walk[3] + wd[3] * sqdt * ns * n6
+        w4 = walk[4] = walk[4] + wd[4] * sqdt * ns * n8
+        w5 = walk[5] = walk[5] + wd[5] * sqdt * ns * n10
+        fresh = ImuSample(  # eq. 8 per axis
+            _clip(k[0] * fx + b0[0] + tc[0] * dT + w0 + sd[0] * ns * n1, lim[0]),
+            _clip(k[1] * fy + b0[1] + tc[1] * dT + w1 + sd[1] * ns * n3, lim[1]),
+            _clip(k[2] * fz + b0[2] + tc[2] * dT + w2 + sd[2] * ns * n5, lim[2]),
+            _clip(k[3] * p + b0[3] + tc[3] * dT + w3 + sd[3] * ns * n7, lim[3]),
+            _clip(k[4] * q + b0[4] + tc[4] * dT + w4 + sd[4] * ns * n9, lim[4]),
+            _clip(k[5] * r + b0[5] + tc[5] * dT + w5 + sd[5] * ns * n11, lim[5]),
+            self._temp)
         return self._inject.apply(fresh)

@@ -5,6 +5,7 @@ disturbance, and white noise.  Gauss, body FRD (HIL_SENSOR xmag / ymag / zmag).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,16 +52,16 @@ class Magnetometer(FailureMixin):
     def sample(self, quaternion, field_ned=DEFAULT_FIELD_NED) -> tuple[float, float, float] | None:
         q = check_quaternion(quaternion)
         bn, be, bd = field_ned
-        check_finite("Magnetometer.sample field_ned", bn, be, bd)
+        if not math.isfinite(bn + be + bd):
+            check_finite("Magnetometer.sample field_ned", bn, be, bd)
         dn, de, dd = self.disturbance_ned
         bx, by, bz = ned_to_body(q, bn + dn, be + de, bd + dd)
         c = self.cfg
         s = c.noise_std * self.noise_scale
-        nxt = self._n.next
+        n0, n1, n2 = self._n.take(3)
         xb, yb, zb = self.disturbance_body
         lim = c.field_range
-        out = tuple(max(-lim, min(lim, v)) for v in (
-            bx + c.hard_iron_x + xb + s * nxt(),
-            by + c.hard_iron_y + yb + s * nxt(),
-            bz + c.hard_iron_z + zb + s * nxt()))
+        out = (max(-lim, min(lim, bx + c.hard_iron_x + xb + s * n0)),
+               max(-lim, min(lim, by + c.hard_iron_y + yb + s * n1)),
+               max(-lim, min(lim, bz + c.hard_iron_z + zb + s * n2)))
         return self._inject.apply(out)

@@ -74,3 +74,24 @@ def test_advance_validates_like_step():
         m.advance(4, 0.0, [0.5] * 4)
     with pytest.raises(ValueError, match="wind"):
         m.advance(4, 0.001, [0.5] * 4, (float("inf"), 0.0, 0.0))
+
+
+def test_state_moved_between_advances_is_honoured():
+    """advance keeps the state in the kernel's array between calls; a state set (or stepped)
+    in between must reach the kernel all the same."""
+    cfg = load_vehicle().airframe
+    hover = command_for_omega(cfg, hover_omega(cfg))
+    cmds = [hover * 1.1] * 4
+    moved, fresh = Multirotor(cfg), Multirotor(cfg)
+    for _ in range(50):
+        moved.advance(4, 0.001, cmds)
+    for m in (moved, fresh):
+        m.set_state(position=(1.0, 2.0, -3.0), velocity=(0.5, 0.0, -0.2), quaternion=(1.0, 0.0, 0.0, 0.0),
+                    rates=(0.1, -0.2, 0.05), motor_speeds=[hover_omega(cfg)] * 4)
+        m.advance(4, 0.001, cmds)
+    assert _state(moved) == _state(fresh)
+    moved.step(0.001, cmds)            # the reference path moves the state too
+    fresh.step(0.001, cmds)
+    moved.advance(4, 0.001, cmds)
+    fresh.advance(4, 0.001, cmds)
+    assert _state(moved) == _state(fresh)
