@@ -20,6 +20,7 @@ import math
 import sys
 from typing import Callable
 
+from mavio import fastparse
 from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
@@ -88,6 +89,8 @@ class AutopilotLink:
         self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, max_clients=1, tlog=tlog,
                                     takeover_after=TAKEOVER_S)
         self.mav = self.link.mav
+        # the lockstep echo decoded directly (the same checks, counters and message; mavio.fastparse)
+        fastparse.install(self.mav, mavlink.MAVLink_hil_actuator_controls_message)
         self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
         self.peer = None                   # its address
         # latest command (free-running mode and the record of what was applied)
