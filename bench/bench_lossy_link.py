@@ -24,7 +24,7 @@ from mavio.link import mavlink as M  # noqa: E402
 from mavio.proxy import parse_faults  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
-from tests.integration.flight_helpers import AP, SIM, TARGET, TRACK, circle_through_origin, upload_target_path  # noqa: E402
+from tests.integration.flight_helpers import AP, SIM, TARGET, TRACK, circle_through_origin  # noqa: E402
 from tests.reliability.stack import Stack  # noqa: E402
 
 DEFAULT_CASES = ["clean::", "test (5% loss, 20 ms sensor jitter):loss=0.05:loss=0.05,jitter=0.02",
@@ -37,7 +37,7 @@ def fly(up, down, seconds: float) -> dict:
     s = Stack(start, log_dir, speed=1.0, sim_faults=(up, down))
     try:
         s.arm_and_take_off(timeout=60.0)
-        upload_target_path(s.sim, circle_through_origin(1.0), 1.0)
+        s.upload_target_path(circle_through_origin(1.0), 1.0)
         s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
         assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
         s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")

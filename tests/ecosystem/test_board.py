@@ -265,10 +265,7 @@ def test_hardware_profile_tracks_a_moving_target_seen_by_the_camera_node(start_p
         rig.take_off()
         # the camera node's LANDING_TARGET reached the estimator: it streams its target estimate
         rig.wait(lambda: rig.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "a target estimate")
-        upload_target_path(rig.truth, circle_through_origin(1.0), 0.5)
-        # the ground station was not read during the upload: drain the telemetry queued meanwhile
-        # first, or a full socket buffer drops the COMMAND_ACK
-        rig.gcs.pump(0.3)
+        upload_target_path(rig.truth, circle_through_origin(1.0), 0.5, drain=(rig.gcs,))
         assert rig.gcs.command(mavlink.MAV_CMD_DO_FOLLOW, 201.0, timeout=5.0)[0] == mavlink.MAV_RESULT_ACCEPTED
         rig.wait(lambda: rig.gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK, 5.0, "TRACK")
         rig.hover(1.5)                                # settle behind the accelerating target

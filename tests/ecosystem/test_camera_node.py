@@ -68,10 +68,7 @@ def _record(start_process, tmp_path):
         assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))[0] == mavlink.MAV_RESULT_ACCEPTED
         _wait(both, lambda: (gcs.msg(AP, "HEARTBEAT") or 0) and gcs.msg(AP, "HEARTBEAT").custom_mode == HOLD,
               30.0, "HOLD")
-        upload_target_path(sim, circle_through_origin(0.6), 0.6)
-        # the ground station was not read during the upload: drain the telemetry queued meanwhile
-        # first, or a full socket buffer drops the COMMAND_ACK
-        gcs.pump(0.3)
+        upload_target_path(sim, circle_through_origin(0.6), 0.6, drain=(gcs,))
         assert gcs.command(mavlink.MAV_CMD_DO_FOLLOW, 201.0, timeout=5.0)[0] == mavlink.MAV_RESULT_ACCEPTED
         _wait(both, lambda: gcs.msg(AP, "HEARTBEAT").custom_mode == TRACK, 10.0, "TRACK")
         t_end = sim.msg(SIM, "LOCAL_POSITION_NED").time_boot_ms + 1500

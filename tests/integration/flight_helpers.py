@@ -131,8 +131,12 @@ class Station:
 
 
 def upload_target_path(sim: Station, waypoints_ne: list[tuple[float, float]], speed: float,
-                       timeout: float = 10.0) -> None:
-    """The BRIEF's target mission: DO_CHANGE_SPEED, NAV_WAYPOINT (local NED x 1e4), DO_JUMP."""
+                       timeout: float = 10.0, *, drain: tuple[Station, ...] = ()) -> None:
+    """The BRIEF's target mission: DO_CHANGE_SPEED, NAV_WAYPOINT (local NED x 1e4), DO_JUMP.
+
+    ``drain``: the other stations of the test (the autopilot's link), read while uploading:
+    a long upload would otherwise fill their socket buffers with telemetry, and the kernel
+    drops what comes next (a COMMAND_ACK)."""
     mav = mavlink
     items = [(mav.MAV_CMD_DO_CHANGE_SPEED, mav.MAV_FRAME_MISSION, 1.0, speed, 0, 0)]
     for n, e in waypoints_ne:
@@ -145,6 +149,8 @@ def upload_target_path(sim: Station, waypoints_ne: list[tuple[float, float]], sp
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         sim.pump(0.01)
+        for station in drain:
+            station.pump(0.0)
         for _, m in sim.log[mark:]:
             kind = m.get_type()
             if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and m.get_srcSystem() == TARGET:
@@ -226,6 +232,10 @@ class FlyingStack:
 
     def target_truth(self):
         return self.sim.msg(TARGET, "LOCAL_POSITION_NED")
+
+    def upload_target_path(self, waypoints_ne: list[tuple[float, float]], speed: float, timeout: float = 10.0) -> None:
+        """The target's path to the SITL, the autopilot's link read meanwhile."""
+        upload_target_path(self.sim, waypoints_ne, speed, timeout, drain=(self.gcs,))
 
     def command(self, command: int, *params: float, timeout: float | None = None) -> int:
         """COMMAND_LONG to the autopilot, resent until acknowledged; returns the result."""

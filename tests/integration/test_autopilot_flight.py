@@ -11,7 +11,7 @@ import pytest
 
 from mavio.link import mavlink
 
-from .flight_helpers import AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, Rig, circle_through_origin, upload_target_path
+from .flight_helpers import AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, Rig, circle_through_origin
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
@@ -79,7 +79,7 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
     assert abs(sum(heights) / len(heights) - 1.0) < 0.1
 
     # 4. track a target moving at 1 m/s on a circle, keeping it in view
-    upload_target_path(rig.sim, circle_through_origin(1.0), 1.0)
+    rig.upload_target_path(circle_through_origin(1.0), 1.0)
     rig.wait(lambda: g.msg(AP, "LANDING_TARGET") is not None, 5.0, "the autopilot's target estimate")
     result, dt = g.command(M.MAV_CMD_DO_FOLLOW, float(TARGET))
     assert result == M.MAV_RESULT_ACCEPTED and dt < 0.5

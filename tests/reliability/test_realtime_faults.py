@@ -20,8 +20,7 @@ import pytest
 from mavio.link import mavlink
 from mavio.proxy import Faults
 
-from tests.integration.flight_helpers import (AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, circle_through_origin,
-                                              upload_target_path)
+from tests.integration.flight_helpers import AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, circle_through_origin
 
 from .fuzzer import udp_ports_of
 from .stack import Stack
@@ -127,7 +126,7 @@ def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):
     s = flight
     s.sim_proxy.set("up", COMMANDS_LINK)
     s.sim_proxy.set("down", SENSOR_LINK)
-    upload_target_path(s.sim, circle_through_origin(1.0), 1.0)
+    s.upload_target_path(circle_through_origin(1.0), 1.0)
     s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
     assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
     s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
