@@ -5,9 +5,8 @@ datagram and sending its own answer is a microsecond the peer waits. ``quad-sitl
 its critical path (the echo HIL_ACTUATOR_CONTROLS read -> the next HIL_SENSOR sent) per tick
 and prints p50, p99 and max on exit (``bench/bench_stack.py`` reads the line). Fixed memory
 (1 us bins up to 50 ms, plus an overflow count), so a 10-minute flight costs no more than a
-1-minute one, and ``add`` is a few hundred nanoseconds. (The same class as
-``autopilot/timing.py``, which the autopilot keeps: ``sitl`` may not import ``autopilot``
-beyond its vision and control packages.)
+1-minute one, and ``add`` is a few hundred nanoseconds. Both programs use
+it (``autopilot.timing`` names it for the autopilot).
 """
 from __future__ import annotations
 
