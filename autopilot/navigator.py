@@ -12,8 +12,11 @@ events the commander waits for: the take-off height reached, and touchdown.
 * TRACK: drive the target's relative position to zero at TRK_HEIGHT, with the estimated
   target velocity as feed-forward; with TRK_FRENET = 1 the Frenet-Serret reference
   (eqs. 9-12, autopilot.estimation.frenet.FrenetReference) sets the yaw along the target's
-  path and the roll/pitch feed-forward of its curvature; below TRK_FRENET_VMIN (frame
-  undefined) the yaw is held and the feed-forward is zero.
+  path and the roll/pitch feed-forward of its curvature (the target's acceleration from its
+  velocity through a TRK_FRENET_FC low-pass differentiator); below TRK_FRENET_VMIN (frame
+  undefined) the yaw is held and the feed-forward is zero.  TRK_LEAD_GAIN > 0 (off by
+  default) moves the setpoint toward the inside of the turn so that the banked camera keeps
+  the target in view (``camera_lead``, docs/control.md).
 * LAND: hold as in HOLD and descend at MPC_LAND_SPEED; touchdown = low climb rate, low
   collective (a fraction of hover) and the rangefinder at its minimum, all for LND_TD_TIME.
 * STANDBY armed: motors idle (the app sends ARM_IDLE_THR without running the cascade);
@@ -26,10 +29,10 @@ from dataclasses import dataclass
 
 from autopilot.commander import Mode
 from autopilot.control.types import ControlInput, ControlSetpoint
-from autopilot.estimation.frenet import FrenetReference
+from autopilot.estimation.frenet import FrenetReference, tilt_for_acceleration
 from autopilot.estimation.types import NavEstimate
 
-__all__ = ["NavigatorConfig", "Navigator", "control_input"]
+__all__ = ["NavigatorConfig", "Navigator", "control_input", "camera_lead"]
 
 _CUT = ControlSetpoint("level", thrust_cut=True)
 
@@ -40,10 +43,13 @@ class NavigatorConfig:
     track_height: float = 1.0
     frenet: bool = True
     frenet_vmin: float = 0.3
+    frenet_fc: float = 6.0
+    lead_gain: float = 0.0
+    lead_tilt: float = math.radians(15.0)
     hold_target_speed: float = 0.3
     land_speed: float = 0.3
     td_climb_rate: float = 0.15
-    td_thrust_frac: float = 0.7
+    td_thrust_frac: float = 0.8
     td_range: float = 0.08
     td_time: float = 0.5
     thr_hover: float = 0.5
@@ -53,10 +59,35 @@ class NavigatorConfig:
     @classmethod
     def from_params(cls, p) -> "NavigatorConfig":
         return cls(takeoff_tol=p["TKO_ALT_TOL"], track_height=p["TRK_HEIGHT"], frenet=p["TRK_FRENET"] >= 0.5,
-                   frenet_vmin=p["TRK_FRENET_VMIN"], hold_target_speed=p["HLD_TGT_SPD"],
+                   frenet_vmin=p["TRK_FRENET_VMIN"], frenet_fc=p["TRK_FRENET_FC"],
+                   lead_gain=p["TRK_LEAD_GAIN"], lead_tilt=p["TRK_LEAD_TILT"], hold_target_speed=p["HLD_TGT_SPD"],
                    land_speed=p["MPC_LAND_SPEED"], td_climb_rate=p["LND_TD_VZ"], td_thrust_frac=p["LND_TD_THR"],
                    td_range=p["LND_TD_RNG"], td_time=p["LND_TD_TIME"], thr_hover=p["MPC_THR_HOVER"],
                    tilt_max=p["MPC_TILTMAX_AIR"], gravity=p["EKF_GRAV"])
+
+
+def camera_lead(acc_ne, curvature: float, height: float, gravity: float, gain: float,
+                free_tilt: float) -> tuple[float, float, float]:
+    """The setpoint's lead toward the inside of the target's turn: (offset north, east, scale).
+
+    A body-fixed camera tilts with the thrust, so in a turn it looks away from the turn's
+    centre by the bank angle; a setpoint offset d toward the centre turns the line of sight
+    back by atan(d / h) and puts the vehicle on a smaller circle, which needs less bank.
+    d = gain x h x (|a| / g - tan free_tilt), zero below free_tilt (slow paths fly on the
+    target), at most half the radius of curvature.  The offset point moves on the inner
+    circle at (1 - d kappa) of the target's speed and acceleration: ``scale``.
+    """
+    an, ae = acc_ne
+    a = math.hypot(an, ae)
+    if gain <= 0.0 or not a > 0.0 or height <= 0.0:
+        return 0.0, 0.0, 1.0
+    d = gain * height * (a / gravity - math.tan(free_tilt))
+    if not d > 0.0:
+        return 0.0, 0.0, 1.0
+    if curvature > 0.0:
+        d = min(d, 0.5 / curvature)
+    scale = max(0.0, 1.0 - d * curvature)
+    return d * an / a, d * ae / a, scale
 
 
 def control_input(est: NavEstimate, target_size_px: float | None) -> ControlInput:
@@ -70,13 +101,15 @@ class Navigator:
 
     def __init__(self, cfg: NavigatorConfig | None = None):
         self.cfg = cfg or NavigatorConfig()
-        self.frenet = FrenetReference(v_min=self.cfg.frenet_vmin, tilt_max=self.cfg.tilt_max,
+        self.frenet = FrenetReference(v_min=self.cfg.frenet_vmin, cutoff_hz=self.cfg.frenet_fc,
+                                      tilt_max=self.cfg.tilt_max,
                                       gravity=self.cfg.gravity)
         self.reset()
 
     def configure(self, cfg: NavigatorConfig) -> None:
         self.cfg = cfg
         self.frenet.v_min = cfg.frenet_vmin
+        self.frenet.diff.set_cutoff(cfg.frenet_fc)
         self.frenet.tilt_max = cfg.tilt_max
         self.frenet.gravity = cfg.gravity
 
@@ -124,6 +157,8 @@ class Navigator:
             tv = est.target_vel_ne
             yaw_sp = self._hold_yaw
             att_ff = None
+            err = (rel[0], rel[1])
+            vff = (tv[0], tv[1])
             if cfg.frenet:
                 ref = self.frenet.update(t, tv)      # eqs. 9-12
                 self.last_reference = ref
@@ -131,7 +166,14 @@ class Navigator:
                     yaw_sp = ref.yaw
                     att_ff = (ref.roll, ref.pitch)
                     self._hold_yaw = ref.yaw
-            return ControlSetpoint("track", pos_err_ne=(rel[0], rel[1]), vel_ff_ne=(tv[0], tv[1]),
+                    dn, de, scale = camera_lead(ref.accel_ne, ref.curvature, cfg.track_height, cfg.gravity,
+                                                cfg.lead_gain, cfg.lead_tilt)
+                    if scale != 1.0 or dn or de:
+                        err = (rel[0] + dn, rel[1] + de)
+                        vff = (tv[0] * scale, tv[1] * scale)
+                        att_ff = tilt_for_acceleration(ref.accel_ne[0] * scale, ref.accel_ne[1] * scale, 0.0,
+                                                       ref.yaw, cfg.gravity, cfg.tilt_max)
+            return ControlSetpoint("track", pos_err_ne=err, vel_ff_ne=vff,
                                    height_sp=cfg.track_height, yaw_sp=yaw_sp, attitude_ff=att_ff)
 
         # TAKEOFF, HOLD, LAND: a hold point, over the target when it is in view and slow

@@ -119,11 +119,16 @@ class FilteredDifferentiator:
     """
 
     def __init__(self, cutoff_hz: float = 2.0, max_gap_s: float = 0.5):
-        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
-            raise ValueError(f"FilteredDifferentiator.cutoff_hz: {cutoff_hz!r} must be > 0")
-        self.tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+        self.set_cutoff(cutoff_hz)
         self.max_gap_s = max_gap_s
         self.reset()
+
+    def set_cutoff(self, cutoff_hz: float) -> None:
+        """Change the cutoff (the parameter TRK_FRENET_FC); the filter state is kept."""
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
+            raise ValueError(f"FilteredDifferentiator.cutoff_hz: {cutoff_hz!r} must be > 0")
+        self.cutoff_hz = float(cutoff_hz)
+        self.tau = 1.0 / (2.0 * math.pi * cutoff_hz)
 
     def reset(self) -> None:
         self._t = None

@@ -155,3 +155,30 @@ def test_reference_holds_yaw_when_target_stops():
     out = ref.update(0.51, (0.0, 0.0))
     assert not out.valid and out.yaw == pytest.approx(math.pi / 2)
     assert out.roll == 0.0 and out.pitch == 0.0
+
+
+def test_differentiator_cutoff_sets_the_lag_and_can_change_in_flight():
+    # a velocity that turns at w: the filtered acceleration lags the true one by atan(w tau)
+    w, dt = 2.5, 0.004
+    lags = {}
+    for fc in (2.0, 6.0):
+        d = FilteredDifferentiator(cutoff_hz=fc)
+        for k in range(1000):
+            t = k * dt
+            an, ae = d.update(t, math.cos(w * t), math.sin(w * t))
+        true = math.atan2(math.cos(w * t), -math.sin(w * t))
+        lags[fc] = m.wrap_pi(true - math.atan2(ae, an))
+    for fc, lag in lags.items():
+        assert lag == pytest.approx(math.atan(w / (2 * math.pi * fc)), abs=0.02)
+    assert lags[6.0] < lags[2.0] / 2.5
+    d = FilteredDifferentiator(cutoff_hz=2.0)
+    d.update(0.0, 1.0, 0.0)
+    d.update(0.01, 1.1, 0.0)
+    before = d.value
+    d.set_cutoff(6.0)                       # the parameter changed: the state is kept
+    assert d.value == before and d.cutoff_hz == 6.0
+    assert d.tau == pytest.approx(1.0 / (2 * math.pi * 6.0))
+    with pytest.raises(ValueError):
+        d.set_cutoff(0.0)
+    with pytest.raises(ValueError):
+        d.set_cutoff(float("nan"))

@@ -6,7 +6,7 @@ import pytest
 
 from autopilot.commander import Mode
 from autopilot.estimation.types import NavEstimate, TestRatios
-from autopilot.navigator import Navigator, NavigatorConfig, control_input
+from autopilot.navigator import Navigator, NavigatorConfig, camera_lead, control_input
 from autopilot.params import ParamTable
 from autopilot.services import commands as cmds
 from autopilot.services.ftp import OP_NAK, nak_payload
@@ -184,3 +184,78 @@ def test_ftp_nak_echoes_sequence_and_opcode():
     nak = bytes(nak_payload(req))
     seq, session, opcode, size, req_op = struct.unpack_from("<HBBBB", nak)
     assert (seq, opcode, size, req_op) == (42, OP_NAK, 1, 4) and nak[12] == 10 and len(nak) == 251
+
+
+def _track_on_circle(nav, radius, speed, seconds=3.0, dt=0.004, rel=(0.0, 0.0)):
+    """Feed TRACK a target turning right on a circle; return the last setpoint."""
+    w = speed / radius
+    sp = None
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        tv = (speed * math.cos(w * t), speed * math.sin(w * t))
+        sp = nav.setpoint(Mode.TRACK, True, est(target_rel=rel, target_vel=tv, target_valid=True,
+                                                yaw=math.atan2(tv[1], tv[0])),
+                          t, takeoff_height=1.0, range_m=1.0, last_thrust=0.5)
+    return sp, t, w
+
+
+def test_track_frenet_cutoff_comes_from_the_parameter():
+    p = ParamTable()
+    assert p["TRK_FRENET_FC"] == NavigatorConfig().frenet_fc
+    p.set("TRK_FRENET_FC", 3.0)
+    nav = Navigator(NavigatorConfig.from_params(p))
+    assert nav.frenet.diff.cutoff_hz == 3.0
+    p.set("TRK_FRENET_FC", 9.0)
+    nav.configure(NavigatorConfig.from_params(p))
+    assert nav.frenet.diff.cutoff_hz == 9.0
+    assert nav.frenet.diff.tau == pytest.approx(1.0 / (2 * math.pi * 9.0))
+
+
+def test_landing_touchdown_thrust_default_agrees_with_the_parameter():
+    assert NavigatorConfig().td_thrust_frac == pytest.approx(ParamTable()["LND_TD_THR"], rel=1e-6)
+    # every default of the config is the parameter's (REAL32-rounded)
+    from_table, plain = NavigatorConfig.from_params(ParamTable()), NavigatorConfig()
+    for f in NavigatorConfig.__dataclass_fields__:
+        assert getattr(from_table, f) == pytest.approx(getattr(plain, f), rel=1e-6), f
+
+
+def test_camera_lead_formula():
+    g = 9.80665
+    # below the free tilt, or switched off: no lead
+    assert camera_lead((2.0, 0.0), 1.0 / 0.8, 1.0, g, 1.0, math.radians(15)) == (0.0, 0.0, 1.0)
+    assert camera_lead((5.0, 0.0), 1.0 / 0.8, 1.0, g, 0.0, math.radians(15)) == (0.0, 0.0, 1.0)
+    assert camera_lead((0.0, 0.0), 0.0, 1.0, g, 1.0, 0.0) == (0.0, 0.0, 1.0)
+    # 2 m/s on a 0.8 m lobe: 5 m/s^2 toward the centre (east here)
+    dn, de, s = camera_lead((0.0, 5.0), 1.0 / 0.8, 1.0, g, 1.0, math.radians(15))
+    d = 1.0 * (5.0 / g - math.tan(math.radians(15)))
+    assert dn == pytest.approx(0.0, abs=1e-12) and de == pytest.approx(d)
+    assert s == pytest.approx(1.0 - d / 0.8)
+    # proportional to the height, never beyond half the radius
+    assert camera_lead((0.0, 5.0), 1.0 / 0.8, 1.5, g, 1.0, math.radians(15))[1] == pytest.approx(1.5 * d)
+    dn, de, s = camera_lead((0.0, -5.0), 1.0 / 0.8, 1.0, g, 10.0, 0.0)
+    assert de == pytest.approx(-0.4) and s == pytest.approx(0.5)
+
+
+def test_track_lead_moves_the_setpoint_inside_the_turn_and_slows_its_feed_forward():
+    radius, speed = 0.8, 2.0
+    plain, t, w = _track_on_circle(Navigator(), radius, speed)
+    lead_cfg = NavigatorConfig(lead_gain=1.0, lead_tilt=math.radians(15))
+    led, _, _ = _track_on_circle(Navigator(lead_cfg), radius, speed)
+    assert plain.pos_err_ne == (0.0, 0.0)
+    # the centre of the right turn is to the right of the velocity: (-sin, cos) of its course
+    centre_dir = (-math.sin(w * t), math.cos(w * t))
+    off = led.pos_err_ne
+    inward = off[0] * centre_dir[0] + off[1] * centre_dir[1]
+    across = off[0] * centre_dir[1] - off[1] * centre_dir[0]
+    d = 5.0 / 9.80665 - math.tan(math.radians(15))
+    # (the differentiator's lag, w tau = 0.07 rad at 6 Hz, turns it a little backwards)
+    assert inward == pytest.approx(d, rel=0.05) and abs(across) < 0.1 * d
+    scale = 1.0 - d / radius
+    assert math.hypot(*led.vel_ff_ne) == pytest.approx(scale * speed, rel=0.05)
+    # the smaller circle needs less bank: the roll feed-forward shrinks with the scale
+    assert 0.0 < led.attitude_ff[0] < plain.attitude_ff[0]
+    assert math.tan(led.attitude_ff[0]) == pytest.approx(scale * math.tan(plain.attitude_ff[0]), rel=0.05)
+    # a slow target (bank under the free tilt) is followed exactly as without the lead
+    slow_plain, _, _ = _track_on_circle(Navigator(), radius, 1.0)
+    slow_led, _, _ = _track_on_circle(Navigator(lead_cfg), radius, 1.0)
+    assert slow_led == slow_plain
