@@ -33,8 +33,8 @@ import pytest
 from autopilot.control import quat_to_euler
 from mavio.link import mavlink, open_link
 from tests.integration.conftest import console_command, free_udp_ports
-from tests.integration.flight_helpers import (AP, FORCE, HOLD, SIM, TARGET, TRACK, Station, circle_through_origin,
-                                              upload_target_path)
+from tests.integration.flight_helpers import (AP, FORCE, HOLD, SIM, TARGET, TRACK, FlyingStack, Station,
+                                              circle_through_origin, upload_target_path)
 
 pytestmark = pytest.mark.integration
 
@@ -94,9 +94,10 @@ class PtyCable:
                 pass
 
 
-class BoardRig:
+class BoardRig(FlyingStack):
     """quad-sitl --board and quad-autopilot --profile hardware, a ground station on the
-    autopilot and a truth client on the SITL's control link."""
+    autopilot and a truth client on the SITL's control link (``truth``, the FlyingStack's
+    ``sim``: waiting and reading are the integration rig's)."""
 
     def __init__(self, start_process, tmp_path, *, flavour: str, board_url: str, autopilot_url: str,
                  heading_deg: float = 0.0, params: dict | None = None, camera: bool = False,
@@ -114,30 +115,10 @@ class BoardRig:
                                              f"udpin:127.0.0.1:{self.gcs_port}", "--params", str(pfile)],
                                 name="quad-autopilot-hw")
         self.gcs = Station(f"udpout:127.0.0.1:{self.gcs_port}")
-        self.truth = Station(f"udpout:127.0.0.1:{self.ctl_port}")
-
-    def wait(self, predicate, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.gcs.pump(0.01)
-            self.truth.pump(0.0)
-            value = predicate()
-            if value:
-                return value
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}; autopilot: "
-                             f"{[t for _, _, t in self.gcs.texts[-8:]]}; board: "
-                             f"{[t for _, _, t in self.truth.texts[-8:]]}")
-
-    def prearm_ok(self) -> bool:
-        st = self.gcs.msg(AP, "SYS_STATUS")
-        return bool(st is not None and st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-
-    def sim_time(self) -> float:
-        m = self.truth.msg(SIM, "LOCAL_POSITION_NED")
-        return -1.0 if m is None else m.time_boot_ms * 1e-3
+        self.truth = self.sim = Station(f"udpout:127.0.0.1:{self.ctl_port}")
 
     def position(self):
-        return self.truth.msg(SIM, "LOCAL_POSITION_NED")
+        return self.vehicle_truth()
 
     def yaw(self) -> float:
         return quat_to_euler(tuple(self.truth.msg(SIM, "HIL_STATE_QUATERNION").attitude_quaternion))[2]
