@@ -305,9 +305,13 @@ class Simulation:
         stations sooner, and no autopilot sees a stall between two samples (nor a burst
         that catches up with the schedule after one). ``sample()`` calls it otherwise."""
         if not self._warm:
+            from autopilot.vision import extractor
             from sitl import dynamics_kernel
 
             dynamics_kernel.warm()
+            # the extractor's floor-plane moments compiled too (autopilot.vision.moments_kernel):
+            # numba is loaded here anyway; a camera node does not pay for it
+            extractor.use_compiled_moments()
             self._warm = True
 
     @property

@@ -214,34 +214,20 @@ def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: Extract
     nx, ny, nz = nx / norm, ny / norm, nz / norm
     if nz <= 0.05:
         return None           # the camera looks at the horizon: no floor plane to measure on
-    rows, cols = np.nonzero(weights)
-    wts = weights[rows, cols].astype(np.float64)
-    # body ray (z = 1) through each pixel centre (continuous convention: index + 0.5)
-    rx = -((rows + (y0 + 0.5)) - cy) / f
-    ry = ((cols + (x0 + 0.5)) - cx) / f
-    s = nx * rx + ny * ry + nz                       # n . r; the plane point is r / (n . r)
-    if np.any(s <= 1e-6):
-        return None
-    # orthonormal basis (e1, e2) of the floor plane
     e1 = (1.0 - nx * nx, -nx * ny, -nx * nz)
     l1 = math.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
     e1 = (e1[0] / l1, e1[1] / l1, e1[2] / l1)
     e2 = (ny * e1[2] - nz * e1[1], nz * e1[0] - nx * e1[2], nx * e1[1] - ny * e1[0])
-    inv_s = 1.0 / s
-    pa = (e1[0] * rx + e1[1] * ry + e1[2]) * inv_s
-    pb = (e2[0] * rx + e2[1] * ry + e2[2]) * inv_s
-    # plane area of a pixel: (1/f^2) / (n . r)^3 (central projection onto a plane at unit distance)
-    wa = wts * inv_s ** 3
-    m00 = float(wa.sum())
-    if m00 <= 0.0:
-        return None
-    ca, cb = float((wa * pa).sum()) / m00, float((wa * pb).sum()) / m00
-    da, db = pa - ca, pb - cb
-    # variances; + 1/12 px^2 (in plane units at the centroid): each pixel is a square, not a point
-    pix2 = (1.0 / f) ** 2 / 12.0 * (float(wa.sum() / wts.sum()) ** (2.0 / 3.0))
-    a = float((wa * da * da).sum()) / m00 + pix2
-    b = float((wa * da * db).sum()) / m00
-    c = float((wa * db * db).sum()) / m00 + pix2
+    if _MOMENTS_KERNEL is not None:
+        status, m00, ca, cb, area, a, b, c, m3 = _MOMENTS_KERNEL(
+            weights, float(x0), float(y0), float(f), float(cx), float(cy), nx, ny, nz, *e1, *e2)
+        if status != 0:
+            return None
+    else:
+        moments = _plane_moments(weights, x0, y0, f, cx, cy, nx, ny, nz, e1, e2)
+        if moments is None:
+            return None
+        m00, ca, cb, area, a, b, c, m3 = moments
     half_diff = 0.5 * (a - c)
     root = math.sqrt(half_diff * half_diff + b * b)
     lam_major = 0.5 * (a + c) + root
@@ -250,8 +236,7 @@ def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: Extract
         return None
     theta = 0.5 * math.atan2(2.0 * b, a - c)
     ct, st = math.cos(theta), math.sin(theta)
-    along = da * ct + db * st
-    if (float((wa * along ** 3).sum()) < 0.0) != (ARROW_K3 < 0.0):
+    if (m3 < 0.0) != (ARROW_K3 < 0.0):
         ct, st = -ct, -st
     length = math.sqrt(lam_major / ARROW_K2)
 
@@ -272,4 +257,56 @@ def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: Extract
     # image area: the weights themselves
     return TargetFeatures(u=centre[0], v=centre[1], length_px=math.hypot(du, dv),
                           heading=math.atan2(du, -dv), bbox_w=float(bw), bbox_h=float(bh),
-                          area_px=float(wts.sum()), bbox_left=float(bx), bbox_top=float(by))
+                          area_px=area, bbox_left=float(bx), bbox_top=float(by))
+
+
+def _plane_moments(weights: np.ndarray, x0: int, y0: int, f: float, cx: float, cy: float,
+                   nx: float, ny: float, nz: float, e1, e2):
+    """Step 5 in numpy: (m00, ca, cb, area, a, b, c, m3) of the blob on the floor plane
+    (e1, e2 its orthonormal basis), or None when a ray misses the plane or nothing weighs.
+    a, b, c: the plane covariance with the pixel-square term; m3: the third moment along the
+    principal axis. ``moments_kernel`` is the same arithmetic compiled."""
+    rows, cols = np.nonzero(weights)
+    wts = weights[rows, cols].astype(np.float64)
+    # body ray (z = 1) through each pixel centre (continuous convention: index + 0.5)
+    rx = -((rows + (y0 + 0.5)) - cy) / f
+    ry = ((cols + (x0 + 0.5)) - cx) / f
+    s = nx * rx + ny * ry + nz                       # n . r; the plane point is r / (n . r)
+    if np.any(s <= 1e-6):
+        return None
+    inv_s = 1.0 / s
+    pa = (e1[0] * rx + e1[1] * ry + e1[2]) * inv_s
+    pb = (e2[0] * rx + e2[1] * ry + e2[2]) * inv_s
+    # plane area of a pixel: (1/f^2) / (n . r)^3 (central projection onto a plane at unit distance)
+    wa = wts * inv_s ** 3
+    m00 = float(wa.sum())
+    if m00 <= 0.0:
+        return None
+    ca, cb = float((wa * pa).sum()) / m00, float((wa * pb).sum()) / m00
+    da, db = pa - ca, pb - cb
+    # variances; + 1/12 px^2 (in plane units at the centroid): each pixel is a square, not a point
+    pix2 = (1.0 / f) ** 2 / 12.0 * (float(wa.sum() / wts.sum()) ** (2.0 / 3.0))
+    a = float((wa * da * da).sum()) / m00 + pix2
+    b = float((wa * da * db).sum()) / m00
+    c = float((wa * db * db).sum()) / m00 + pix2
+    theta = 0.5 * math.atan2(2.0 * b, a - c)
+    along = da * math.cos(theta) + db * math.sin(theta)
+    return m00, ca, cb, float(wts.sum()), a, b, c, float((wa * along ** 3).sum())
+
+
+_MOMENTS_KERNEL = None      # autopilot.vision.moments_kernel.KERNEL once use_compiled_moments() is called
+
+
+def use_compiled_moments(enable: bool = True) -> bool:
+    """Take the floor-plane moments with the compiled kernel (``moments_kernel``; numba) from
+    now on, in this process; True when it is in use. Opt-in: quad-sitl turns it on beside its
+    compiled physics; without numba the numpy form stays."""
+    global _MOMENTS_KERNEL
+    if not enable:
+        _MOMENTS_KERNEL = None
+        return False
+    from . import moments_kernel
+
+    if moments_kernel.warm():
+        _MOMENTS_KERNEL = moments_kernel.KERNEL
+    return _MOMENTS_KERNEL is not None

@@ -177,3 +177,37 @@ def test_camera_failures(renderer):
     assert r.render((0, 0, -1.0), q) is not None
     with pytest.raises(ValueError):
         r.render((float("nan"), 0, -1.0), q)
+
+
+def test_compiled_moments_give_the_numpy_features(renderer):
+    """quad-sitl takes the floor-plane moments with the compiled kernel
+    (autopilot.vision.moments_kernel); they are the numpy form's to round-off, on the accuracy
+    poses above and on random tilted views (detections and misses alike)."""
+    from autopilot.vision import extractor, moments_kernel
+
+    if moments_kernel.KERNEL is None:
+        pytest.skip("numba not available")
+    was = extractor._MOMENTS_KERNEL
+    rng = np.random.default_rng(11)
+    views = [(quat_from_euler(*(math.radians(a) for a in p[:3])), (p[3], p[4], 0.0), math.radians(p[5]))
+             for p in POSES]
+    for _ in range(60):
+        euler = rng.uniform(-0.45, 0.45, 3) * (1.0, 1.0, 7.0)
+        views.append((quat_from_euler(*euler), (*rng.uniform(-0.6, 0.6, 2), 0.0), rng.uniform(-math.pi, math.pi)))
+    try:
+        detections = 0
+        for q, target, heading in views:
+            img = renderer.render((0.0, 0.0, -float(rng.uniform(0.6, 1.5))), q, target, heading)
+            extractor.use_compiled_moments(False)
+            ref = extract_target(img, intr=renderer.intr, down_body=down_in_body(q))
+            assert extractor.use_compiled_moments(True)
+            got = extract_target(img, intr=renderer.intr, down_body=down_in_body(q))
+            assert (ref is None) == (got is None)
+            if ref is None:
+                continue
+            detections += 1
+            for name in ("u", "v", "length_px", "heading", "area_px", "bbox_w", "bbox_h", "bbox_left", "bbox_top"):
+                assert getattr(got, name) == pytest.approx(getattr(ref, name), rel=1e-12, abs=1e-9), name
+        assert detections >= 40
+    finally:
+        extractor._MOMENTS_KERNEL = was
