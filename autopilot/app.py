@@ -131,7 +131,8 @@ class Autopilot:
         self._answered = False
 
         # state seen by telemetry (the VehicleView of services.telemetry)
-        self.estimate = None
+        self._estimate = None
+        self._estimate_due = False      # lockstep: the NavEstimate of the last sample is built when read
         self.time_usec = 0
         self.time_boot_ms = 0
         self.battery_v = math.nan
@@ -182,6 +183,24 @@ class Autopilot:
         self._t_rx_ns = 0
 
     # ------------------------------------------------------------------ VehicleView for telemetry
+    @property
+    def estimate(self):
+        """The estimator's NavEstimate after the last sample (None before the first).
+
+        Lockstep builds it only when something reads it (telemetry at its stream rates, the
+        pre-arm check, commands): the filter does not change between samples, so it is the
+        estimate the sample left, and most samples need none (the command reads the filter's
+        FlightEstimate)."""
+        if self._estimate_due:
+            self._estimate_due = False
+            self._estimate = self.ekf.output()
+        return self._estimate
+
+    @estimate.setter
+    def estimate(self, value) -> None:
+        self._estimate = value
+        self._estimate_due = False
+
     @property
     def armed(self) -> bool:
         return self.commander.armed
@@ -417,7 +436,7 @@ class Autopilot:
                 ekf.predict_covariance()
                 if sample.mag is not None:
                     ekf.update_mag(sample.mag)
-            self.estimate = ekf.output()
+            self._estimate_due = True          # built when read (telemetry, checks), not per sample
             self.after_send_cpu.add(time.thread_time_ns() - t_sent_cpu)
 
     # ------------------------------------------------------------------ checks

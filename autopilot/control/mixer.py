@@ -72,7 +72,7 @@ class MixerStatus:
 class Mixer:
     """Allocation table; ``mix`` runs on the hot path with plain floats."""
 
-    __slots__ = ("n", "roll_factors", "pitch_factors", "yaw_factors", "last_status")
+    __slots__ = ("n", "roll_factors", "pitch_factors", "yaw_factors", "last_status", "_yaw_pairs")
 
     def __init__(self, roll_factors: Sequence[float], pitch_factors: Sequence[float],
                  yaw_factors: Sequence[float]) -> None:
@@ -83,6 +83,9 @@ class Mixer:
         self.roll_factors = tuple(float(v) for v in roll_factors)
         self.pitch_factors = tuple(float(v) for v in pitch_factors)
         self.yaw_factors = tuple(float(v) for v in yaw_factors)
+        yf = self.yaw_factors
+        # the rotor pairs whose yaw difference can be non-zero (equal factors give exactly 0)
+        self._yaw_pairs = tuple((i, j) for i in range(n) for j in range(n) if yf[i] != yf[j])
         self.last_status = MixerStatus(False, 1.0, 1.0, 0.0)
 
     @classmethod
@@ -142,14 +145,13 @@ class Mixer:
         else:
             # 2. add yaw, as much as still fits beside roll/pitch
             k = 1.0
-            for i in range(n):
-                for j in range(n):
-                    dy = yw[i] - yw[j]
-                    if dy > 1e-12:
-                        # (rp_i + k yw_i) - (rp_j + k yw_j) <= 1
-                        limit = (1.0 - (rp[i] - rp[j])) / dy
-                        if limit < k:
-                            k = limit
+            for i, j in self._yaw_pairs:
+                dy = yw[i] - yw[j]
+                if dy > 1e-12:
+                    # (rp_i + k yw_i) - (rp_j + k yw_j) <= 1
+                    limit = (1.0 - (rp[i] - rp[j])) / dy
+                    if limit < k:
+                        k = limit
             if k < 1.0:
                 yaw_scale = max(0.0, k)
                 yw = [v * yaw_scale for v in yw]
@@ -162,7 +164,7 @@ class Mixer:
             shifted = 1.0 - u_max
         if shifted + u_min < 0.0:
             shifted = -u_min
-        out = tuple(min(1.0, max(0.0, shifted + v)) for v in u)
+        out = tuple([min(1.0, max(0.0, shifted + v)) for v in u])
         self.last_status = MixerStatus(rp_scale < 1.0 or yaw_scale < 1.0 or shifted != thrust,
                                        rp_scale, yaw_scale, shifted)
         return out

@@ -65,6 +65,10 @@ class Ekf:
         self._F = np.eye(N_STATES)
         self._Q = np.zeros((N_STATES, N_STATES))
         self._H = {k: np.zeros((k, N_STATES)) for k in (1, 2, 3)}
+        # the magnetic heading's Jacobian is constant: a left-multiplied rotation about NED down
+        # adds to the Z-Y-X yaw exactly
+        self._H_mag = np.zeros((1, N_STATES))
+        self._H_mag[0, I_TH + 2] = 1.0
         self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
         self.counters: dict[str, int] = {}
         self._flight = FlightEstimate()     # reused by flight_estimate() every sample
@@ -265,6 +269,8 @@ class Ekf:
             h = H[0]
             if residual is None:
                 y0 = float(z[0]) - float(hx[0])
+            elif residual is _wrapped_residual:
+                y0 = m.wrap_pi(float(z[0]) - float(hx[0]))    # the same, without two arrays a sample
             else:
                 y0 = float(residual(np.array(z, dtype=float), np.array(hx, dtype=float))[0])
             kernels = ekf_kernels.KERNELS
@@ -465,9 +471,7 @@ class Ekf:
         p = self.params
         roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(self._q))
         meas = m.mag_heading(mx, my, mz, roll, pitch, p.mag_declination)
-        H = self._H[1]
-        H.fill(0.0)
-        H[0, I_TH + 2] = 1.0  # left-multiplied rotation about NED down adds to the Z-Y-X yaw exactly
+        H = self._H_mag
         # the levelling uses the estimated tilt: a tilt error e moves the heading by up to
         # tan(inclination) e, so that much of the tilt variance is added to the noise
         b_h2 = mx * mx + my * my + mz * mz
