@@ -238,7 +238,10 @@ class Runner:
                 # computing meanwhile (on the other CPU), so it costs the loop nothing there.
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
-                self.cost_link += perf_counter() - t1
+                t3 = perf_counter()
+                sim.prepare()                    # the next step's command-free part (the wind)
+                self.cost_physics += perf_counter() - t3
+                self.cost_link += t3 - t1
                 self.cost_sample += t1 - t0
                 self._tick += 1
                 if self._tick % CONTROL_POLL_TICKS == 0:

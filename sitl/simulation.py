@@ -241,6 +241,8 @@ class Simulation:
         self._last: TickOutput | None = None
         self._last_range: float | None = None
         self._wind_now = self.wind.steady
+        self._prepared_us = -1           # prepare(): the time_usec its wind was drawn for
+        self._prepared_wind = self._wind_now
         self._zero = (0.0,) * len(vehicle.airframe.rotors)
 
         self.params = params if params is not None else SimParams(
@@ -328,10 +330,11 @@ class Simulation:
             cmds = [c if 0.0 <= c <= 1.0 else (0.0 if not c > 0.0 else 1.0) for c in commands[:n]]
         else:
             cmds = self._zero
-        vn, ve, vd = dyn.velocity
-        wind = self._wind_now
-        airspeed = math.sqrt((vn - wind[0]) ** 2 + (ve - wind[1]) ** 2 + (vd - wind[2]) ** 2)
-        wind = self.wind.sample(self.imu_dt, airspeed)
+        if self._prepared_us == self.time_usec:
+            wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
+        else:
+            wind = self._next_wind()
+        self._prepared_us = -1
         self._wind_now = wind
         battery = self.battery
         ratio = battery.voltage / self.vehicle.airframe.voltage_ref
@@ -341,6 +344,24 @@ class Simulation:
         battery.step(self.imu_dt, dyn.total_current(battery.voltage, scale))
         self.target.step(self.imu_dt)
         self.time_usec += self.imu_period_us
+
+    def _next_wind(self) -> tuple[float, float, float]:
+        """The wind of the coming IMU period: the turbulence advanced at the current airspeed."""
+        vn, ve, vd = self.dynamics.velocity
+        wind = self._wind_now
+        airspeed = math.sqrt((vn - wind[0]) ** 2 + (ve - wind[1]) ** 2 + (vd - wind[2]) ** 2)
+        return self.wind.sample(self.imu_dt, airspeed)
+
+    def prepare(self) -> None:
+        """Work of the next ``advance`` that does not depend on the motor commands, done now:
+        the wind of the coming period (its turbulence filter's coefficients follow the
+        airspeed, so they are recomputed nearly every tick). quad-sitl calls this once the
+        sample is out, while the autopilot computes the command, so it is off the lockstep's
+        critical path. The same draws in the same order, so the same flight; a ``SIM_WIND_*``
+        / ``SIM_GUST`` change that arrives after it takes effect one IMU period later."""
+        if self._prepared_us != self.time_usec:
+            self._prepared_wind = self._next_wind()
+            self._prepared_us = self.time_usec
 
     def sample(self) -> TickOutput:
         """The messages due at the current time (computed once per tick)."""

@@ -195,3 +195,24 @@ def test_ned_to_geodetic_near_the_origin():
     lat, lon, alt = ned_to_geodetic(47.397742, 8.545594, 0.0, 111.0, 0.0, -2.0)
     assert lat - 47.397742 == pytest.approx(111.0 / 6378137.0 * 180 / math.pi)
     assert lon == 8.545594 and alt == 2.0
+
+
+def test_prepare_is_the_same_flight(configs):
+    """quad-sitl draws the next period's wind (prepare) while the autopilot computes: the same
+    draws in the same order, so the very same outputs, resends (repeated samples) included."""
+    vehicle, world = configs
+    plain = make(configs, 4, SIM_GUST=0.4, SIM_WIND_N=0.5)
+    early = make(configs, 4, SIM_GUST=0.4, SIM_WIND_N=0.5)
+    hover = command_for_omega(vehicle.airframe, hover_omega(vehicle.airframe, world.gravity))
+    for k in range(600):
+        a = plain.sample()
+        early.prepare()
+        b = early.sample()
+        early.prepare()                          # twice, as after a resend: drawn once
+        assert early.sample() == b
+        assert a.hil_sensor == b.hil_sensor and a.truth == b.truth
+        cmds = [hover * (1.05 if k < 200 else 1.0) + 0.01 * math.sin(0.05 * k + i) for i in range(4)]
+        plain.advance(cmds, True)
+        early.advance(cmds, True)
+    assert plain.dynamics.position == early.dynamics.position
+    assert plain.wind.last == early.wind.last and plain.wind.last != plain.wind.steady
