@@ -11,9 +11,13 @@ from mavio import fastparse
 from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
-__all__ = ["SimLink"]
+__all__ = ["SimLink", "SIM_STREAM"]
 
 _LOCKSTEP_FLAG = 1
+# what the simulator streams every tick (decoded directly: the same checks and messages)
+SIM_STREAM = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_optical_flow_message,
+              mavlink.MAVLink_distance_sensor_message, mavlink.MAVLink_landing_target_message,
+              mavlink.MAVLink_battery_status_message)
 
 
 class SimLink:
@@ -29,8 +33,8 @@ class SimLink:
         self._zero = [0.0] * 16
         self._controls = [0.0] * 16
         self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
-        # the lockstep sample decoded directly (the same checks and message; mavio.fastparse)
-        fastparse.install(self.link.mav, mavlink.MAVLink_hil_sensor_message)
+        # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse)
+        fastparse.install(self.link.mav, *SIM_STREAM)
 
     def fileno(self) -> int:
         return self.link.fileno()

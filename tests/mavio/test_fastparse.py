@@ -13,6 +13,8 @@ from mavio.fastparse import FrameDecoder, FrameRejected, install
 from mavio.link import mavlink, open_link
 from mavio.signing import enable_signing, rejections
 
+from autopilot.services.sim_link import SIM_STREAM
+
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 
@@ -73,8 +75,24 @@ def _counters(mav):
 
 def _random_frames(mav, sink, rng, n):
     for _ in range(n):
-        kind = rng.randrange(3)
-        if kind == 0:
+        kind = rng.randrange(7)
+        u = lambda: rng.choice((0.0, rng.uniform(-10, 10)))   # noqa: E731 - zeros test the truncation
+        if kind == 3:
+            mav.hil_optical_flow_send(rng.randrange(2**63), rng.randrange(256), rng.randrange(2**32), u(), u(), u(),
+                                      u(), u(), rng.randrange(-2**15, 2**15), rng.randrange(256), rng.randrange(2**32),
+                                      u())
+        elif kind == 4:
+            mav.distance_sensor_send(rng.randrange(2**32), rng.randrange(65536), rng.randrange(65536),
+                                     rng.randrange(65536), rng.randrange(256), rng.randrange(256), 25,
+                                     rng.randrange(256), u(), u(), [u() for _ in range(4)], rng.choice((0, 100)))
+        elif kind == 5:
+            mav.landing_target_send(rng.randrange(2**63), 0, rng.randrange(256), u(), u(), u(), u(), u(), u(), u(), u(),
+                                    [u() for _ in range(4)], rng.randrange(256), rng.randrange(2))
+        elif kind == 6:
+            mav.battery_status_send(0, 0, 1, rng.randrange(-2**15, 2**15), [rng.choice((0, 65535, rng.randrange(65536)))
+                                                                           for _ in range(10)],
+                                    -1, -1, -1, rng.randrange(-1, 101), 0, 0, [0, rng.randrange(65536), 0, 0], 0, 0)
+        elif kind == 0:
             controls = [rng.choice((0.0, rng.uniform(-1, 1))) for _ in range(16)]
             mav.hil_actuator_controls_send(rng.randrange(2**63), controls, rng.randrange(256),
                                            rng.choice((0, 1, rng.randrange(2**63))))
@@ -91,10 +109,11 @@ def _random_frames(mav, sink, rng, n):
 def test_same_messages_and_refusals_as_pymavlink(key):
     rng = random.Random(7)
     enc, sink = _encoder(key)
-    frames = _random_frames(enc, sink, rng, 300)
+    frames = _random_frames(enc, sink, rng, 500)
     decoders = {cls.id: FrameDecoder(cls) for cls in (mavlink.MAVLink_hil_actuator_controls_message,
                                                       mavlink.MAVLink_hil_sensor_message,
-                                                      mavlink.MAVLink_statustext_message)}
+                                                      mavlink.MAVLink_statustext_message,
+                                                      *SIM_STREAM)}
     ref, fast = _receiver(key), _receiver(key)
     corrupted = 0
     for frame in frames:
@@ -118,6 +137,7 @@ def test_same_messages_and_refusals_as_pymavlink(key):
                 _same(a, b)
             assert _counters(ref) == _counters(fast)
     assert corrupted > 100               # the flips did reach the checks
+    assert {f[7] for f in frames} >= {c.id & 0xFF for c in SIM_STREAM}   # every kind was drawn
 
 
 def test_signing_policy_unsigned_wrong_key_and_replay():
