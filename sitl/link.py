@@ -99,6 +99,11 @@ class AutopilotLink:
         self.last_actuator_wall = 0.0
         self._batch = _FrameBatch()
         self._hil_sensor = FramePacker(self.mav, mavlink.MAVLink_hil_sensor_message)
+        # the other lockstep-stream frames at 30-50 Hz, packed directly too (byte for byte
+        # pymavlink's: tests/sitl/test_link_frames.py)
+        self._flow = FramePacker(self.mav, mavlink.MAVLink_hil_optical_flow_message)
+        self._range = FramePacker(self.mav, mavlink.MAVLink_distance_sensor_message)
+        self._landing_target = FramePacker(self.mav, mavlink.MAVLink_landing_target_message)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -121,12 +126,15 @@ class AutopilotLink:
 
     def _encode_tick(self, out: TickOutput) -> None:
         mav = self.mav
+        write = mav.file.write
         t = out.time_usec
         if out.flow is not None:
             f = out.flow.sample
-            mav.hil_optical_flow_send(t, 0, f.integration_time_us, f.integrated_x, f.integrated_y,
-                                      f.integrated_xgyro, f.integrated_ygyro, f.integrated_zgyro,
-                                      int(round(out.hil_sensor.temperature * 100.0)), f.quality, 0, f.distance)
+            # wire order (the fields of hil_optical_flow_send: t, sensor_id 0, integration time,
+            # the five integrals, temperature, quality, time_delta_distance_us 0, distance)
+            write(self._flow.pack(t, f.integration_time_us, f.integrated_x, f.integrated_y, f.integrated_xgyro,
+                                  f.integrated_ygyro, f.integrated_zgyro, 0, f.distance,
+                                  int(round(out.hil_sensor.temperature * 100.0)), 0, f.quality))
         if out.distance is not None:
             r = out.distance
             if r.distance is None:
@@ -134,12 +142,17 @@ class AutopilotLink:
             else:
                 current, quality = int(round(r.distance * 100.0)), 100
             cov = min(254, int(round((r.std * 100.0) ** 2)))
-            mav.distance_sensor_send(t // 1000, int(round(r.min_distance * 100.0)), int(round(r.max_distance * 100.0)),
-                                     current, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
-                                     mavlink.MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0),
-                                     quality)
+            write(self._range.pack(t // 1000, int(round(r.min_distance * 100.0)), int(round(r.max_distance * 100.0)),
+                                   current, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                   mavlink.MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                   quality))
         if out.frame is not None and out.frame.landing_target is not None:
-            mav.landing_target_send(out.frame.time_usec, **out.frame.landing_target)
+            lt = out.frame.landing_target
+            q = lt["q"]
+            write(self._landing_target.pack(out.frame.time_usec, lt["angle_x"], lt["angle_y"], lt["distance"],
+                                            lt["size_x"], lt["size_y"], lt["target_num"], lt["frame"], lt["x"],
+                                            lt["y"], lt["z"], q[0], q[1], q[2], q[3], lt["type"],
+                                            lt["position_valid"]))
         if out.battery is not None:
             b = out.battery.status
             mv = max(0, min(65534, b.voltage_mv))
