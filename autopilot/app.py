@@ -23,6 +23,7 @@ import time
 from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode, PrearmInputs, Severity,
                                  mode_from_px4, prearm_failures)
 from autopilot.control import Cascade, Mixer, frame_rotors
+from autopilot.control import kernels as control_kernels
 from autopilot.estimation import Ekf, ekf_kernels
 from autopilot.hardware import MAV_COMP_ID_CAMERA
 from autopilot.inputs import InputGate, InputLimits, Verdict
@@ -120,6 +121,10 @@ class Autopilot:
         self.commander = Commander(CommanderConfig.from_params(p))
         self.navigator = Navigator(NavigatorConfig.from_params(p))
         self.cascade = Cascade(p.control_params(), self._mixer(), gravity=p["EKF_GRAV"])
+        if profile == "sitl" and control_kernels.enable():
+            # the cascade's numerics in one compiled call a sample (~20 us less on the lockstep
+            # critical path); a companion computer (hardware) keeps the loop objects, without numba
+            self.cascade.use_kernel()
         self._frame_pending = False
         # lockstep (the sitl profile): what the command does not need runs after it is sent;
         # a board (hardware) reads the estimate while sending its setpoint, so it keeps one order

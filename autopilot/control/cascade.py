@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+from . import kernels as _k
 from .altitude import AltitudeControl
 from .attitude import AttitudeControl
 from .mixer import Mixer
@@ -70,6 +71,104 @@ class Cascade:
         self._last_motors = self._zero
         self.rejected = 0          # samples whose input was not finite (the last command was held)
         self.status: ControlStatus | None = None
+        self._kernel = None        # the compiled step (use_kernel), else the loop objects run
+        self._k_mixer = None
+
+    # -- the compiled step (kernels.py): the same numerics over arrays, for the lockstep path
+    def use_kernel(self) -> bool:
+        """Run ``update`` through ``kernels.cascade_step`` from now on (when kernels.enable()
+        found numba; False otherwise). The loop objects keep the gains and limits (their
+        setters validate them); the compiled step keeps the loops' state, so ``rate``,
+        ``horizontal``, ``altitude`` and ``mixer.last_status`` are not updated meanwhile:
+        ``status`` is the cascade's output either way."""
+        if _k.KERNELS is None:
+            return False
+        import numpy as np
+
+        self._np = np
+        self._S = np.zeros(_k.N_STATE)
+        self._G = np.zeros(_k.N_GAINS)
+        self._C = np.zeros(_k.N_CONST)
+        self._IN = np.zeros(_k.N_IN)
+        self._load_state()
+        self._pack_constants()
+        self._kernel = _k.KERNELS["cascade_step"]
+        self._k_mixer = None
+        return True
+
+    def _pids(self):
+        return (*self.rate._pids, self.horizontal._pid_n, self.horizontal._pid_e, self.altitude._pid)
+
+    def _pack_constants(self) -> None:
+        G, C = self._G, self._C
+        for k, pid in enumerate(self._pids()):
+            G[8 * k:8 * k + 8] = (pid.kp, pid.ki, pid.kd, pid.i_limit, pid.out_min, pid.out_max, pid.d_cutoff_hz,
+                                  pid._d_tau)
+        r, a, h, z, p = self.rate, self.attitude, self.horizontal, self.altitude, self.params
+        C[_k.C_RATE_FF:_k.C_RATE_FF + 3] = r._ff
+        C[_k.C_ATT_GAIN:_k.C_ATT_GAIN + 3] = a._gain
+        C[_k.C_YAW_WEIGHT] = a._yaw_weight
+        C[_k.C_RATE_LIMIT:_k.C_RATE_LIMIT + 3] = a._rate_limit
+        C[_k.C_POS_P], C[_k.C_POS_I], C[_k.C_I_ZONE] = h._pos_p, h._pos_i, h._i_zone
+        C[_k.C_POS_I_LIM], C[_k.C_VEL_MAX], C[_k.C_ACC_MAX] = h._pos_integral[2], h._vel_max, h._acc_max
+        C[_k.C_VEL_UP], C[_k.C_VEL_DN], C[_k.C_ERR_MAX], C[_k.C_SP_ACC] = z._vel_up, z._vel_dn, z._err_max, z._sp_acc
+        C[_k.C_VIS_W], C[_k.C_FOCAL], C[_k.C_LENGTH] = z._vis_w, z._focal, z._length
+        C[_k.C_GRAVITY], C[_k.C_THR_HOVER], C[_k.C_TILT_MAX] = self.gravity, p.MPC_THR_HOVER, p.MPC_TILTMAX_AIR
+        C[_k.C_THR_MIN], C[_k.C_THR_MAX] = p.MPC_THR_MIN, p.MPC_THR_MAX
+
+    def _load_state(self) -> None:
+        """The loop objects' state into the compiled step's (when it takes over)."""
+        S = self._S
+        for k, pid in enumerate(self._pids()):
+            S[5 * k:5 * k + 5] = (pid._integral, pid._prev_error, pid._d_filtered, float(pid._has_prev), pid._output)
+        r, h, z = self.rate, self.horizontal, self.altitude
+        S[_k.S_RATE_PREV:_k.S_RATE_PREV + 3] = r._prev_rates
+        S[_k.S_RATE_HAS_PREV] = float(r._has_prev)
+        S[_k.S_RATE_OUT:_k.S_RATE_OUT + 3] = r._output
+        S[_k.S_POS_INT:_k.S_POS_INT + 2] = h._pos_integral[:2]
+        S[_k.S_PREV_VEL:_k.S_PREV_VEL + 2] = h._prev_vel
+        S[_k.S_HOR_HAS_PREV] = float(h._has_prev)
+        S[_k.S_VEL_SP:_k.S_VEL_SP + 2] = h.vel_sp
+        S[_k.S_HOR_LIMITED] = float(h.limited)
+        S[_k.S_ALT_SP], S[_k.S_ALT_SP_VALID], S[_k.S_ALT_SP_RATE] = z._sp, float(z._sp_valid), z._sp_rate
+        S[_k.S_ALT_VISION] = math.nan if z.vision_height is None else z.vision_height
+        S[_k.S_MIX_SATURATED] = float(self._mixer_saturated)
+        S[_k.S_TILT_LIMITED] = float(self._tilt_limited)
+
+    def _update_compiled(self, dt: float, inp: ControlInput, sp: ControlSetpoint, grounded: bool, p):
+        mixer = self.mixer
+        if self._k_mixer is not mixer:           # a new airframe table (CA_* applied at a disarm)
+            np = self._np
+            yf = mixer.yaw_factors
+            pairs = [(i, j) for i in range(mixer.n) for j in range(mixer.n) if yf[i] != yf[j]]
+            self._k_tables = (np.array(mixer.roll_factors), np.array(mixer.pitch_factors), np.array(yf),
+                              np.array(pairs, dtype=np.int64).reshape(-1, 2))
+            self._OUT = np.zeros(_k.N_OUT + mixer.n)
+            self._k_mixer = mixer
+        nan = math.nan
+        IN = self._IN
+        q, rates, vel = inp.q, inp.rates, inp.vel_ned
+        descend = sp.descend_rate if sp.descend_rate is not None else \
+            (p.MPC_LAND_SPEED if sp.height_sp is None else None)
+        ff = sp.attitude_ff
+        IN[:] = (dt, q[0], q[1], q[2], q[3], inp.roll, inp.pitch, rates[0], rates[1], rates[2], vel[0], vel[1],
+                 inp.height, inp.climb_rate, nan if inp.target_size_px is None else inp.target_size_px,
+                 1.0 if sp.horizontal == "level" else 0.0, sp.pos_err_ne[0], sp.pos_err_ne[1], sp.vel_ff_ne[0],
+                 sp.vel_ff_ne[1], sp.acc_ff_ne[0], sp.acc_ff_ne[1], nan if sp.height_sp is None else sp.height_sp,
+                 nan if descend is None else descend, sp.yaw_sp, 0.0 if ff is None else 1.0,
+                 0.0 if ff is None else ff[0], 0.0 if ff is None else ff[1], 1.0 if grounded else 0.0)
+        rf, pf, yf, pairs = self._k_tables
+        OUT = self._OUT
+        self._kernel(self._S, self._G, self._C, rf, pf, yf, pairs, IN, OUT)
+        o = OUT.tolist()
+        motors = tuple(o[_k.O_MOTORS:])
+        vision = o[_k.O_VISION]
+        status = ControlStatus((o[0], o[1]), (o[2], o[3]), o[4], o[5], o[6], o[7], o[8], (o[9], o[10], o[11], o[12]),
+                               o[13], (o[14], o[15], o[16]), (o[17], o[18], o[19]), o[20] != 0.0,
+                               None if vision != vision else vision)
+        self.status = status
+        self._last_motors = motors
+        return motors, status
 
     def set_params(self, p: ControlParams) -> None:
         """Apply a (validated) parameter set to every loop; the loops keep their state."""
@@ -91,6 +190,8 @@ class Cascade:
         self.altitude.set_limits(p.MPC_Z_VEL_MAX_UP, p.MPC_Z_VEL_MAX_DN, p.MPC_Z_ERR_MAX,
                                  p.MPC_ACC_UP_MAX, p.MPC_ACC_DOWN_MAX, p.MPC_Z_SP_ACC)
         self.altitude.set_vision(p.TRK_Z_VIS_W, p.TRK_FOCAL_PX, p.TRK_TGT_LEN)
+        if getattr(self, "_kernel", None) is not None:
+            self._pack_constants()
 
     def reset(self) -> None:
         self.rate.reset()
@@ -100,6 +201,8 @@ class Cascade:
         self._tilt_limited = False
         self._last_motors = self._zero
         self.status = None
+        if self._kernel is not None:
+            self._load_state()        # the loops just reset: their state is the compiled step's again
 
     def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus]:
         """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints.
@@ -121,6 +224,8 @@ class Cascade:
         # collective at its floor on the last sample (on the ground): the horizontal I holds
         last = self.status
         grounded = last is not None and last.thrust_sp <= p.MPC_THR_MIN + 1e-9
+        if self._kernel is not None:
+            return self._update_compiled(dt, inp, sp, grounded, p)
 
         # -- vertical: u_z (eqs. 14-16)
         u_z = self.altitude.update(inp.height, inp.climb_rate, dt, height_sp=sp.height_sp,
