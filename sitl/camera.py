@@ -34,6 +34,7 @@ TARGET_BGR = (40.0, 200.0, 40.0)
 WALL_BGR = (95, 105, 105)
 DEFAULT_TARGET_LENGTH = 0.20
 _SUPERSAMPLE = 4
+_TARGET_BGR32 = np.array(TARGET_BGR, np.float32)
 
 
 def _f(default, lo, hi, doc):
@@ -158,6 +159,8 @@ class CameraRenderer(FailureMixin):
         self._rng = rng if rng is not None else np.random.default_rng(self.cfg.seed + 1)
         self._noise = self._make_noise(8)
         self._inject = FailureInjector(lambda img, b: img, None)
+        self._buffer: np.ndarray | None = None     # the window frames' buffer (_window_frame)
+        self._dirty: tuple[int, int, int, int] | None = None   # what the last window frame drew there
 
     def _make_noise(self, count: int):
         std = self.cfg.noise_std
@@ -226,14 +229,20 @@ class CameraRenderer(FailureMixin):
             frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_NEAREST, borderMode=border)
         else:
             x0, y0, x1, y1 = roi
-            frame = np.zeros((H, W, 3), np.uint8)
+            frame = self._window_frame(H, W)
             frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, _translate(-x0, -y0) @ h_idx, (x1 - x0, y1 - y0),
                                                       flags=cv2.INTER_NEAREST, borderMode=border)
-        self._paint_above_horizon(frame, q, pd)
+            dirty = roi
+        if self._paint_above_horizon(frame, q, pd) and roi is not None:
+            dirty = (0, 0, W, H)
         if target_pos_ned is not None:
             check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
             check_finite("CameraRenderer.render target_heading", target_heading)
-            self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading)
+            box = self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading)
+            if box is not None and roi is not None:
+                dirty = (min(dirty[0], box[0]), min(dirty[1], box[1]), max(dirty[2], box[2]), max(dirty[3], box[3]))
+        if roi is not None:
+            self._dirty = dirty
         if self._noise and self.noise_scale > 0.0:
             pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
             if roi is not None:
@@ -250,6 +259,19 @@ class CameraRenderer(FailureMixin):
                 view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
 
+    def _window_frame(self, H: int, W: int) -> np.ndarray:
+        """The frame a window is drawn into: one buffer, reused, black but for the window
+        (what the previous window frame drew is cleared). A fresh 230 kB black frame per
+        frame cost a memset of it, and with it much of the cache the lockstep loop runs in."""
+        buf = self._buffer
+        if buf is None or buf.shape[0] != H or buf.shape[1] != W:
+            buf = self._buffer = np.zeros((H, W, 3), np.uint8)
+        elif self._dirty is not None:
+            x0, y0, x1, y1 = self._dirty
+            buf[y0:y1, x0:x1] = 0
+        self._dirty = None
+        return buf
+
     def _border_mode(self, h_idx: np.ndarray) -> int:
         """BORDER_WRAP only when the view needs it: OpenCV's wrapped path costs about twice
         the plain one.  When every image corner sees the floor inside the texture (two texels
@@ -258,22 +280,31 @@ class CameraRenderer(FailureMixin):
         the convex hull of its corners' footprints)."""
         W, H = self.intr.width, self.intr.height
         n_rows, n_cols = self.texture.shape[:2]
-        try:
-            inv = np.linalg.inv(h_idx)
-        except np.linalg.LinAlgError:
+        # the inverse by its adjugate, in floats (numpy's inv of a 3x3 costs more than the
+        # rest of this test); a corner within round-off of the margin may go either way:
+        # two texels inside, both borders give the same pixels
+        (a, b, c), (d, e, f), (g, h, i) = h_idx.tolist()
+        co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+        det = a * co_a + b * co_b + c * co_c
+        if det == 0.0 or not math.isfinite(det):
             return cv2.BORDER_WRAP
-        corners = np.array([[-0.5, -0.5, 1.0], [W - 0.5, -0.5, 1.0], [W - 0.5, H - 0.5, 1.0], [-0.5, H - 0.5, 1.0]])
-        tex = corners @ inv.T
-        w = tex[:, 2]
-        if not (w > 1e-9).all():
-            return cv2.BORDER_WRAP       # a corner above the horizon: the footprint is unbounded
-        x, y = tex[:, 0] / w, tex[:, 1] / w
-        if x.min() >= 2.0 and y.min() >= 2.0 and x.max() <= n_cols - 3.0 and y.max() <= n_rows - 3.0:
-            return cv2.BORDER_REPLICATE
-        return cv2.BORDER_WRAP
+        k = 1.0 / det
+        inv = ((co_a * k, (c * h - b * i) * k, (b * f - c * e) * k),
+               (co_b * k, (a * i - c * g) * k, (c * d - a * f) * k),
+               (co_c * k, (b * g - a * h) * k, (a * e - b * d) * k))
+        for u, v in ((-0.5, -0.5), (W - 0.5, -0.5), (W - 0.5, H - 0.5), (-0.5, H - 0.5)):
+            w = inv[2][0] * u + inv[2][1] * v + inv[2][2]
+            if not w > 1e-9:
+                return cv2.BORDER_WRAP   # a corner above the horizon: the footprint is unbounded
+            x = (inv[0][0] * u + inv[0][1] * v + inv[0][2]) / w
+            y = (inv[1][0] * u + inv[1][1] * v + inv[1][2]) / w
+            if not (2.0 <= x <= n_cols - 3.0 and 2.0 <= y <= n_rows - 3.0):
+                return cv2.BORDER_WRAP
+        return cv2.BORDER_REPLICATE
 
-    def _paint_above_horizon(self, frame: np.ndarray, q, pd: float) -> None:
-        """Where a pixel's ray does not go down to the floor, the warp means nothing: wall."""
+    def _paint_above_horizon(self, frame: np.ndarray, q, pd: float) -> bool:
+        """Where a pixel's ray does not go down to the floor, the warp means nothing: wall.
+        True if something was painted."""
         intr = self.intr
         r2 = rotation_matrix(q)[2]
         f, cx, cy = intr.f, intr.cx, intr.cy
@@ -283,13 +314,16 @@ class CameraRenderer(FailureMixin):
         margin = 1e-3   # rays this close to horizontal hit the floor beyond any sensible range
         corners = [(0.0, 0.0), (float(intr.width), 0.0), (float(intr.width), float(intr.height)), (0.0, float(intr.height))]
         if min(a * u + b * v + c for u, v in corners) > margin:
-            return
+            return False
         region = _clip_halfplane(corners, a, b, c - margin)
         if len(region) >= 3:
             pts = np.array([[(u - 0.5) * 16.0, (v - 0.5) * 16.0] for u, v in region], np.int32)
             cv2.fillPoly(frame, [pts], WALL_BGR, lineType=cv2.LINE_8, shift=4)
+            return True
+        return False
 
-    def _draw_arrow(self, frame: np.ndarray, vpos, q, target_pos_ned, target_heading: float) -> None:
+    def _draw_arrow(self, frame: np.ndarray, vpos, q, target_pos_ned, target_heading: float):
+        """The arrow blended into ``frame``; returns the (x0, y0, x1, y1) it drew in, or None."""
         intr = self.intr
         r = rotation_matrix(q)
         pn, pe, pd = vpos
@@ -301,14 +335,14 @@ class CameraRenderer(FailureMixin):
             yb = r[0][1] * dn + r[1][1] * de + r[2][1] * dd
             zb = r[0][2] * dn + r[1][2] * de + r[2][2] * dd
             if zb < 0.02:      # behind or grazing the lens: nothing sensible to draw
-                return
+                return None
             pix.append((cx + f * yb / zb, cy - f * xb / zb))
         us = [p[0] for p in pix]
         vs = [p[1] for p in pix]
         x0, x1 = max(0, int(math.floor(min(us)))), min(intr.width, int(math.ceil(max(us))))
         y0, y1 = max(0, int(math.floor(min(vs)))), min(intr.height, int(math.ceil(max(vs))))
         if x1 <= x0 or y1 <= y0:
-            return
+            return None
         ss = _SUPERSAMPLE
         # OpenCV fills every pixel whose centre lies within half a pixel of the outline (the
         # outline grown by half a pixel): shrink it by half a supersampled pixel first.
@@ -320,5 +354,6 @@ class CameraRenderer(FailureMixin):
         cover = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
         roi = frame[y0:y1, x0:x1].astype(np.float32)
         alpha = cover[:, :, None]
-        roi += alpha * (np.array(TARGET_BGR, np.float32) - roi)
+        roi += alpha * (_TARGET_BGR32 - roi)
         frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
+        return x0, y0, x1, y1

@@ -211,3 +211,22 @@ def test_compiled_moments_give_the_numpy_features(renderer):
         assert detections >= 40
     finally:
         extractor._MOMENTS_KERNEL = was
+
+
+def test_window_frames_in_a_reused_buffer_are_fresh_ones():
+    """Window renders draw into one reused buffer: each must be exactly what a renderer that
+    never drew before gives (nothing of the previous window, horizon or arrow left over)."""
+    cfg = CameraConfig(noise_std=0.0)
+    reused = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(1))
+    views = [  # roll, pitch [deg], target north, east, window (x0, y0, x1, y1)
+        (0, 0, 0.0, 0.0, (120, 80, 200, 160)),
+        (60, 0, 0.0, 0.3, (150, 100, 170, 120)),    # the wall above the horizon, beyond the window
+        (5, -3, 0.1, -0.1, (140, 100, 180, 140)),   # a small window, the arrow beyond it
+        (0, 0, 0.3, 0.4, (10, 10, 60, 50)),
+        (10, 5, -0.2, 0.1, (100, 60, 220, 180)),
+    ]
+    for roll, pitch, tn, te, win in views * 2:
+        q = quat_from_euler(math.radians(roll), math.radians(pitch), 0.3)
+        got = reused.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win).copy()
+        fresh = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(1))
+        assert np.array_equal(got, fresh.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win))
