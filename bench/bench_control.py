@@ -53,6 +53,15 @@ def main() -> None:
     for args in inputs[:2000]:
         cascade.update(*args)
     p50, p99 = time_calls(cascade.update, inputs)
+    # the compiled step (kernels.py), as quad-autopilot's sitl profile runs it, same inputs
+    from autopilot.control import kernels
+
+    compiled = Cascade(ControlParams(), Mixer.from_geometry(frame_rotors("plus", 0.05), 0.0086))
+    k50 = k99 = float("nan")
+    if kernels.enable() and compiled.use_kernel():
+        for args in inputs[:2000]:
+            compiled.update(*args)
+        k50, k99 = time_calls(compiled.update, inputs)
 
     rate = RateControl()
     rate_args = [(inp.rates, (inp.rates[0] * 0.9, inp.rates[1] * 1.1, 0.0), DT) for _dt, inp, _sp in inputs]
@@ -78,6 +87,8 @@ def main() -> None:
     n50, n99 = time_calls(np.matmul, [(a, a)] * N)
 
     print(f"Cascade.update (TRACK, target in view): p50 {p50:6.1f} us  p99 {p99:6.1f} us   (target <= 60 us)")
+    print(f"  compiled (Cascade.use_kernel)        p50 {k50:6.1f} us  p99 {k99:6.1f} us   loop objects / compiled = "
+          f"{p50 / k50:.2f}")
     print(f"  RateControl.update                   p50 {r50:6.1f} us  p99 {r99:6.1f} us")
     print(f"  AttitudeControl.update               p50 {a50:6.1f} us  p99 {a99:6.1f} us")
     print(f"  attitude_from_acceleration (eqs. 17-18) p50 {t50:6.1f} us  p99 {t99:6.1f} us")

@@ -185,8 +185,8 @@ def altitude_update(S, G, C, height, climb_rate, dt, height_sp, descend_rate, ta
         tilt = math.cos(roll) * math.cos(pitch)
         fl = C[C_FOCAL] * C[C_LENGTH]
         size_sp = fl * tilt / _max(S[S_ALT_SP], 0.05)
-        err_vision = -(fl / (target_size_px * target_size_px)) * tilt * (size_sp - target_size_px)
-        S[S_ALT_VISION] = fl * tilt / target_size_px
+        err_vision = -(fl / (target_size_px * target_size_px)) * tilt * (size_sp - target_size_px)  # eq. 16
+        S[S_ALT_VISION] = fl * tilt / target_size_px                                              # eq. 14
         err = vis_w * err_vision + (1.0 - vis_w) * err_range
     if err > err_max:
         err = err_max
