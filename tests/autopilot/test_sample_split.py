@@ -133,3 +133,37 @@ def test_flight_estimate_before_the_covariance_step_judges_health_on_the_previou
     light = ekf.flight_estimate()
     assert light.t_usec == t and light.healthy == before.healthy
     assert math.isfinite(light.yaw) and light.vel_ned != before.vel_ned     # the state did move on
+
+
+@pytest.mark.parametrize("profile", ["sitl", "hardware"])
+def test_the_compiled_paths_only_in_the_sitl_profile(profile):
+    """sitl: the EKF's and the cascade's kernels (when numba is there), the split sample;
+    hardware (a companion computer): neither numba nor the split (its board link reads the
+    estimate while sending)."""
+    import socket
+    import subprocess
+    import sys
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    code = (
+        "import sys\n"
+        "from autopilot.app import Autopilot\n"
+        "from autopilot.params import ParamTable\n"
+        f"ap = Autopilot(ParamTable(), sim_url='udpout:127.0.0.1:{ports[0]}', "
+        f"gcs_urls=('udpin:127.0.0.1:{ports[1]}',), profile='{profile}', log=None, spin_us=300)\n"
+        "print('numba' in sys.modules, ap.cascade._kernel is not None, ap._split_sample, ap.spin_s)\n"
+        "ap.close()\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    numba_loaded, kernel, split, spin = res.stdout.split()
+    if profile == "hardware":
+        assert (numba_loaded, kernel, split, float(spin)) == ("False", "False", "False", 0.0)
+    else:
+        assert split == "True" and float(spin) == pytest.approx(300e-6)
+        if ekf_kernels._compile() is not None:
+            assert numba_loaded == "True" and kernel == "True"
