@@ -183,6 +183,10 @@ def main() -> None:
               f"({getattr(sim, 'camera_s', 0.0) / max(sim.frame_index, 1) * 1e6:.0f} us a frame, wall clock)")
         if hasattr(stack.ap, "compute_times"):
             print(f"  autopilot per-sample compute: {stack.ap.compute_times.summary()}")
+        if hasattr(stack.ap, "compute_cpu"):
+            print(f"  autopilot receive-to-send in CPU time: {stack.ap.compute_cpu.summary()}")
+        if getattr(getattr(stack.ap, "after_send_cpu", None), "count", 0):
+            print(f"  autopilot work after the send in CPU time: {stack.ap.after_send_cpu.summary()}")
     finally:
         stack.close()
 
