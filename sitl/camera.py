@@ -353,7 +353,12 @@ class CameraRenderer(FailureMixin):
         cv2.fillPoly(mask, [pts.round().astype(np.int32)], 255, lineType=cv2.LINE_8, shift=8)
         cover = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
         roi = frame[y0:y1, x0:x1].astype(np.float32)
-        alpha = cover[:, :, None]
-        roi += alpha * (_TARGET_BGR32 - roi)
-        frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
+        # roi + alpha (target - roi), rounded: the same float32 operations as written out,
+        # done in place (no temporaries); the assignment truncates as astype(uint8) does
+        blend = np.subtract(_TARGET_BGR32, roi)
+        blend *= cover[:, :, None]
+        roi += blend
+        roi += 0.5
+        np.clip(roi, 0, 255, out=roi)
+        frame[y0:y1, x0:x1] = roi
         return x0, y0, x1, y1
