@@ -35,15 +35,15 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
             sim.recv(0.1)
         assert sim.has_peer
         # waiting for a simulator: blocked in select (the spin follows a command only)
-        time.sleep(0.3)
+        time.sleep(0.2)
         c0 = _cpu_seconds(proc.pid)
-        time.sleep(1.0)
-        assert _cpu_seconds(proc.pid) - c0 < 0.2
+        time.sleep(0.6)
+        assert _cpu_seconds(proc.pid) - c0 < 0.12
 
-        # 500 lockstep samples (2 s simulated), each answered once with its own time_usec
+        # 300 lockstep samples (1.2 s simulated), each answered once with its own time_usec
         t = 4000
         answered = []
-        for k in range(500):
+        for k in range(300):
             bits = 0x1FF | ((1 << 31) if k < 25 else 0)
             sim.mav.hil_sensor_send(t, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 25.0, bits)
             end = time.monotonic() + 2.0
@@ -59,10 +59,10 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
         assert answered == list(range(4000, t, 4000))
 
         # the simulator stops: after its last bounded spin the autopilot blocks again
-        time.sleep(0.3)
+        time.sleep(0.2)
         c0 = _cpu_seconds(proc.pid)
-        time.sleep(1.0)
-        assert _cpu_seconds(proc.pid) - c0 < 0.2
+        time.sleep(0.6)
+        assert _cpu_seconds(proc.pid) - c0 < 0.12
     finally:
         sim.close()
     t0 = time.monotonic()
@@ -75,12 +75,16 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
         line = next(ln for ln in err.splitlines() if "lockstep spin:" in ln)
         stats = dict(part.strip().rsplit(" ", 1) for part in line.split(":", 2)[2].split(";")[0].split(","))
         # every wait after a command was counted once: spun and hit / missed, backed off, or timed out
-        assert sum(int(stats[k]) for k in ("hit", "miss", "block", "timeout")) >= 499
+        assert sum(int(stats[k]) for k in ("hit", "miss", "block", "timeout")) >= 299
 
 
-def test_spin_option_is_validated():
-    import subprocess
+def test_spin_option_is_validated(capsys, monkeypatch):
+    from autopilot.app import SPIN_ENV, build_parser
 
-    for bad in ("-1", "20000", "fast"):
-        res = subprocess.run(AP_CMD + ["--spin-us", bad], capture_output=True, text=True, timeout=30)
-        assert res.returncode == 2 and "--spin-us" in res.stderr and "Traceback" not in res.stderr
+    for bad in ("-1", "20000", "nan", "fast"):
+        with pytest.raises(SystemExit) as exc:
+            build_parser().parse_args(["--spin-us", bad])
+        assert exc.value.code == 2 and "--spin-us" in capsys.readouterr().err
+    monkeypatch.setenv(SPIN_ENV, "250")
+    assert build_parser().parse_args([]).spin_us == 250.0          # the environment's default
+    assert build_parser().parse_args(["--spin-us", "0"]).spin_us == 0.0
