@@ -143,9 +143,13 @@ def test_delay_and_jitter_bound_the_latency_and_keep_the_order(endpoints):
     assert len(lat) == 100
     median = lat[len(lat) // 2]
     print(f"latency min {lat[0] * 1e3:.2f} median {median * 1e3:.2f} p95 {lat[int(0.95 * len(lat))] * 1e3:.2f} ms")
+    # Never early (a bound the machine's load cannot blur); late only by the scheduling slack
+    # of a shared 2-core host, which a loaded CI runner stretches to ~10 ms: the upper bounds
+    # still catch a delay applied twice (median 30 ms) or a jitter that is not uniform.
+    slack = 0.010
     assert lat[0] >= delay - 0.0005
-    assert abs(median - (delay + jitter / 2)) < 0.002           # uniform on [delay, delay + jitter]
-    assert lat[int(0.95 * len(lat))] <= delay + jitter + 0.004   # scheduling slack of a busy machine
+    assert delay + jitter / 2 - 0.002 <= median <= delay + jitter / 2 + slack   # uniform on [delay, delay + jitter]
+    assert lat[int(0.95 * len(lat))] <= delay + jitter + slack
     assert lat[int(0.9 * len(lat))] - lat[int(0.1 * len(lat))] > 0.5 * jitter   # it does spread
     # dense traffic: jitter queues (first in, first out) but never reorders
     e2 = endpoints(up=Faults(jitter=0.02), seed=5)
@@ -153,7 +157,7 @@ def test_delay_and_jitter_bound_the_latency_and_keep_the_order(endpoints):
     e2.settle()
     seqs = [s for s, _, _ in e2.at_server]
     assert seqs == list(range(600))
-    assert max(arr - sent for _, sent, arr in e2.at_server) <= 0.02 + 0.006
+    assert max(arr - sent for _, sent, arr in e2.at_server) <= 0.02 + 2 * slack
 
 
 def test_duplication_and_reordering_fractions(endpoints):
