@@ -469,6 +469,43 @@ class Ekf:
         if not self._aligned:
             return False
         p = self.params
+        kernels = ekf_kernels.KERNELS
+        mag_kernel = kernels.get("mag") if kernels is not None else None
+        if mag_kernel is not None:
+            # the whole update in one compiled call (ekf_kernels.mag), the bookkeeping here
+            kf = self._kf
+            qw, qx, qy, qz = self._q
+            code, ratio, s, y0, r_var, meas, yaw, qw, qx, qy, qz = mag_kernel(
+                kf.P, kf.x, self._H_mag[0], qw, qx, qy, qz, float(mx), float(my), float(mz), p.mag_declination,
+                p.mag_heading_noise ** 2, p.mag_gate * p.mag_gate)
+            self._Rm[1][0, 0] = r_var
+            kf.y = np.array((y0,))
+            kf.S = np.array(((s,),))
+            self._ratios["mag_ratio"] = ratio
+            if code:
+                self._reject_since["mag"] = None
+                self.counters["mag_accepted"] += 1
+                if code == 2:
+                    raise ValueError(f"quaternion {(qw, qx, qy, qz)!r} has no direction")
+                self._q = (qw, qx, qy, qz)
+                return True
+            self.counters["mag_rejected"] += 1
+            if self._reject_since["mag"] is None:
+                self._reject_since["mag"] = self._t_usec
+            ok = False
+        else:
+            ok, meas, yaw = self._update_mag_numpy(mx, my, mz)
+        if not ok and self._rejected_for("mag") > p.reset_after_reject_s:
+            dyaw = m.wrap_pi(meas - yaw)
+            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(0.0, 0.0, dyaw), self._q))
+            self._reset_block((I_TH + 2,), (p.mag_heading_noise ** 2,))
+            self._reject_since["mag"] = None
+            self.counters["mag_reset"] += 1
+        return ok
+
+    def _update_mag_numpy(self, mx, my, mz):
+        """update_mag's fusion in the numpy form (the reference of ekf_kernels.mag)."""
+        p = self.params
         roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(self._q))
         meas = m.mag_heading(mx, my, mz, roll, pitch, p.mag_declination)
         H = self._H_mag
@@ -484,13 +521,7 @@ class Ekf:
         R[0, 0] = p.mag_heading_noise ** 2 + tilt_var * b_down * b_down / b_h2
         ok = self._fuse("mag", (meas,), (yaw,), H, R, p.mag_gate, "mag_ratio",
                         residual=_wrapped_residual)
-        if not ok and self._rejected_for("mag") > p.reset_after_reject_s:
-            dyaw = m.wrap_pi(meas - yaw)
-            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(0.0, 0.0, dyaw), self._q))
-            self._reset_block((I_TH + 2,), (p.mag_heading_noise ** 2,))
-            self._reject_since["mag"] = None
-            self.counters["mag_reset"] += 1
-        return ok
+        return ok, meas, yaw
 
     def _init_target(self, r, los, depth) -> bool:
         p = self.params

@@ -10,6 +10,11 @@ array, so the algebra itself was a small part of the time):
 * ``fuse_scalar(P, x, h, r_var, y, g2)``: a scalar update (S = h P h^T + r, gate
   y^2 / (g2 S) <= 1, x += K y, P <- P - K S K^T symmetrised), in place; returns (ratio, S).
 * ``stats(P)``: the diagonal, whether P is finite and its largest asymmetry (``output``).
+* ``mag(P, x, h, q, m, declination, noise2, g2)``: the whole magnetic-heading update of
+  ``Ekf.update_mag`` after its checks (Euler angles of the attitude, the tilt-compensated
+  heading, the tilt-inflated noise, ``fuse_scalar``, the attitude error folded into the
+  quaternion), the same arithmetic statement for statement (``ekf_model`` / ``geometry``
+  are the reference); returns what the bookkeeping needs.
 
 Off until ``enable()``: the numpy forms in ``ekf.py`` are the default, and quad-autopilot
 enables the kernels for its ``sitl`` profile only. On a desktop beside the simulator the
@@ -124,6 +129,72 @@ def stats(P):
     return d, finite, asym
 
 
+def _min(a, b):           # builtins.min(a, b)
+    return b if b < a else a
+
+
+def _max(a, b):           # builtins.max(a, b)
+    return b if b > a else a
+
+
+def _wrap_pi(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
+    """Ekf.update_mag from the Euler angles on. Returns (code, ratio, S, innovation, R, the
+    measured heading, the estimated yaw, the quaternion's 4 values): code 0 rejected by the
+    gate, 1 accepted, 2 accepted but the folded quaternion has no direction (the caller
+    raises, as geometry.quat_normalize does)."""
+    # geometry.dcm_to_euler(geometry.quat_to_dcm(q))
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r10 = 2 * (qx * qy + qw * qz)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    roll = math.atan2(r21, r22)
+    pitch = math.asin(_max(-1.0, _min(1.0, -r20)))
+    yaw = math.atan2(r10, r00)
+    # ekf_model.mag_heading
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    my1 = cr * my - sr * mz
+    mz1 = sr * my + cr * mz
+    mx2 = cp * mx + sp * mz1
+    meas = _wrap_pi(math.atan2(-my1, mx2) + declination)
+    # the tilt-inflated noise of update_mag
+    b_h2 = mx * mx + my * my + mz * mz
+    b_down = -sp * mx + cp * (sr * my + cr * mz)
+    b_h2 = _max(b_h2 - b_down * b_down, 1e-12)
+    tilt_var = P[I_TH, I_TH] + P[I_TH + 1, I_TH + 1]
+    r_var = noise2 + tilt_var * b_down * b_down / b_h2
+    y = _wrap_pi(meas - yaw)
+    ratio, s = fuse_scalar(P, x, h, r_var, y, g2)
+    if not ratio <= 1.0:
+        return 0, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
+    # Ekf._fused: fold the attitude error into the quaternion (left-multiplied) and zero it
+    ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
+    if ex != 0.0 or ey != 0.0 or ez != 0.0:
+        angle = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if angle < 1e-9:
+            aw, ax, ay, az = 1.0, 0.5 * ex, 0.5 * ey, 0.5 * ez
+        else:
+            sa = math.sin(0.5 * angle) / angle
+            aw, ax, ay, az = math.cos(0.5 * angle), ex * sa, ey * sa, ez * sa
+        w = aw * qw - ax * qx - ay * qy - az * qz
+        wx = aw * qx + ax * qw + ay * qz - az * qy
+        wy = aw * qy - ax * qz + ay * qw + az * qx
+        wz = aw * qz + ax * qy - ay * qx + az * qw
+        n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
+        if not n > 0.0 or not math.isfinite(n):
+            return 2, ratio, s, y, r_var, meas, yaw, w, wx, wy, wz
+        if w < 0.0:
+            n = -n
+        qw, qx, qy, qz = w / n, wx / n, wy / n, wz / n
+        x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
+    return 1, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
+
+
 def _compile():
     if os.environ.get("QUADTRACK_NO_NUMBA"):
         return None
@@ -132,7 +203,14 @@ def _compile():
     except ImportError:
         return None
     jit = numba.njit(cache=True)
-    return {"propagate": jit(propagate), "fuse_scalar": jit(fuse_scalar), "stats": jit(stats)}
+    g = globals()
+    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi"):     # what mag() calls, compiled first
+        g[name] = jit(_PYTHON[name])
+    return {"propagate": jit(propagate), "fuse_scalar": g["fuse_scalar"], "stats": jit(stats),
+            "mag": jit(_PYTHON["mag"])}
+
+
+_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "mag")}
 
 
 KERNELS = None
@@ -158,4 +236,5 @@ def warm() -> bool:
     h[2] = 1.0
     KERNELS["fuse_scalar"](P, x, h, 1.0, 0.0, 1.0)
     KERNELS["stats"](P)
+    KERNELS["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
     return True

@@ -98,3 +98,37 @@ def test_the_filter_is_the_same_with_and_without_the_kernels(monkeypatch):
     for name in ("roll", "pitch", "yaw", "height", "std_attitude", "std_yaw", "std_vel", "std_height"):
         assert getattr(with_kernels, name) == pytest.approx(getattr(without, name), rel=1e-9, abs=1e-12), name
     assert with_kernels.healthy == without.healthy and with_kernels.converged == without.converged
+
+
+def test_the_compiled_magnetometer_update_is_the_python_one_bit_for_bit(monkeypatch):
+    """ekf_kernels.mag against Ekf._update_mag_numpy (which uses the fuse_scalar kernel): the
+    same x, P, attitude, counters and ratios, accepted and gated out, over a flight's states."""
+    import copy
+
+    from autopilot.estimation import Ekf, EkfParams
+
+    from .test_ekf import Sim, circle_scenario
+
+    monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+    ekf = Ekf(EkfParams())
+    sim = Sim(ekf, circle_scenario, seed=9)
+    rng = np.random.default_rng(9)
+    seen = {"accepted": 0, "rejected": 0}
+    for k in range(1500):
+        sim.step()
+        if not ekf.aligned or k % 7:
+            continue
+        # a plausible field, and now and then one far off (gated out)
+        mag = tuple(rng.normal(size=3) * 0.02 + (0.2, 0.0, 0.43)) if k % 5 else tuple(rng.normal(size=3) * 0.4)
+        a, b = copy.deepcopy(ekf), copy.deepcopy(ekf)
+        ok_a = a.update_mag(mag)                              # the kernel
+        monkeypatch.setattr(ekf_kernels, "KERNELS", {k: v for k, v in KERNELS.items() if k != "mag"})
+        ok_b = b.update_mag(mag)                              # the numpy form (fuse_scalar compiled)
+        monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+        assert ok_a == ok_b
+        assert np.array_equal(a._kf.x, b._kf.x) and np.array_equal(a._kf.P, b._kf.P)
+        assert a._q == b._q and a.counters == b.counters and a._ratios == b._ratios
+        assert a._reject_since == b._reject_since and float(a._kf.S[0, 0]) == float(b._kf.S[0, 0])
+        seen["accepted" if ok_a else "rejected"] += 1
+    assert seen["accepted"] > 20 and seen["rejected"] > 5
+
