@@ -203,6 +203,21 @@ class Ekf:
                 self._try_align(force_yaw=self._align_time >= p.align_time_s + 1.0)
             return False
         kf = self._kf
+        kernels = ekf_kernels.KERNELS
+        step = kernels.get("nominal") if kernels is not None else None
+        if step is not None:
+            # the strapdown in one compiled call (ekf_kernels.nominal), x updated in place
+            qw, qx, qy, qz = self._q
+            out = step(kf.x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, p.gravity)
+            if not out[0]:
+                raise ValueError(f"quaternion {out[1:5]!r} has no direction")
+            self._q = out[1:5]
+            self._rates = out[5:8]
+            acc = out[8:11]
+            self._acc_ned = acc
+            r = (out[11:14], out[14:17], out[17:20])
+            self._cov_owed = (r, (acc[0], acc[1], acc[2] - p.gravity), dt, t_usec)
+            return True
         x = kf.x.tolist()
         bgx, bgy, bgz = x[I_BG], x[I_BG + 1], x[I_BG + 2]
         gyro_c = (gx - bgx, gy - bgy, gz - bgz)
@@ -635,29 +650,39 @@ class Ekf:
 
     # ------------------------------------------------------------------ output
     def _health(self):
-        """The covariance's verdicts as `output` gives them: (diagonal, tilt, velocity,
-        height and target stds, healthy, target age, target valid), from P as it is."""
+        """The attitude's Euler angles and the covariance's verdicts as `output` gives them:
+        (roll, pitch, yaw, tilt / yaw / velocity / height / target / gyro-bias stds, healthy,
+        target age, target valid), from P as it is."""
         p = self.params
         P = self._kf.P
+        q = self._q
         kernels = ekf_kernels.KERNELS
-        if kernels is not None:
-            diag, finite, asym = kernels["stats"](P)
-            d = diag.tolist()
+        health = kernels.get("health") if kernels is not None else None
+        if health is not None:
+            roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy = health(
+                P, q[0], q[1], q[2], q[3], self._aligned, p.health_tilt_std, p.health_vel_std, p.health_height_std)
         else:
-            d = P.diagonal().tolist()
-            finite = math.isfinite(float(P.sum()))
-            asym = float(np.abs(P - P.T).max())
-        std_tilt = math.sqrt(max(d[0] + d[1], 0.0))
-        std_vel = math.sqrt(max(d[3] + d[4] + d[5], 0.0))
-        std_h = math.sqrt(max(d[8], 0.0))
-        std_t = math.sqrt(max(d[I_R] + d[I_R + 1], 0.0))
-        healthy = (self._aligned and finite and min(d) > 0.0
-                   and asym <= 1e-9 * max(d)
-                   and std_tilt < p.health_tilt_std and std_vel < p.health_vel_std
-                   and std_h < p.health_height_std)
+            roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
+            if kernels is not None:
+                diag, finite, asym = kernels["stats"](P)
+                d = diag.tolist()
+            else:
+                d = P.diagonal().tolist()
+                finite = math.isfinite(float(P.sum()))
+                asym = float(np.abs(P - P.T).max())
+            std_tilt = math.sqrt(max(d[0] + d[1], 0.0))
+            std_yaw = math.sqrt(max(d[2], 0.0))
+            std_vel = math.sqrt(max(d[3] + d[4] + d[5], 0.0))
+            std_h = math.sqrt(max(d[8], 0.0))
+            std_t = math.sqrt(max(d[I_R] + d[I_R + 1], 0.0))
+            std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
+            healthy = bool(self._aligned and finite and min(d) > 0.0
+                           and asym <= 1e-9 * max(d)
+                           and std_tilt < p.health_tilt_std and std_vel < p.health_vel_std
+                           and std_h < p.health_height_std)
         age = math.inf if self._t_target is None else (self._t_usec - self._t_target) * 1e-6
         target_valid = (self._target_init and age <= p.target_timeout_s and std_t < p.target_std_limit)
-        return d, std_tilt, std_vel, std_h, std_t, healthy, age, target_valid
+        return roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy, age, target_valid
 
     def flight_estimate(self) -> FlightEstimate:
         """What the command needs of `output`, the same values, without the telemetry-only
@@ -669,8 +694,7 @@ class Ekf:
         """
         x = self._kf.x.tolist()
         q = self._q
-        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
-        _d, _st, _sv, _sh, _stt, healthy, age, target_valid = self._health()
+        roll, pitch, yaw, _st, _sy, _sv, _sh, _stt, _sbg, healthy, age, target_valid = self._health()
         e = self._flight
         e.t_usec = self._t_usec
         e.q = q
@@ -696,11 +720,9 @@ class Ekf:
             self.predict_covariance()
         p = self.params
         x = self._kf.x.tolist()
-        d, std_tilt, std_vel, std_h, std_t, healthy, age, target_valid = self._health()
         q = self._q
-        roll, pitch, yaw = m.dcm_to_euler(m.quat_to_dcm(q))
-        std_yaw = math.sqrt(max(d[2], 0.0))
-        std_bg = math.sqrt(max(d[I_BG], d[I_BG + 1], d[I_BG + 2], 0.0))
+        (roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy, age,
+         target_valid) = self._health()
         converged = (healthy and (self._t_usec - self._t_aligned) * 1e-6 >= p.conv_min_time_s
                      and std_tilt < p.conv_tilt_std and std_yaw < p.conv_yaw_std
                      and std_bg < p.conv_gyro_bias_std)

@@ -10,6 +10,12 @@ array, so the algebra itself was a small part of the time):
 * ``fuse_scalar(P, x, h, r_var, y, g2)``: a scalar update (S = h P h^T + r, gate
   y^2 / (g2 S) <= 1, x += K y, P <- P - K S K^T symmetrised), in place; returns (ratio, S).
 * ``stats(P)``: the diagonal, whether P is finite and its largest asymmetry (``output``).
+* ``health(P, q, aligned, limits)``: what ``output`` and ``flight_estimate`` read of them and
+  of the attitude: the Euler angles, the stds and the ``healthy`` verdict.
+* ``nominal(x, q, gyro, accel, dt, gravity)``: the nominal-state half of ``Ekf.predict_state``
+  (bias correction and ``ekf_model.integrate_nominal``: R(q), the strapdown step, the
+  quaternion's exponential map and normalisation), x updated in place; returns the new
+  attitude, the corrected rates, the NED acceleration and R(q) for the covariance step.
 * ``mag(P, x, h, q, m, declination, noise2, g2)``: the whole magnetic-heading update of
   ``Ekf.update_mag`` after its checks (Euler angles of the attitude, the tilt-compensated
   heading, the tilt-inflated noise, ``fuse_scalar``, the attitude error folded into the
@@ -195,6 +201,87 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
     return 1, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
 
 
+def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
+    """Ekf.predict_state's strapdown (ekf_model.integrate_nominal), statement for statement.
+    Returns (ok, q 4, gyro_c 3, acc_ned 3, R 9 row-major); ok False: the new quaternion has
+    no direction (x is then untouched and the caller raises, as geometry.quat_normalize)."""
+    bgx, bgy, bgz = x[I_BG], x[I_BG + 1], x[I_BG + 2]
+    gxc, gyc, gzc = gx - bgx, gy - bgy, gz - bgz
+    azc = az - x[I_BAZ]
+    # geometry.quat_to_dcm
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    an = r00 * ax + r01 * ay + r02 * azc
+    ae = r10 * ax + r11 * ay + r12 * azc
+    ad = r20 * ax + r21 * ay + r22 * azc
+    ad += gravity
+    # geometry.quat_from_rotvec(gyro_c dt), quat_mul(q, dq), quat_normalize
+    rx, ry, rz = gxc * dt, gyc * dt, gzc * dt
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-9:
+        bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    else:
+        sa = math.sin(0.5 * angle) / angle
+        bw, bx, by, bz = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+    w = qw * bw - qx * bx - qy * by - qz * bz
+    wx = qw * bx + qx * bw + qy * bz - qz * by
+    wy = qw * by - qx * bz + qy * bw + qz * bx
+    wz = qw * bz + qx * by - qy * bx + qz * bw
+    n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
+    if not n > 0.0 or not math.isfinite(n):
+        return (False, w, wx, wy, wz, gxc, gyc, gzc, an, ae, ad, r00, r01, r02, r10, r11, r12, r20, r21, r22)
+    if w < 0.0:
+        n = -n
+    vn, ve, vd = x[I_V], x[I_V + 1], x[I_V + 2]
+    half_dt2 = 0.5 * dt * dt
+    pn = x[I_P] + vn * dt + an * half_dt2
+    pe = x[I_P + 1] + ve * dt + ae * half_dt2
+    pd = x[I_P + 2] + vd * dt + ad * half_dt2
+    vn_mid, ve_mid = vn + 0.5 * an * dt, ve + 0.5 * ae * dt
+    reln = x[I_R] + (x[I_VT] - vn_mid) * dt
+    rele = x[I_R + 1] + (x[I_VT + 1] - ve_mid) * dt
+    x[I_V], x[I_V + 1], x[I_V + 2] = vn + an * dt, ve + ae * dt, vd + ad * dt
+    x[I_P], x[I_P + 1], x[I_P + 2] = pn, pe, pd
+    x[I_R], x[I_R + 1] = reln, rele
+    return (True, w / n, wx / n, wy / n, wz / n, gxc, gyc, gzc, an, ae, ad,
+            r00, r01, r02, r10, r11, r12, r20, r21, r22)
+
+
+def health(P, qw, qx, qy, qz, aligned, tilt_max, vel_max, height_max):
+    """Ekf._health's Python form, statement for statement: (roll, pitch, yaw, std_tilt,
+    std_yaw, std_vel, std_height, std_target, std_gyro_bias, healthy)."""
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r10 = 2 * (qx * qy + qw * qz)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    roll = math.atan2(r21, r22)
+    pitch = math.asin(_max(-1.0, _min(1.0, -r20)))
+    yaw = math.atan2(r10, r00)
+    d, finite, asym = stats(P)
+    std_tilt = math.sqrt(_max(d[0] + d[1], 0.0))
+    std_yaw = math.sqrt(_max(d[2], 0.0))
+    std_vel = math.sqrt(_max(d[3] + d[4] + d[5], 0.0))
+    std_h = math.sqrt(_max(d[8], 0.0))
+    std_t = math.sqrt(_max(d[I_R] + d[I_R + 1], 0.0))
+    std_bg = math.sqrt(_max(_max(_max(d[I_BG], d[I_BG + 1]), d[I_BG + 2]), 0.0))
+    d_min = d[0]
+    d_max = d[0]
+    for i in range(1, d.shape[0]):          # builtins min / max, left to right
+        d_min = _min(d_min, d[i])
+        d_max = _max(d_max, d[i])
+    healthy = (aligned and finite and d_min > 0.0 and asym <= 1e-9 * d_max
+               and std_tilt < tilt_max and std_vel < vel_max and std_h < height_max)
+    return roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy
+
+
 def _compile():
     if os.environ.get("QUADTRACK_NO_NUMBA"):
         return None
@@ -204,13 +291,13 @@ def _compile():
         return None
     jit = numba.njit(cache=True)
     g = globals()
-    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi"):     # what mag() calls, compiled first
+    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "stats"):  # what mag(), health() call, first
         g[name] = jit(_PYTHON[name])
-    return {"propagate": jit(propagate), "fuse_scalar": g["fuse_scalar"], "stats": jit(stats),
-            "mag": jit(_PYTHON["mag"])}
+    return {"propagate": jit(propagate), "fuse_scalar": g["fuse_scalar"], "stats": g["stats"],
+            "mag": jit(_PYTHON["mag"]), "nominal": jit(nominal), "health": jit(_PYTHON["health"])}
 
 
-_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "mag")}
+_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "stats", "mag", "health")}
 
 
 KERNELS = None
@@ -237,4 +324,6 @@ def warm() -> bool:
     KERNELS["fuse_scalar"](P, x, h, 1.0, 0.0, 1.0)
     KERNELS["stats"](P)
     KERNELS["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
+    KERNELS["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
+    KERNELS["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
     return True

@@ -132,3 +132,71 @@ def test_the_compiled_magnetometer_update_is_the_python_one_bit_for_bit(monkeypa
         seen["accepted" if ok_a else "rejected"] += 1
     assert seen["accepted"] > 20 and seen["rejected"] > 5
 
+
+
+def test_the_compiled_strapdown_is_the_python_one_bit_for_bit(monkeypatch):
+    """ekf_kernels.nominal against predict_state's Python form (ekf_model.integrate_nominal):
+    the same state, attitude, rates, acceleration and R(q) for the covariance step."""
+    import copy
+
+    from autopilot.estimation import Ekf, EkfParams
+
+    from .test_ekf import Sim, circle_scenario
+
+    monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+    ekf = Ekf(EkfParams())
+    sim = Sim(ekf, circle_scenario, seed=10)
+    rng = np.random.default_rng(10)
+    checked = 0
+    for k in range(800):
+        sim.step()
+        if not ekf.aligned or k % 9:
+            continue
+        gyro = tuple(rng.normal(size=3) * (0.5 if k % 2 else 1e-9))      # and a near-zero rotation
+        accel = tuple(rng.normal(size=3) + (0.0, 0.0, -9.8))
+        t = ekf._last_t + 4000
+        a, b = copy.deepcopy(ekf), copy.deepcopy(ekf)
+        assert a.predict_state(t, gyro, accel)
+        monkeypatch.setattr(ekf_kernels, "KERNELS", {k: v for k, v in KERNELS.items() if k != "nominal"})
+        assert b.predict_state(t, gyro, accel)
+        monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+        assert np.array_equal(a._kf.x, b._kf.x) and a._q == b._q
+        assert a._rates == b._rates and a._acc_ned == b._acc_ned and a._cov_owed == b._cov_owed
+        checked += 1
+    assert checked > 50
+
+
+def test_the_compiled_health_is_the_python_one_bit_for_bit(monkeypatch):
+    """ekf_kernels.health against Ekf._health's Python form (with the stats kernel): Euler
+    angles, stds and the verdict, over a flight's covariances and broken ones."""
+    from autopilot.estimation import Ekf, EkfParams
+
+    from .test_ekf import Sim, circle_scenario
+
+    monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+    ekf = Ekf(EkfParams())
+    sim = Sim(ekf, circle_scenario, seed=12)
+    without = {k: v for k, v in KERNELS.items() if k != "health"}
+    verdicts = set()
+    for k in range(900):
+        sim.step()
+        if k % 11:
+            continue
+        P = ekf._kf.P
+        saved = P.copy()
+        for broken in (None, "asym", "negative", "nan"):
+            if broken == "asym":
+                P[3, 4] += 1e-3
+            elif broken == "negative":
+                P[7, 7] = -1e-6
+            elif broken == "nan":
+                P[2, 9] = math.nan
+            monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+            a = ekf._health()
+            monkeypatch.setattr(ekf_kernels, "KERNELS", without)
+            b = ekf._health()
+            assert a == b or (repr(a) == repr(b)), (broken, a, b)      # NaN stds compare by repr
+            verdicts.add(a[9])
+            P[:] = saved
+    monkeypatch.setattr(ekf_kernels, "KERNELS", KERNELS)
+    assert verdicts == {True, False}
