@@ -114,6 +114,10 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
     if m:
         res.update(sitl_physics_ms=float(m[1]), sitl_sensors_ms=float(m[2]), sitl_camera_ms=float(m[3]),
                    sitl_link_ms=float(m[5]), sitl_rss_mb=int(m[6]))
+    m = re.search(r"critical path \(echo read -> next HIL_SENSOR sent\): p50 (\d+) us, p99 (\d+) us, max (\d+) us, "
+                  r"mean (\d+) us", sl)
+    if m:
+        res.update(sitl_crit_p50_us=int(m[1]), sitl_crit_p99_us=int(m[2]), sitl_crit_mean_us=int(m[4]))
     # CPU seconds of the two lockstep processes while streaming: simulated time over their sum is
     # what the pair reaches when nothing else wants the CPUs (the hand-offs' own CPU included,
     # not the time spent waiting for a busy CPU) -- the figure this shared machine cannot spoil
@@ -188,11 +192,17 @@ def report_compute(results: list[dict]) -> None:
             print(f"    run {k + 1}: autopilot p50 {r['ap_p50_us']} us, p99 {r['ap_p99_us']} us, max {r['ap_max_us']} us"
                   f" | sitl per simulated s: physics {r.get('sitl_physics_ms')} ms, sensors {r.get('sitl_sensors_ms')}"
                   f" ms, camera {r.get('sitl_camera_ms')} ms, link {r.get('sitl_link_ms')} ms")
+        if "sitl_crit_p50_us" in r:
+            print(f"    run {k + 1}: sitl critical path (echo read -> next HIL_SENSOR sent, wall): p50 "
+                  f"{r['sitl_crit_p50_us']} us, p99 {r['sitl_crit_p99_us']} us, mean {r['sitl_crit_mean_us']} us")
     p99 = [r["ap_p99_us"] for r in results if "ap_p99_us" in r]
     if p99:
         SUMMARY["ap_p50_us"] = statistics.median(r["ap_p50_us"] for r in results if "ap_p50_us" in r)
         SUMMARY["ap_p99_us"] = statistics.median(p99)
         SUMMARY["ap_max_us"] = max(r["ap_max_us"] for r in results if "ap_max_us" in r)
+    crit = [r["sitl_crit_p50_us"] for r in results if "sitl_crit_p50_us" in r]
+    if crit:
+        SUMMARY["sitl_critical_p50_us"] = statistics.median(crit)
     cpu99 = [r["ap_cpu_p99_us"] for r in results if "ap_cpu_p99_us" in r]
     if cpu99:
         SUMMARY["ap_cpu_p50_us"] = statistics.median(r["ap_cpu_p50_us"] for r in results if "ap_cpu_p50_us" in r)
@@ -330,16 +340,24 @@ def bench_parallel(duration: float, tmp: str) -> None:
 
 
 # --- 7: the lockstep waits: spin budgets A/B ------------------------------------------------------
-def bench_spin(duration: float, runs: int, budgets: list[float], tmp: str) -> None:
-    """Flights interleaved (budget after budget, ``runs`` rounds) at each quad-sitl spin cap
-    (QUADTRACK_SITL_SPIN_US; 0 = block in select): RTF, CPU-bound RTF, CPU of each program."""
-    print(f"\n[7] quad-sitl's lockstep wait: spin caps {budgets} us, {runs} interleaved rounds of {duration:g} s")
+def bench_spin(duration: float, runs: int, budgets: list[float], tmp: str, which: str = "both") -> None:
+    """Flights interleaved (budget after budget, ``runs`` rounds) at each spin cap of the
+    lockstep waits (``which``: quad-sitl's QUADTRACK_SITL_SPIN_US, quad-autopilot's
+    QUADTRACK_AP_SPIN_US, or both; 0 = block in select): RTF, CPU-bound RTF, CPU of each."""
+    names = {"sitl": ["QUADTRACK_SITL_SPIN_US"], "ap": ["QUADTRACK_AP_SPIN_US"],
+             "both": ["QUADTRACK_SITL_SPIN_US", "QUADTRACK_AP_SPIN_US"]}[which]
+    print(f"\n[7] lockstep waits ({which}): spin caps {budgets} us, {runs} interleaved rounds of {duration:g} s")
     res: dict[float, list[dict]] = {b: [] for b in budgets}
     for k in range(runs):
         for b in budgets:
-            r = flight(duration, os.path.join(tmp, f"spin{b:g}_{k}"), env={"QUADTRACK_SITL_SPIN_US": f"{b:g}"})
+            r = flight(duration, os.path.join(tmp, f"spin{b:g}_{k}"), env={n: f"{b:g}" for n in names})
             res[b].append(r)
-            print(f"    spin {b:5g} us: RTF {r.get('rtf')}x, CPU-bound {r.get('rtf_cpu', 0):.1f}x (sitl "
+            sl = _read(Path(tmp, f"spin{b:g}_{k}", "sitl.log"))
+            crit = re.search(r"critical path \(echo read -> next HIL_SENSOR sent\): p50 (\d+) us", sl)
+            hits = re.search(r"lockstep wait: .*?hit (\d+), miss (\d+), block (\d+), contended (\d+)", sl)
+            extra = (f", sitl critical path p50 {crit[1]} us" if crit else "") + \
+                    (f", sitl spin hit/miss/block/contended {hits[1]}/{hits[2]}/{hits[3]}/{hits[4]}" if hits else "")
+            print(f"    spin {b:5g} us: RTF {r.get('rtf')}x{extra}, CPU-bound {r.get('rtf_cpu', 0):.1f}x (sitl "
                   f"{r.get('cpu_sitl_s', 0):.1f} s + autopilot {r.get('cpu_ap_s', 0):.1f} s CPU), RMS {r.get('rms_m')} m, "
                   f"load {os.getloadavg()[0]:.1f}", flush=True)
     base = budgets[0]
@@ -362,7 +380,9 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None,
                     help="stack transport compute growth memory parallel spin (default: all but spin)")
     ap.add_argument("--spin-us", type=float, nargs="*", default=[0.0, 500.0],
-                    help="[7] spin: the quad-sitl spin caps to compare (the first is the baseline)")
+                    help="[7] spin: the spin caps to compare (the first is the baseline)")
+    ap.add_argument("--spin-which", choices=("sitl", "ap", "both"), default="both",
+                    help="[7] spin: whose lockstep wait spins")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.duration, args.long, args.inprocess_seconds = 1, 20.0, 120.0, 8.0
@@ -383,7 +403,7 @@ def main() -> None:
         if "parallel" in only:
             bench_parallel(args.duration, tmp)
         if "spin" in only:
-            bench_spin(args.duration, args.runs, args.spin_us, tmp)
+            bench_spin(args.duration, args.runs, args.spin_us, tmp, args.spin_which)
     print("SUMMARY " + json.dumps(SUMMARY), flush=True)
 
 

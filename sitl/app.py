@@ -42,7 +42,7 @@ SLOW_RESEND_S = 0.5        # ... and the sample is then resent at this interval
 AUTOPILOT_LINK_ID, CONTROL_LINK_ID = 1, 2   # MAVLink 2 signing link ids of the two links
 # lockstep: the cap of the adaptive spin for the echo (mavio.spin; docs/performance.md has the
 # measurement behind it); the environment variable overrides it (benchmarks, quad-gcs run's children)
-DEFAULT_SPIN_US = 0.0
+DEFAULT_SPIN_US = 500.0
 SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 

@@ -146,7 +146,9 @@ def test_lockstep_handshake(start_process, wait):
         seen = []
         while time.monotonic() - t0 < 0.2:
             seen += [m.time_usec for m in ap.drain(0.05) if is_sensor(m)]
-        assert seen and set(seen) == {8000}, seen
+        # a resend of 4000 may have left just before the echoes arrived (its 50 ms period can
+        # fall right there); after the step only 8000 (resent), never 12000
+        assert 8000 in seen and set(seen[seen.index(8000):]) == {8000} and set(seen) <= {4000, 8000}, seen
 
         # A dropped actuator message: the same sample comes again after about SIM_LOCKSTEP_TMO.
         ap.drain(0.0)
