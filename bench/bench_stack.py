@@ -370,6 +370,39 @@ def bench_spin(duration: float, runs: int, budgets: list[float], tmp: str, which
             SUMMARY[f"spin_{b:g}_rtf"] = round(statistics.median(rtfs), 2)
 
 
+# --- 8: A/B against an older tree -------------------------------------------------------------
+def bench_ab(base_root: str, runs: int, duration: float, tmp: str) -> None:
+    """Flights alternating an older tree (a ``git worktree`` at ``base_root``, run with
+    PYTHONPATH pointing at it) and this one, in the same minutes, each followed by the bare
+    pymavlink pair; medians and the ratios (now / base)."""
+    import bench_sitl
+
+    print(f"\n[8] A/B: {base_root} against this tree, {runs} alternated rounds of {duration:g} s")
+    res: dict[str, list[dict]] = {"base": [], "now": []}
+    for k in range(runs):
+        for name in ("base", "now"):
+            env = {"PYTHONPATH": base_root} if name == "base" else None
+            r = flight(duration, os.path.join(tmp, f"ab_{name}{k}"), env=env)
+            r["transport_rtf"] = bench_sitl.baseline_rtf(5.0)
+            res[name].append(r)
+            print(f"    {name} {k + 1}: RTF {r.get('rtf')}x, CPU-bound {r.get('rtf_cpu', 0):.2f}x (sitl "
+                  f"{r.get('cpu_sitl_s', 0):.2f} s + autopilot {r.get('cpu_ap_s', 0):.2f} s for {r.get('sim_s', 0):.0f} s "
+                  f"simulated), RMS {r.get('rms_m')} m, in view {r.get('in_view_pct')} %, bare pair "
+                  f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}", flush=True)
+    med = {}
+    for name, rs in res.items():
+        ok = [r for r in rs if r.get("rtf") and r.get("rtf_cpu")]
+        if not ok:
+            return
+        med[name] = (statistics.median(r["rtf"] for r in ok), statistics.median(r["rtf_cpu"] for r in ok),
+                     statistics.median(r["cpu_sitl_s"] / r["sim_s"] * 4000.0 for r in ok),
+                     statistics.median(r["cpu_ap_s"] / r["sim_s"] * 4000.0 for r in ok))
+        print(f"    {name}: median RTF {med[name][0]:.2f}x, CPU-bound {med[name][1]:.2f}x, CPU per tick "
+              f"quad-sitl {med[name][2]:.0f} us, quad-autopilot {med[name][3]:.0f} us")
+    print(f"    now / base: RTF {med['now'][0] / med['base'][0]:.2f}, CPU-bound {med['now'][1] / med['base'][1]:.2f}")
+    SUMMARY["ab_rtf_ratio"] = round(med["now"][0] / med["base"][0], 2)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -378,11 +411,13 @@ def main() -> None:
     ap.add_argument("--inprocess-seconds", type=float, default=20.0)
     ap.add_argument("--quick", action="store_true", help="1 run of 20 s, a 120 s long flight, 8 s in-process")
     ap.add_argument("--only", nargs="*", default=None,
-                    help="stack transport compute growth memory parallel spin (default: all but spin)")
+                    help="stack transport compute growth memory parallel spin ab (default: all but spin and ab)")
     ap.add_argument("--spin-us", type=float, nargs="*", default=[0.0, 500.0],
                     help="[7] spin: the spin caps to compare (the first is the baseline)")
     ap.add_argument("--spin-which", choices=("sitl", "ap", "both"), default="both",
                     help="[7] spin: whose lockstep wait spins")
+    ap.add_argument("--base-tree", metavar="DIR",
+                    help="[8] ab: an older tree (git worktree add DIR COMMIT) to alternate with this one")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.duration, args.long, args.inprocess_seconds = 1, 20.0, 120.0, 8.0
@@ -404,6 +439,10 @@ def main() -> None:
             bench_parallel(args.duration, tmp)
         if "spin" in only:
             bench_spin(args.duration, args.runs, args.spin_us, tmp, args.spin_which)
+        if "ab" in only:
+            if not args.base_tree:
+                ap.error("--only ab needs --base-tree DIR")
+            bench_ab(args.base_tree, args.runs, args.duration, tmp)
     print("SUMMARY " + json.dumps(SUMMARY), flush=True)
 
 
