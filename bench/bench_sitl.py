@@ -33,8 +33,9 @@ def free_ports(n):
 
 
 # --- helper processes ------------------------------------------------------------------------
-def echo_client(port: int, seconds: float) -> None:
-    """The do-nothing autopilot: heartbeat, then echo every HIL_SENSOR at once (raw socket)."""
+def echo_client(port: int, seconds: float, spin: bool = False) -> None:
+    """The do-nothing autopilot: heartbeat, then echo every HIL_SENSOR at once (raw socket);
+    ``spin``: wait for the next sample with mavio.spin.SpinWait (1 ms cap) instead of select."""
     from pymavlink.dialects.v20 import common as mavlink
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -52,8 +53,13 @@ def echo_client(port: int, seconds: float) -> None:
     t_first = None
     last_t = 0
     end_sim = int(seconds * 1e6)
+    waiter = None
+    if spin:
+        from mavio.spin import SpinWait
+
+        waiter = SpinWait([sock.fileno()], max_spin_s=0.001)
     while True:
-        r, _, _ = select.select([sock], [], [], 1.0)
+        r = waiter.wait(1.0) if waiter is not None else select.select([sock], [], [], 1.0)[0]
         if not r:
             mav.heartbeat_send(2, 12, 0, 0, 0)
             continue
@@ -172,7 +178,7 @@ def in_process_costs(seconds: float) -> None:
         link.close()
 
 
-def lockstep_rtf(seconds: float, spin_us: float) -> float:
+def lockstep_rtf(seconds: float, spin_us: float, echo_spin: bool = False) -> float:
     ap_port, ctl_port = free_ports(2)
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.app", "--autopilot", f"udpin:127.0.0.1:{ap_port}",
                              "--control", f"udpin:127.0.0.1:{ctl_port}", "--spin-us", str(spin_us)],
@@ -181,7 +187,8 @@ def lockstep_rtf(seconds: float, spin_us: float) -> float:
         line = sitl.stderr.readline()
         if "quad-sitl:" not in line:
             raise RuntimeError(f"quad-sitl did not start: {line}")
-        echo = subprocess.run([sys.executable, __file__, "--echo", str(ap_port), "--seconds", str(seconds)],
+        echo = subprocess.run([sys.executable, __file__, "--echo", str(ap_port), "--seconds", str(seconds)]
+                              + (["--echo-spin"] if echo_spin else []),
                               cwd=ROOT, capture_output=True, text=True, timeout=600)
         n, last, wall = echo.stdout.split()
         return int(last) / 1e6 / float(wall)
@@ -208,20 +215,23 @@ def main() -> None:
     ap.add_argument("--spin-us", type=float, nargs="*", default=[0.0, 100.0])
     ap.add_argument("--echo", type=int)
     ap.add_argument("--sender", type=int)
+    ap.add_argument("--echo-spin", action="store_true", help="the echo client spins (mavio.spin) too")
+    ap.add_argument("--no-inprocess", action="store_true")
     args = ap.parse_args()
     if args.echo:
-        echo_client(args.echo, args.seconds)
+        echo_client(args.echo, args.seconds, args.echo_spin)
         return
     if args.sender:
         bare_sender(args.sender, args.seconds)
         return
-    in_process_costs(args.seconds)
+    if not args.no_inprocess:
+        in_process_costs(args.seconds)
     base = baseline_rtf(args.seconds)
     print(f"baseline: bare pymavlink sender <-> echo client (two processes, UDP loopback): {base:.1f}x real time")
     for spin in args.spin_us:
-        rtf = lockstep_rtf(args.seconds, spin)
-        print(f"quad-sitl lockstep (--spin-us {spin:g}) <-> echo client: {rtf:.1f}x real time, "
-              f"{rtf / base:.2f} of the baseline")
+        rtf = lockstep_rtf(args.seconds, spin, args.echo_spin)
+        print(f"quad-sitl lockstep (--spin-us {spin:g}) <-> echo client{' (spinning)' if args.echo_spin else ''}: "
+              f"{rtf:.1f}x real time, {rtf / base:.2f} of the baseline")
 
 
 if __name__ == "__main__":
