@@ -17,8 +17,9 @@ station, the other flight of a sweep) or burns a core for nothing.
   clamped to ``[0, max_spin_s]``), so a peer that answers in 150 us is waited for ~200 us
   and not the full budget;
 * backs off to pure blocking when spinning does not pay: when most spins of a window ran
-  out before the data came (the peer is slower than the budget), or when a yield round took
-  longer than ``contended_s`` (someone else holds this CPU: the machine is loaded). The
+  out before the data came (the peer is slower than the budget), or when more than one spin
+  in eight had a yield round longer than ``contended_s`` (someone else held this CPU: the
+  machine is loaded; one such round in a window is a ground station's packet, not load). The
   back-off lasts ``backoff`` waits, doubling (up to ``max_backoff``) each time it is
   entered again without a good window in between; then it probes spinning again.
 
@@ -35,6 +36,7 @@ import time
 __all__ = ["SpinWait"]
 
 _sched_yield = getattr(os, "sched_yield", None) or (lambda: None)
+CONTENDED_SHARE = 8      # a window whose spins found the CPU taken more than 1 in 8 times backs off
 
 
 class SpinWait:
@@ -69,7 +71,7 @@ class SpinWait:
         self._samples: list[float] = []          # hand-off times of this window [s]
         self._misses = 0                          # spins of this window that ran out
         self._spins = 0                           # spins tried in this window
-        self._contended = False                   # a contended spin in this window
+        self._contended = 0                       # contended spins in this window
         self._backoff_left = 0                    # waits left to block without spinning
         self._backoff = self.min_backoff
 
@@ -104,7 +106,7 @@ class SpinWait:
                 if now - prev > self.contended_s:
                     # the yield gave the CPU to someone for that long: this CPU is wanted
                     self.stats["contended"] += 1
-                    self._contended = True
+                    self._contended += 1
                     break
                 if now >= deadline:
                     break
@@ -143,8 +145,11 @@ class SpinWait:
         if samples:
             q = samples[min(len(samples) - 1, int(self.quantile * len(samples)))]
             self.budget_s = min(self.max_spin_s, q * self.margin)
-        failing = self._spins > 0 and self._misses * 2 > self._spins
-        if failing or self._contended:
+        # back off when most spins ran out, or when more than one in CONTENDED_SHARE found the CPU
+        # taken (one ground-station packet or log flush in a window is no loaded machine)
+        failing = self._spins > 0 and (self._misses * 2 > self._spins
+                                       or self._contended * CONTENDED_SHARE > self._spins)
+        if failing:
             self._backoff_left = self._backoff
             self._backoff = min(self.max_backoff, self._backoff * 2)
             self.stats["backoffs"] += 1
@@ -152,4 +157,4 @@ class SpinWait:
             self._backoff = self.min_backoff       # a good spinning window: back-off starts small again
         self._samples = []
         self._spins = self._misses = 0
-        self._contended = False
+        self._contended = 0

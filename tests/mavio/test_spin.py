@@ -144,3 +144,23 @@ def test_bad_arguments():
         SpinWait([], max_spin_s=-1)
     with pytest.raises(ValueError):
         SpinWait([], window=1)
+
+
+def test_one_taken_cpu_in_a_window_is_no_load(pair):
+    rx, tx = pair
+    clock = FakeClock(1e-6)
+    calls = []
+
+    def yield_():                         # the peer answers in every wait; once, someone else ran 1 ms
+        calls.append(1)
+        if len(calls) == 1:
+            clock.t += 0.001
+        tx.send(b"z")
+        time.sleep(0.0005)
+
+    w = SpinWait([rx.fileno()], max_spin_s=0.005, window=8, backoff=10, clock=clock, yield_=yield_)
+    for _ in range(8):
+        assert w.wait(1.0)
+        _drain(rx)
+    assert w.stats["contended"] == 1 and w.stats["hit"] == 7
+    assert w.stats["backoffs"] == 0 and w.spinning    # one taken CPU in a window is no loaded machine
