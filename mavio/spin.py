@@ -18,7 +18,7 @@ station, the other flight of a sweep) or burns a core for nothing.
   and not the full budget;
 * backs off to pure blocking when spinning does not pay: when most spins of a window ran
   out before the data came (the peer is slower than the budget), or when more than one spin
-  in eight had a yield round longer than ``contended_s`` (someone else held this CPU: the
+  in four had a yield round longer than ``contended_s`` (someone else held this CPU: the
   machine is loaded; one such round in a window is a ground station's packet, not load). The
   back-off lasts ``backoff`` waits, doubling (up to ``max_backoff``) each time it is
   entered again without a good window in between; then it probes spinning again.
@@ -36,7 +36,7 @@ import time
 __all__ = ["SpinWait"]
 
 _sched_yield = getattr(os, "sched_yield", None) or (lambda: None)
-CONTENDED_SHARE = 8      # a window whose spins found the CPU taken more than 1 in 8 times backs off
+CONTENDED_SHARE = 4      # a window whose spins found the CPU taken more than 1 in 4 times backs off
 
 
 class SpinWait:
@@ -46,7 +46,7 @@ class SpinWait:
                  "max_backoff", "budget_s", "stats", "_poll", "_clock", "_yield", "_samples", "_misses",
                  "_spins", "_backoff_left", "_backoff", "_contended")
 
-    def __init__(self, fds, *, max_spin_s: float = 0.0005, margin: float = 1.3, quantile: float = 0.9,
+    def __init__(self, fds, *, max_spin_s: float = 0.0005, margin: float = 1.3, quantile: float = 0.97,
                  window: int = 32, contended_s: float = 0.0002, backoff: int = 64, max_backoff: int = 4096,
                  clock=time.perf_counter, yield_=_sched_yield):
         if not 0.0 <= max_spin_s <= 0.01:
