@@ -43,7 +43,7 @@ class NavigatorConfig:
     track_height: float = 1.0
     frenet: bool = True
     frenet_vmin: float = 0.3
-    frenet_fc: float = 6.0
+    frenet_fc: float = 2.0
     lead_gain: float = 0.0
     lead_tilt: float = math.radians(15.0)
     hold_target_speed: float = 0.3

@@ -56,7 +56,7 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("TRK_FRENET_VMIN", 0.3, 0.05, 5.0, "target speed below which the Frenet frame is undefined (fallback) [m/s]"),
     _own("TRK_LEAD_GAIN", 0.0, 0.0, 2.0, "camera lead: setpoint offset toward the turn = GAIN x height x (|a_ref| / g - tan TRK_LEAD_TILT) [-] (0 off)"),
     _own("TRK_LEAD_TILT", math.radians(15.0), 0.0, 1.2, "camera lead: reference tilt below which the setpoint does not lead [rad] (15 deg)"),
-    _own("TRK_FRENET_FC", 6.0, 0.2, 20.0, "cutoff of the low-pass differentiator of the target velocity (the Frenet acceleration) [Hz]"),
+    _own("TRK_FRENET_FC", 2.0, 0.2, 20.0, "cutoff of the low-pass differentiator of the target velocity (the Frenet acceleration) [Hz]; 6 is better for fast targets on a clean (lockstep) link, unstable on a jittery one"),
     _own("HLD_TGT_SPD", 0.3, 0.0, 5.0, "HOLD stays over the target when its speed is below this [m/s]"),
     _own("LND_TD_VZ", 0.15, 0.01, 1.0, "touchdown: climb rate magnitude below this [m/s]"),
     # 0.8 (was 0.7): on the ground LAND's demand bottoms out at MPC_ACC_DOWN_MAX (3 m/s^2), i.e.

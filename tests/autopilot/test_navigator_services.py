@@ -238,8 +238,9 @@ def test_camera_lead_formula():
 
 def test_track_lead_moves_the_setpoint_inside_the_turn_and_slows_its_feed_forward():
     radius, speed = 0.8, 2.0
-    plain, t, w = _track_on_circle(Navigator(), radius, speed)
-    lead_cfg = NavigatorConfig(lead_gain=1.0, lead_tilt=math.radians(15))
+    # a 6 Hz differentiator (its lag, w tau = 0.07 rad, small beside the formula's tolerance)
+    plain, t, w = _track_on_circle(Navigator(NavigatorConfig(frenet_fc=6.0)), radius, speed)
+    lead_cfg = NavigatorConfig(lead_gain=1.0, lead_tilt=math.radians(15), frenet_fc=6.0)
     led, _, _ = _track_on_circle(Navigator(lead_cfg), radius, speed)
     assert plain.pos_err_ne == (0.0, 0.0)
     # the centre of the right turn is to the right of the velocity: (-sin, cos) of its course
@@ -256,6 +257,6 @@ def test_track_lead_moves_the_setpoint_inside_the_turn_and_slows_its_feed_forwar
     assert 0.0 < led.attitude_ff[0] < plain.attitude_ff[0]
     assert math.tan(led.attitude_ff[0]) == pytest.approx(scale * math.tan(plain.attitude_ff[0]), rel=0.05)
     # a slow target (bank under the free tilt) is followed exactly as without the lead
-    slow_plain, _, _ = _track_on_circle(Navigator(), radius, 1.0)
+    slow_plain, _, _ = _track_on_circle(Navigator(NavigatorConfig(frenet_fc=6.0)), radius, 1.0)
     slow_led, _, _ = _track_on_circle(Navigator(lead_cfg), radius, 1.0)
     assert slow_led == slow_plain
