@@ -49,10 +49,13 @@ def test_data_during_the_spin_is_a_hit(pair):
     def yield_():                   # the peer answers while we spin: on the 3rd round
         calls.append(1)
         if len(calls) == 3:
-            tx.send(b"echo")
-            time.sleep(0.001)       # loopback delivery is immediate, but let it land
+            tx.send(b"echo")        # loopback delivery: queued at the receiver when send returns
 
-    w = SpinWait([rx.fileno()], max_spin_s=0.01, yield_=yield_, contended_s=1.0)
+    # a clock that advances 10 us a reading: a round preempted on a loaded host cannot end the
+    # 10 ms spin before the 3rd round (with the real clock it now and then did)
+    ticks = iter(range(10**6))
+    w = SpinWait([rx.fileno()], max_spin_s=0.01, yield_=yield_, contended_s=1.0,
+                 clock=lambda: next(ticks) * 1e-5)
     assert w.wait(1.0) is True
     assert w.stats["hit"] == 1 and w.stats["miss"] == 0 and len(calls) == 3
     assert rx.recv(100) == b"echo"
