@@ -56,7 +56,7 @@ SIM_LINK_ID = 1                     # MAVLink 2 signing link ids of our links (t
 # lockstep: the cap of the adaptive spin for the next sample after a command went out (mavio.spin;
 # docs/autopilot.md has the measurement behind the default); the environment variable overrides it
 # (benchmarks, quad-gcs run's children)
-DEFAULT_SPIN_US = 0.0
+DEFAULT_SPIN_US = 500.0   # measured: docs/performance.md ("both programs spinning")
 SPIN_ENV = "QUADTRACK_AP_SPIN_US"
 
 _S = mavlink
