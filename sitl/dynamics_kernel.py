@@ -18,7 +18,8 @@ State ``s`` (float64): 0-2 position NED, 3-5 velocity NED, 6-9 quaternion (w, x,
 from __future__ import annotations
 
 import math
-import os
+
+from mavio.jit import njit
 
 __all__ = ["KERNEL", "constants", "N_STATE", "warm"]
 
@@ -212,15 +213,11 @@ def _advance(s, w, cmds, scales, c, arms, steps, dt, wn, we, wd, voltage_ratio):
 
 
 def _compile():
-    if os.environ.get("QUADTRACK_NO_NUMBA"):
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
     # fastmath off: the kernel must give the reference's IEEE results (to round-off of
     # reassociation, which numba does not do without it)
-    jit = numba.njit(cache=True, fastmath=False)
+    jit = njit(cache=True, fastmath=False)
+    if jit is None:
+        return None
     g = globals()
     g["_derivative"] = jit(_derivative)
     g["_outputs"] = jit(_outputs)

@@ -21,9 +21,10 @@ or numba missing keeps the Python form. Cached on disk (``make venv`` warms it).
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from mavio.jit import njit
 
 __all__ = ["KERNELS", "enable", "warm", "N_STATE", "N_GAINS", "N_CONST", "N_IN", "N_OUT"]
 
@@ -426,13 +427,9 @@ def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
 
 
 def _compile():
-    if os.environ.get("QUADTRACK_NO_NUMBA"):
+    jit = njit(cache=True)
+    if jit is None:
         return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    jit = numba.njit(cache=True)
     g = globals()
     # the helpers first: cascade_step calls them through these module globals (compiled from the
     # Python functions kept in _PYTHON, so a second _compile() does not wrap a dispatcher)

@@ -32,9 +32,10 @@ holds the two forms together. Cached on disk like ``sitl.dynamics_kernel`` (``ma
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from mavio.jit import njit
 
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 
@@ -283,13 +284,9 @@ def health(P, qw, qx, qy, qz, aligned, tilt_max, vel_max, height_max):
 
 
 def _compile():
-    if os.environ.get("QUADTRACK_NO_NUMBA"):
+    jit = njit(cache=True)
+    if jit is None:
         return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    jit = numba.njit(cache=True)
     g = globals()
     for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "stats"):  # what mag(), health() call, first
         g[name] = jit(_PYTHON[name])

@@ -13,9 +13,10 @@ physics; a camera node or the autopilot's hardware profile does not load numba f
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
+
+from mavio.jit import njit
 
 __all__ = ["KERNEL", "warm"]
 
@@ -88,13 +89,8 @@ def _plane_moments(weights, x0, y0, f, cx, cy, nx, ny, nz, e10, e11, e12, e20, e
 
 
 def _compile():
-    if os.environ.get("QUADTRACK_NO_NUMBA"):
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.njit(cache=True, fastmath=False)(_plane_moments)
+    jit = njit(cache=True, fastmath=False)
+    return None if jit is None else jit(_plane_moments)
 
 
 KERNEL = _compile()
