@@ -353,9 +353,13 @@ class Autopilot:
             self._pending_range = None
             self._imu_dt_avg = 0.0
             self._t_range = self._t_flow = self._t_target = -_INF
-            self.announce(Severity.NOTICE if verdict == Verdict.RESET else Severity.WARNING,
-                          "estimator re-initialised: " + ("simulator restarted" if verdict == Verdict.RESET
-                                                          else "gap in the IMU samples"))
+            if verdict == Verdict.RESET and gate.restarted_unflagged:
+                # no reset bit (a board rebooted): say what was seen, not what was told
+                self.announce(Severity.WARNING, "sensor clock restarted: estimator re-initialised")
+            else:
+                self.announce(Severity.NOTICE if verdict == Verdict.RESET else Severity.WARNING,
+                              "estimator re-initialised: " + ("simulator restarted" if verdict == Verdict.RESET
+                                                              else "gap in the IMU samples"))
         elif prev_t is not None:
             dt = (t_usec - prev_t) * 1e-6
             self._imu_dt_avg = dt if self._imu_dt_avg == 0.0 else self._imu_dt_avg + 0.02 * (dt - self._imu_dt_avg)

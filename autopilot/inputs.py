@@ -9,6 +9,10 @@ answer was late or lost: answer with the last command, do not feed the filter ag
 reset bit (bit 31 of ``fields_updated``) after a SITL restart is a RESET (re-initialise the
 estimator rather than reject the samples as out of order); a gap longer than IN_MAX_DT is a
 GAP (fed after an estimator re-initialisation, since one predict across it would be wrong).
+A sender that restarts its clock without the bit (a flight-control board rebooting mid-flight,
+another simulator) is recognised by its samples: one more than ``IN_STALE_S`` older than the
+last in-order sample is OLD, as a late datagram is, but the third of such samples in a row, in
+order among themselves at the pace of a live stream, is a RESET (counted as ``reboot`` too).
 
 Profiles:
 * ``sitl``: HIL_SENSOR, HIL_OPTICAL_FLOW, DISTANCE_SENSOR, LANDING_TARGET, BATTERY_STATUS.
@@ -44,6 +48,10 @@ _SENSOR_MESSAGES = HARDWARE_MESSAGES | {"ATTITUDE_QUATERNION", "SCALED_IMU2", "S
 MAV_SENSOR_ROTATION_PITCH_270 = 25   # DISTANCE_SENSOR orientation: looking down
 MAX_JUMP_USEC = 60_000_000           # an IMU time stamp this far past the last one is refused (REJECT, "absurd")
 MAV_FRAME_BODY_FRD = 12
+# A clock restart without the reset bit: this many samples in a row, each more than IN_STALE_S
+# older than the last in-order one and each within IN_MAX_DT after the one before.  A late or
+# replayed datagram is one sample (OLD); three in order at the stream's pace are a new clock.
+RESTART_RUN = 3
 
 
 class Verdict(IntEnum):
@@ -105,7 +113,7 @@ class InputGate:
     """Validates the sensor stream; see the module doc."""
 
     COUNTER_NAMES = ("imu_accepted", "repeated", "out_of_order", "stale", "nan", "absurd", "reset",
-                     "gap", "ignored_profile", "flow_accepted", "range_accepted", "target_accepted",
+                     "reboot", "gap", "ignored_profile", "flow_accepted", "range_accepted", "target_accepted",
                      "battery_accepted", "mag_refused")
 
     def __init__(self, profile: str = "sitl", limits: InputLimits | None = None):
@@ -120,6 +128,10 @@ class InputGate:
         self._offset_usec = 0
         self.flight_usec = 0                    # the autopilot's flight clock
         self._period_usec = 4000                # last in-order IMU period (for the restart offset)
+        self._run_first: int | None = None      # a restart without the bit: first and latest sample
+        self._run_last = 0                      # of the run of much older samples, and its length
+        self._run_len = 0
+        self.restarted_unflagged = False        # the last RESET was a restart without the bit
         self.loss = SampleLoss()                # IMU samples missing on the link (FS_LINK_PCT)
 
     # --- profile
@@ -146,11 +158,15 @@ class InputGate:
         if last is not None and t_usec == last:
             c["repeated"] += 1
             return Verdict.REPEAT, None
+        run_start = None
         if reset and (last is None or t_usec < last or not self._last_had_reset):
             verdict = Verdict.RESET
         elif last is not None and t_usec < last:
-            c["out_of_order"] += 1
-            return Verdict.OLD, None
+            run_start = self._restart_run(t_usec, last)
+            if run_start is None:
+                c["out_of_order"] += 1
+                return Verdict.OLD, None
+            verdict = Verdict.RESET
         elif last is not None and t_usec - last > MAX_JUMP_USEC:
             # hours ahead in one step is no gap but a broken (or hostile) stamp: taking it would
             # fire every flight-clock timer at once and make every later sample look old
@@ -161,10 +177,14 @@ class InputGate:
         else:
             verdict = Verdict.NEW
         # the clock moves on for every in-order sample, accepted or not
+        self._run_first = None
         if verdict == Verdict.RESET:
             if last is not None:
-                self._offset_usec = self.flight_usec + self._period_usec - t_usec
+                # an unflagged restart's first samples were judged OLD: their time passed too
+                lead = 0 if run_start is None else t_usec - run_start
+                self._offset_usec = self.flight_usec + self._period_usec + lead - t_usec
             self.loss.reset()
+            self.restarted_unflagged = run_start is not None
         elif last is not None:
             self._period_usec = min(t_usec - last, 1_000_000)
         self.loss.add(t_usec)
@@ -190,10 +210,32 @@ class InputGate:
             mag = None
         if verdict == Verdict.RESET:
             c["reset"] += 1
+            if run_start is not None:
+                c["reboot"] += 1
         elif verdict == Verdict.GAP:
             c["gap"] += 1
         c["imu_accepted"] += 1
         return verdict, ImuSample(t_usec, (gx, gy, gz), (ax, ay, az), mag)
+
+    def _restart_run(self, t_usec: int, last: int) -> int | None:
+        """An out-of-order sample without the reset bit: when it completes a restart run
+        (RESTART_RUN samples in a row, each more than IN_STALE_S older than ``last``, in order
+        among themselves within IN_MAX_DT of each other), the run's first time; else None.
+        Any other sample ends the run."""
+        lim = self.limits
+        if last - t_usec <= lim.stale_s * 1e6:
+            self._run_first = None                  # a late datagram: no restart
+            return None
+        first = self._run_first
+        if first is not None and 0 < t_usec - self._run_last <= lim.max_dt_s * 1e6:
+            self._run_last = t_usec
+            self._run_len += 1
+        elif first is not None and t_usec == self._run_last:
+            return None                             # the same sample again: neither on nor off
+        else:
+            self._run_first = self._run_last = t_usec
+            self._run_len = 1
+        return self._run_first if self._run_len >= RESTART_RUN else None
 
     # --- aiding sensors
     def _stale(self, t_usec: int) -> bool:

@@ -137,3 +137,64 @@ def test_target_and_battery_validation():
     v, pct = g.battery(3900, -1)
     assert math.isnan(pct)
     assert g.battery(65535, -1) is None
+
+
+def _flying_from_10_s(g: InputGate) -> None:
+    for t in range(10_000_000, 10_400_001, 4000):
+        assert g.imu(t, G, W, M, ALL)[0] == Verdict.NEW
+
+
+@pytest.mark.parametrize("profile", ["hardware", "sitl"])
+def test_a_clock_restarted_without_the_reset_bit_is_a_reset_on_its_third_sample(profile):
+    g = InputGate(profile)
+    _flying_from_10_s(g)
+    before = g.flight_usec
+    assert g.imu(4000, G, W, M, IMU_BITS)[0] == Verdict.OLD      # a board rebooted: its clock from 0
+    assert g.imu(8000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.flight_usec == before                                 # not fed, the clock waits
+    v, s = g.imu(12000, G, W, M, IMU_BITS)
+    assert v == Verdict.RESET and s is not None and s.t_usec == 12000
+    assert g.restarted_unflagged
+    assert g.counters["reboot"] == 1 and g.counters["reset"] == 1 and g.counters["out_of_order"] == 2
+    # one period past the last sample plus the two that were judged OLD: never backward
+    assert g.flight_usec == before + 4000 + 8000
+    t_reset = g.flight_usec
+    v, _ = g.imu(16000, G, W, M, IMU_BITS)
+    assert v == Verdict.NEW and g.flight_usec == t_reset + 4000
+    assert g.imu(16000, G, W, M, IMU_BITS)[0] == Verdict.REPEAT
+    # a flagged restart afterwards is told apart
+    assert g.imu(0, G, W, M, ALL | RESET_BIT)[0] == Verdict.RESET
+    assert not g.restarted_unflagged and g.counters["reboot"] == 1 and g.counters["reset"] == 2
+
+
+def test_a_single_stray_old_datagram_stays_old():
+    g = InputGate("hardware")
+    _flying_from_10_s(g)
+    last, before = g.last_t_usec, g.flight_usec
+    assert g.imu(4000, G, W, M, IMU_BITS)[0] == Verdict.OLD       # far older, but alone
+    assert g.imu(last + 4000, G, W, M, IMU_BITS)[0] == Verdict.NEW
+    assert g.flight_usec == before + 4000
+    # two more far-old ones later do not complete a run across the in-order sample between
+    assert g.imu(8000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.imu(12000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.imu(last + 8000, G, W, M, IMU_BITS)[0] == Verdict.NEW
+    assert g.counters["reboot"] == 0 and g.counters["reset"] == 0 and g.counters["out_of_order"] == 3
+
+
+def test_a_duplicate_is_still_a_repeat_and_a_late_run_is_not_a_restart():
+    g = InputGate("hardware")
+    _flying_from_10_s(g)
+    last = g.last_t_usec
+    assert g.imu(last, G, W, M, IMU_BITS)[0] == Verdict.REPEAT
+    # late datagrams within IN_STALE_S of the last one, however many in order: OLD
+    for t in range(last - 200_000, last - 100_000, 4000):
+        assert g.imu(t, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    # far-old ones not at a live stream's pace (over IN_MAX_DT apart), or not in order: OLD
+    for t in (1_000_000, 2_000_000, 3_000_000, 2_500_000, 2_496_000, 2_492_000):
+        assert g.imu(t, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    # the same far-old sample again neither completes nor breaks a run
+    assert g.imu(100_000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.imu(100_000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.imu(104_000, G, W, M, IMU_BITS)[0] == Verdict.OLD
+    assert g.imu(108_000, G, W, M, IMU_BITS)[0] == Verdict.RESET
+    assert g.counters["reboot"] == 1 and g.counters["repeated"] == 1
