@@ -10,8 +10,10 @@ import time
 import cv2
 import numpy as np
 
-from autopilot.vision.extractor import extract_target
+from autopilot.vision import extractor
+from autopilot.vision.extractor import TargetTracker, extract_target
 from autopilot.vision.pinhole import down_in_body
+from sitl import camera
 from sitl.camera import CameraConfig, CameraRenderer
 from sitl.sensors import FlowConfig, Imu, ImuConfig, MagConfig, Magnetometer, OpticalFlow, Rangefinder, RangefinderConfig
 
@@ -75,6 +77,32 @@ def main():
     print(f"extract_target (floor-plane moments)    {extract_plane:8.1f} us   x{extract_plane / base_mask:5.2f} of inRange")
     print(f"camera frame total (render + extract)   {render + extract_plane:8.1f} us, "
           f"{(render + extract_plane) * 30 / 1e4:.2f} % of a core at 30 Hz real time")
+
+    # The SITL's frame in TRACK: the tracking window rendered and searched, the arrow's
+    # coverage and blend in numpy / OpenCV against the compiled kernel (sitl.arrow_kernel,
+    # opt-in), the extractor's moments compiled as quad-sitl has them.
+    extractor.use_compiled_moments()
+    tracker = TargetTracker()
+    tracker.full_search(img, intr=cam.intr, down_body=down)
+    win = tracker.window
+    pose = ((0.3, 0.2, -1.0), frame_q, (0.35, 0.1, 0.0), 0.7)
+    window_img = cam.render(*pose, roi=win)
+    search = best_us(lambda: tracker.search_window(window_img, intr=cam.intr, down_body=down), 2000, 7)
+    floor_win = best_us(lambda: cam.render(pose[0], frame_q, None, roi=win), 2000, 7)
+    wins = {}
+    for compiled in (False, True, False, True):     # interleaved: a load change hits both
+        camera.use_compiled_arrow(compiled)
+        us = best_us(lambda: cam.render(*pose, roi=win), 2000, 7)
+        wins[compiled] = min(us, wins.get(compiled, float("inf")))
+    camera.use_compiled_arrow(False)
+    print(f"\nTRACK frame, window {win[2] - win[0]}x{win[3] - win[1]} px (best of 2 x 7 repeats of 2000):")
+    print(f"window render, floor + noise only       {floor_win:8.1f} us")
+    for compiled, label in ((False, "numpy"), (True, "compiled")):
+        print(f"window render, arrow blend {label:13s}{wins[compiled]:8.1f} us   arrow "
+              f"{wins[compiled] - floor_win:6.1f} us")
+    print(f"window search (TargetTracker)           {search:8.1f} us")
+    print(f"window frame (render + search): numpy {wins[False] + search:.1f} us, compiled {wins[True] + search:.1f} us, "
+          f"x{(wins[False] + search) / (wins[True] + search):.2f}; render x{wins[False] / wins[True]:.2f}")
 
 
 if __name__ == "__main__":

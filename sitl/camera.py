@@ -351,6 +351,10 @@ class CameraRenderer(FailureMixin):
         # supersampled index coordinates: (u - x0) * ss - 0.5, in 8-bit fixed point
         pts = np.array([[((u - x0) * ss - 0.5) * 256.0, ((v - y0) * ss - 0.5) * 256.0] for u, v in pix])
         cv2.fillPoly(mask, [pts.round().astype(np.int32)], 255, lineType=cv2.LINE_8, shift=8)
+        if _ARROW_KERNEL is not None:
+            # the same coverage and blend compiled (sitl.arrow_kernel): the same pixels
+            _ARROW_KERNEL(frame, mask, x0, y0, ss, *TARGET_BGR)
+            return x0, y0, x1, y1
         cover = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
         roi = frame[y0:y1, x0:x1].astype(np.float32)
         # roi + alpha (target - roi), rounded: the same float32 operations as written out,
@@ -362,3 +366,21 @@ class CameraRenderer(FailureMixin):
         np.clip(roi, 0, 255, out=roi)
         frame[y0:y1, x0:x1] = roi
         return x0, y0, x1, y1
+
+
+_ARROW_KERNEL = None    # sitl.arrow_kernel.KERNEL once use_compiled_arrow() is called
+
+
+def use_compiled_arrow(enable: bool = True) -> bool:
+    """Blend the arrow with the compiled kernel (``sitl.arrow_kernel``; numba) from now on, in
+    this process; True when it is in use. Opt-in, as the extractor's compiled moments are:
+    quad-sitl turns it on beside its compiled physics; without numba the numpy form stays."""
+    global _ARROW_KERNEL
+    if not enable:
+        _ARROW_KERNEL = None
+        return False
+    from sitl import arrow_kernel
+
+    if arrow_kernel.warm():
+        _ARROW_KERNEL = arrow_kernel.KERNEL
+    return _ARROW_KERNEL is not None

@@ -314,6 +314,10 @@ class Simulation:
             # the extractor's floor-plane moments compiled too (autopilot.vision.moments_kernel):
             # numba is loaded here anyway; a camera node does not pay for it
             extractor.use_compiled_moments()
+            # and the renderer's arrow coverage and blend (sitl.arrow_kernel): the same pixels
+            from sitl import camera
+
+            camera.use_compiled_arrow()
             self._warm = True
 
     @property

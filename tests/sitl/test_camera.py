@@ -230,3 +230,57 @@ def test_window_frames_in_a_reused_buffer_are_fresh_ones():
         got = reused.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win).copy()
         fresh = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(1))
         assert np.array_equal(got, fresh.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win))
+
+
+def test_compiled_arrow_blend_gives_the_numpy_pixels():
+    """quad-sitl blends the arrow with the compiled kernel (sitl.arrow_kernel): bit for bit
+    the numpy / OpenCV form's pixels, whole frames and windows, on random tilted views with
+    the arrow inside, cut by the frame's border and out of view."""
+    from sitl import arrow_kernel, camera
+
+    if arrow_kernel.KERNEL is None:
+        pytest.skip("numba not available")
+    was = camera._ARROW_KERNEL
+    cfg = CameraConfig()
+    rng = np.random.default_rng(21)
+    views = []
+    for _ in range(80):
+        euler = rng.uniform(-0.45, 0.45, 3) * (1.0, 1.0, 7.0)
+        views.append(((0.0, 0.0, -float(rng.uniform(0.4, 1.8))), quat_from_euler(*euler),
+                      (*rng.uniform(-0.9, 0.9, 2), 0.0), float(rng.uniform(-math.pi, math.pi))))
+    windows = [None, (100, 60, 220, 180), (0, 0, 90, 70)]
+
+    def frames(compiled: bool):
+        assert camera.use_compiled_arrow(compiled) == compiled
+        cam = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(4))
+        return [cam.render(*view, roi=windows[i % 3]).copy() for i, view in enumerate(views)]
+
+    try:
+        ref, got = frames(False), frames(True)
+    finally:
+        camera._ARROW_KERNEL = was
+    greens = 0
+    for a, b in zip(ref, got):
+        assert np.array_equal(a, b)
+        greens += bool((greenness(a) > 100).any())
+    assert greens >= 30     # the arrow was drawn in most of them
+
+
+def test_compiled_arrow_coverage_rounds_as_opencv_area_resize():
+    """The kernel's block average is cv2.resize INTER_AREA's for uint8 at the 4x supersampling,
+    on every count of covered subpixels and on arbitrary mask values."""
+    from sitl import arrow_kernel
+
+    if arrow_kernel.KERNEL is None:
+        pytest.skip("numba not available")
+    import cv2
+
+    rng = np.random.default_rng(5)
+    for mask in (np.where(rng.random((68, 68)) < rng.random((68, 1)), 255, 0).astype(np.uint8),
+                 rng.integers(0, 256, (68, 68)).astype(np.uint8)):
+        cover = cv2.resize(mask, (17, 17), interpolation=cv2.INTER_AREA)
+        # a black frame and a white target: the blended value is the coverage itself
+        frame = np.zeros((17, 17, 3), np.uint8)
+        arrow_kernel.KERNEL(frame, mask, 0, 0, 4, 255.0, 255.0, 255.0)
+        for k in range(3):
+            assert np.array_equal(frame[:, :, k], cover)
