@@ -87,7 +87,15 @@ def main():
     win = tracker.window
     pose = ((0.3, 0.2, -1.0), frame_q, (0.35, 0.1, 0.0), 0.7)
     window_img = cam.render(*pose, roi=win)
-    search = best_us(lambda: tracker.search_window(window_img, intr=cam.intr, down_body=down), 2000, 7)
+    # the blob's median by a sort (extractor._median_u8) against np.median, the former form
+    median_u8 = extractor._median_u8
+    searches = {}
+    for form in ("sort", "np.median", "sort", "np.median"):
+        extractor._median_u8 = median_u8 if form == "sort" else (lambda v: float(np.median(v)))
+        us = best_us(lambda: tracker.search_window(window_img, intr=cam.intr, down_body=down), 2000, 7)
+        searches[form] = min(us, searches.get(form, float("inf")))
+    extractor._median_u8 = median_u8
+    search = searches["sort"]
     floor_win = best_us(lambda: cam.render(pose[0], frame_q, None, roi=win), 2000, 7)
     wins = {}
     for compiled in (False, True, False, True):     # interleaved: a load change hits both
@@ -100,9 +108,12 @@ def main():
     for compiled, label in ((False, "numpy"), (True, "compiled")):
         print(f"window render, arrow blend {label:13s}{wins[compiled]:8.1f} us   arrow "
               f"{wins[compiled] - floor_win:6.1f} us")
-    print(f"window search (TargetTracker)           {search:8.1f} us")
-    print(f"window frame (render + search): numpy {wins[False] + search:.1f} us, compiled {wins[True] + search:.1f} us, "
-          f"x{(wins[False] + search) / (wins[True] + search):.2f}; render x{wins[False] / wins[True]:.2f}")
+    old_search = searches["np.median"]
+    print(f"window search (TargetTracker), np.median{old_search:8.1f} us")
+    print(f"window search (TargetTracker), sort     {search:8.1f} us   x{old_search / search:.2f}")
+    before, after = wins[False] + old_search, wins[True] + search
+    print(f"window frame (render + search): before {before:.1f} us, now {after:.1f} us, x{before / after:.2f} "
+          f"(render x{wins[False] / wins[True]:.2f}, search x{old_search / search:.2f})")
 
 
 if __name__ == "__main__":

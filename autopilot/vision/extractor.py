@@ -65,6 +65,19 @@ def greenness(image_bgr: np.ndarray) -> np.ndarray:
     return cv2.subtract(g, cv2.max(b, r))
 
 
+def _median_u8(values: np.ndarray) -> float:
+    """``float(np.median(values))`` of a non-empty uint8 array, to the bit: np.median's
+    generic path (partition, mean, NaN checks) costs ~10 us on a blob's hundred pixels, a
+    sort and the middle one or two ~2 us (the mean of two integers halved is exact)."""
+    if values.size == 0:
+        return math.nan     # np.median's answer (it warns)
+    s = np.sort(values)
+    half = s.size // 2
+    if s.size % 2:
+        return float(s[half])
+    return (float(s[half - 1]) + float(s[half])) * 0.5
+
+
 def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACTOR, *,
                    intr: CameraIntrinsics | None = None, down_body=None) -> TargetFeatures | None:
     """The arrow's features, or None unless it is fully in view and large enough.
@@ -125,7 +138,7 @@ def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_bod
     inside = g_roi[interior > 0]
     if inside.size == 0:
         inside = g_roi[blob > 0]
-    g_full = float(np.median(inside))
+    g_full = _median_u8(inside)
     if g_full <= 0.0:
         return None, True
     region = cv2.dilate(blob, _KERNEL3)

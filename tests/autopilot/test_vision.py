@@ -184,3 +184,17 @@ def test_estimator_and_camera_meet_the_floor_alike():
     grazing = (1.0, 0.0, 5e-4)
     assert ground_point(grazing, (1.0, 0.0, 0.0, 0.0), 1.0) == pytest.approx((2000.0, 0.0))
     assert ekf_model.ground_intersection(tuple(map(tuple, level)), grazing, 1.0) is None
+
+
+def test_blob_median_is_numpys_to_the_bit():
+    """The extractor's median of the blob's interior greenness (a sort and the middle one or
+    two, cheaper than np.median) is np.median's value exactly: odd and even sizes, spread
+    and narrow value ranges, ties."""
+    from autopilot.vision.extractor import _median_u8
+
+    rng = np.random.default_rng(8)
+    for size in list(range(1, 80)) + [255, 256, 1001]:
+        for lo, hi in ((0, 256), (150, 170), (254, 256)):
+            values = rng.integers(lo, hi, size).astype(np.uint8)
+            assert _median_u8(values) == float(np.median(values))
+    assert math.isnan(_median_u8(np.zeros(0, np.uint8)))
