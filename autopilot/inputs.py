@@ -13,6 +13,7 @@ A sender that restarts its clock without the bit (a flight-control board rebooti
 another simulator) is recognised by its samples: one more than ``IN_STALE_S`` older than the
 last in-order sample is OLD, as a late datagram is, but the third of such samples in a row, in
 order among themselves at the pace of a live stream, is a RESET (counted as ``reboot`` too).
+A RESET or GAP whose own sample is refused (NaN, absurd) is carried by the next accepted one.
 
 Profiles:
 * ``sitl``: HIL_SENSOR, HIL_OPTICAL_FLOW, DISTANCE_SENSOR, LANDING_TARGET, BATTERY_STATUS.
@@ -132,6 +133,7 @@ class InputGate:
         self._run_last = 0                      # of the run of much older samples, and its length
         self._run_len = 0
         self.restarted_unflagged = False        # the last RESET was a restart without the bit
+        self._pending = Verdict.NEW             # a RESET / GAP whose sample was refused (NaN, absurd)
         self.loss = SampleLoss()                # IMU samples missing on the link (FS_LINK_PCT)
 
     # --- profile
@@ -191,15 +193,20 @@ class InputGate:
         self.last_t_usec = t_usec
         self._last_had_reset = reset
         self.flight_usec = t_usec + self._offset_usec
+        if self._pending == Verdict.RESET or (self._pending == Verdict.GAP and verdict == Verdict.NEW):
+            verdict = self._pending             # the re-initialisation is still owed
         ax, ay, az = acc
         gx, gy, gz = gyro
         if not (_finite3(ax, ay, az) and _finite3(gx, gy, gz)):
             c["nan"] += 1
+            self._owe(verdict)
             return Verdict.REJECT, None
         lim = self.limits
         if ax * ax + ay * ay + az * az > lim.acc_max * lim.acc_max or gx * gx + gy * gy + gz * gz > lim.gyro_max * lim.gyro_max:
             c["absurd"] += 1
+            self._owe(verdict)
             return Verdict.REJECT, None
+        self._pending = Verdict.NEW
         if mag is not None and fields_updated & MAG_BITS == MAG_BITS:
             mx, my, mz = mag
             if not _finite3(mx, my, mz) or mx * mx + my * my + mz * mz > lim.mag_max * lim.mag_max \
@@ -210,12 +217,18 @@ class InputGate:
             mag = None
         if verdict == Verdict.RESET:
             c["reset"] += 1
-            if run_start is not None:
+            if self.restarted_unflagged:
                 c["reboot"] += 1
         elif verdict == Verdict.GAP:
             c["gap"] += 1
         c["imu_accepted"] += 1
         return verdict, ImuSample(t_usec, (gx, gy, gz), (ax, ay, az), mag)
+
+    def _owe(self, verdict: Verdict) -> None:
+        """A RESET / GAP sample was refused: the next accepted one carries it (the clock has moved
+        to the new time base, so without it the estimator would never be re-initialised)."""
+        if verdict == Verdict.RESET or self._pending == Verdict.NEW:
+            self._pending = verdict
 
     def _restart_run(self, t_usec: int, last: int) -> int | None:
         """An out-of-order sample without the reset bit: when it completes a restart run

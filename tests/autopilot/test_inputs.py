@@ -198,3 +198,27 @@ def test_a_duplicate_is_still_a_repeat_and_a_late_run_is_not_a_restart():
     assert g.imu(104_000, G, W, M, IMU_BITS)[0] == Verdict.OLD
     assert g.imu(108_000, G, W, M, IMU_BITS)[0] == Verdict.RESET
     assert g.counters["reboot"] == 1 and g.counters["repeated"] == 1
+
+
+@pytest.mark.parametrize("flagged", [True, False])
+def test_a_restart_whose_sample_is_refused_reinitialises_on_the_next_good_one(flagged):
+    g = InputGate("hardware")
+    _flying_from_10_s(g)
+    bits = ALL | RESET_BIT if flagged else IMU_BITS
+    if not flagged:
+        assert g.imu(4000, G, W, M, bits)[0] == Verdict.OLD
+        assert g.imu(8000, G, W, M, bits)[0] == Verdict.OLD
+    assert g.imu(12000, (math.nan, 0.0, 0.0), W, M, bits)[0] == Verdict.REJECT   # the restart's sample
+    assert g.counters["reset"] == 0
+    v, s = g.imu(16000, G, W, M, bits)
+    assert v == Verdict.RESET and s is not None and g.restarted_unflagged == (not flagged)
+    assert g.counters["reset"] == 1 and g.counters["reboot"] == (0 if flagged else 1)
+    assert g.imu(20000, G, W, M, bits)[0] == Verdict.NEW
+
+
+def test_a_gap_whose_sample_is_refused_reinitialises_on_the_next_good_one():
+    g = InputGate("hardware")
+    g.imu(4000, G, W, M, ALL)
+    assert g.imu(504000, G, (0.0, 99.0, 0.0), M, ALL)[0] == Verdict.REJECT
+    assert g.imu(508000, G, W, M, ALL)[0] == Verdict.GAP and g.counters["gap"] == 1
+    assert g.imu(512000, G, W, M, ALL)[0] == Verdict.NEW
