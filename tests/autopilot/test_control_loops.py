@@ -299,6 +299,8 @@ def test_control_package_imports_nothing_of_sitl_or_groundstation():
                 names = [node.module or ""]
             for name in names:
                 top = name.split(".")[0]
+                if name == "mavio.jit":
+                    continue     # the numba switch: no I/O, no MAVLink (the control loops stay I/O-free)
                 assert top not in ("sitl", "groundstation", "mavio", "pymavlink"), f"{path.name} imports {name}"
 
 
