@@ -106,7 +106,7 @@ def main():
     print(f"\nTRACK frame, window {win[2] - win[0]}x{win[3] - win[1]} px (best of 2 x 7 repeats of 2000):")
     print(f"window render, floor + noise only       {floor_win:8.1f} us")
     for compiled, label in ((False, "numpy"), (True, "compiled")):
-        print(f"window render, arrow blend {label:13s}{wins[compiled]:8.1f} us   arrow "
+        print(f"window render, arrow {label:19s}{wins[compiled]:8.1f} us   arrow "
               f"{wins[compiled] - floor_win:6.1f} us")
     old_search = searches["np.median"]
     print(f"window search (TargetTracker), np.median{old_search:8.1f} us")

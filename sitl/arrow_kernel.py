@@ -17,11 +17,13 @@ physics. ``KERNEL`` is None without numba (or with ``QUADTRACK_NO_NUMBA=1``).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mavio.jit import njit
 
-__all__ = ["KERNEL", "warm"]
+__all__ = ["KERNEL", "OUTLINE", "warm"]
 
 
 def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
@@ -60,18 +62,78 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
                 frame[y0 + r, x0 + c, k] = np.uint8(int(p))   # truncates, as numpy's cast does
 
 
-def _compile():
+def _outline(poly, tn, te, td, ch, sh, length, pn, pe, pd, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+             f, cx, cy, width, height, ss, pts):
+    """The arrow's outline in the supersampled mask's 8-bit fixed point, into ``pts`` (n, 2)
+    int32, and its pixel box: (1, x0, y0, x1, y1), or (0, ...) when there is nothing to draw.
+    ``CameraRenderer._draw_arrow``'s Python (``arrow_outline_ned``, the projection,
+    ``_offset_polygon`` and the fixed-point rounding), statement for statement in float64."""
+    n = poly.shape[0]
+    us = np.empty(n)
+    vs = np.empty(n)
+    for i in range(n):
+        x = poly[i, 0]
+        y = poly[i, 1]
+        dn = (tn + length * (x * ch - y * sh)) - pn
+        de = (te + length * (x * sh + y * ch)) - pe
+        dd = td - pd
+        xb = r00 * dn + r10 * de + r20 * dd
+        yb = r01 * dn + r11 * de + r21 * dd
+        zb = r02 * dn + r12 * de + r22 * dd
+        if zb < 0.02:      # behind or grazing the lens: nothing sensible to draw
+            return 0, 0, 0, 0, 0
+        us[i] = cx + f * yb / zb
+        vs[i] = cy - f * xb / zb
+    x0 = max(0, int(math.floor(us.min())))
+    x1 = min(width, int(math.ceil(us.max())))
+    y0 = max(0, int(math.floor(vs.min())))
+    y1 = min(height, int(math.ceil(vs.max())))
+    if x1 <= x0 or y1 <= y0:
+        return 0, 0, 0, 0, 0
+    # _offset_polygon(pix, 0.5 / ss): every edge inward by half a supersampled pixel
+    delta = 0.5 / ss
+    area2 = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        area2 = area2 + (us[i] * vs[j] - us[j] * vs[i])
+    sign = 1.0 if area2 > 0.0 else -1.0
+    nu = np.empty(n)
+    nv = np.empty(n)
+    for i in range(n):
+        j = (i + 1) % n
+        ln = math.hypot(us[j] - us[i], vs[j] - vs[i])
+        if ln == 0.0:
+            ln = 1.0
+        nu[i] = -sign * (vs[j] - vs[i]) / ln
+        nv[i] = sign * (us[j] - us[i]) / ln
+    for i in range(n):
+        h = (i - 1) % n
+        k = 1.0 + nu[h] * nu[i] + nv[h] * nv[i]
+        if k < 1e-6:
+            k = 1e-6
+        u = us[i] + delta * (nu[h] + nu[i]) / k
+        v = vs[i] + delta * (nv[h] + nv[i]) / k
+        pts[i, 0] = np.int32(np.rint(((u - x0) * ss - 0.5) * 256.0))
+        pts[i, 1] = np.int32(np.rint(((v - y0) * ss - 0.5) * 256.0))
+    return 1, x0, y0, x1, y1
+
+
+def _compile(fn):
     jit = njit(cache=True, fastmath=False)
-    return None if jit is None else jit(_cover_and_blend)
+    return None if jit is None else jit(fn)
 
 
-KERNEL = _compile()
+KERNEL = _compile(_cover_and_blend)
+OUTLINE = _compile(_outline)
 
 
 def warm() -> bool:
     """Compile (or load from numba's cache) now; True when the kernel is there."""
-    if KERNEL is None:
+    if KERNEL is None or OUTLINE is None:
         return False
     frame = np.zeros((2, 2, 3), np.uint8)
     KERNEL(frame, np.full((4, 4), 255, np.uint8), 0, 0, 4, 40.0, 200.0, 40.0)
+    square = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    OUTLINE(square, 0.0, 0.0, 0.0, 1.0, 0.0, 0.2, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0,
+            160.0, 160.0, 120.0, 320, 240, 4, np.empty((4, 2), np.int32))
     return True

@@ -161,6 +161,7 @@ class CameraRenderer(FailureMixin):
         self._inject = FailureInjector(lambda img, b: img, None)
         self._buffer: np.ndarray | None = None     # the window frames' buffer (_window_frame)
         self._dirty: tuple[int, int, int, int] | None = None   # what the last window frame drew there
+        self._arrow_pts = np.empty((len(ARROW_POLYGON), 2), np.int32)   # the compiled outline's output
 
     def _make_noise(self, count: int):
         std = self.cfg.noise_std
@@ -328,6 +329,8 @@ class CameraRenderer(FailureMixin):
         r = rotation_matrix(q)
         pn, pe, pd = vpos
         f, cx, cy = intr.f, intr.cx, intr.cy
+        if _ARROW_KERNEL is not None:
+            return self._draw_arrow_compiled(frame, vpos, r, target_pos_ned, target_heading)
         pix = []
         for n, e, d in self.arrow_outline_ned(target_pos_ned, target_heading):
             dn, de, dd = n - pn, e - pe, d - pd
@@ -351,10 +354,6 @@ class CameraRenderer(FailureMixin):
         # supersampled index coordinates: (u - x0) * ss - 0.5, in 8-bit fixed point
         pts = np.array([[((u - x0) * ss - 0.5) * 256.0, ((v - y0) * ss - 0.5) * 256.0] for u, v in pix])
         cv2.fillPoly(mask, [pts.round().astype(np.int32)], 255, lineType=cv2.LINE_8, shift=8)
-        if _ARROW_KERNEL is not None:
-            # the same coverage and blend compiled (sitl.arrow_kernel): the same pixels
-            _ARROW_KERNEL(frame, mask, x0, y0, ss, *TARGET_BGR)
-            return x0, y0, x1, y1
         cover = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255.0)
         roi = frame[y0:y1, x0:x1].astype(np.float32)
         # roi + alpha (target - roi), rounded: the same float32 operations as written out,
@@ -367,8 +366,30 @@ class CameraRenderer(FailureMixin):
         frame[y0:y1, x0:x1] = roi
         return x0, y0, x1, y1
 
+    def _draw_arrow_compiled(self, frame: np.ndarray, vpos, r, target_pos_ned, target_heading: float):
+        """``_draw_arrow`` with its outline and its coverage and blend compiled
+        (``sitl.arrow_kernel``): the same float64 outline, the same OpenCV fill, the same
+        float32 blend, so the same pixels; ~25 us less Python and numpy a frame."""
+        outline, blend = _ARROW_KERNEL
+        intr = self.intr
+        ss = _SUPERSAMPLE
+        tn, te, td = target_pos_ned
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+        pts = self._arrow_pts
+        drawn, x0, y0, x1, y1 = outline(
+            _ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading), math.sin(target_heading),
+            self.target_length, float(vpos[0]), float(vpos[1]), float(vpos[2]), r00, r01, r02, r10, r11, r12,
+            r20, r21, r22, intr.f, intr.cx, intr.cy, intr.width, intr.height, ss, pts)
+        if not drawn:
+            return None
+        mask = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)
+        cv2.fillPoly(mask, [pts], 255, lineType=cv2.LINE_8, shift=8)
+        blend(frame, mask, x0, y0, ss, *TARGET_BGR)
+        return x0, y0, x1, y1
 
-_ARROW_KERNEL = None    # sitl.arrow_kernel.KERNEL once use_compiled_arrow() is called
+
+_ARROW_POLYGON = np.array(ARROW_POLYGON, np.float64)
+_ARROW_KERNEL = None    # (arrow_kernel.OUTLINE, arrow_kernel.KERNEL) once use_compiled_arrow() is called
 
 
 def use_compiled_arrow(enable: bool = True) -> bool:
@@ -382,5 +403,5 @@ def use_compiled_arrow(enable: bool = True) -> bool:
     from sitl import arrow_kernel
 
     if arrow_kernel.warm():
-        _ARROW_KERNEL = arrow_kernel.KERNEL
+        _ARROW_KERNEL = (arrow_kernel.OUTLINE, arrow_kernel.KERNEL)
     return _ARROW_KERNEL is not None

@@ -233,7 +233,7 @@ def test_window_frames_in_a_reused_buffer_are_fresh_ones():
 
 
 def test_compiled_arrow_blend_gives_the_numpy_pixels():
-    """quad-sitl blends the arrow with the compiled kernel (sitl.arrow_kernel): bit for bit
+    """quad-sitl draws the arrow with the compiled kernels (sitl.arrow_kernel): bit for bit
     the numpy / OpenCV form's pixels, whole frames and windows, on random tilted views with
     the arrow inside, cut by the frame's border and out of view."""
     from sitl import arrow_kernel, camera
@@ -264,6 +264,41 @@ def test_compiled_arrow_blend_gives_the_numpy_pixels():
         assert np.array_equal(a, b)
         greens += bool((greenness(a) > 100).any())
     assert greens >= 30     # the arrow was drawn in most of them
+
+
+def test_compiled_arrow_outline_gives_the_python_arrow():
+    """The compiled outline (projection, inward offset, fixed point) and blend draw the Python
+    form's arrow on any pose: wild attitudes and heights, the arrow behind the lens, out of
+    view, cut by the border, filling the frame; the same box, the same pixels."""
+    from sitl import arrow_kernel, camera
+
+    if arrow_kernel.KERNEL is None:
+        pytest.skip("numba not available")
+    was = camera._ARROW_KERNEL
+    cfg = CameraConfig(noise_std=0.0)
+    cam = CameraRenderer(cfg.intrinsics(), None, cfg)
+    rng = np.random.default_rng(9)
+    drawn = clipped = 0
+    try:
+        for _ in range(1500):
+            q = quat_from_euler(*(rng.uniform(-1.6, 1.6, 3) * (1.0, 1.0, 2.0)))
+            vpos = (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), -float(rng.uniform(0.2, 3.0)))
+            target, heading = (*rng.uniform(-2, 2, 2), 0.0), float(rng.uniform(-4, 4))
+            under = rng.integers(0, 256, (H, W, 3)).astype(np.uint8)
+            out = []
+            for compiled in (False, True):
+                camera.use_compiled_arrow(compiled)
+                frame = under.copy()
+                out.append((cam._draw_arrow(frame, vpos, q, target, heading), frame))
+            assert out[0][0] == out[1][0]
+            assert np.array_equal(out[0][1], out[1][1])
+            box = out[0][0]
+            if box is not None:
+                drawn += 1
+                clipped += box[0] == 0 or box[1] == 0 or box[2] == W or box[3] == H
+    finally:
+        camera._ARROW_KERNEL = was
+    assert drawn >= 200 and clipped >= 20
 
 
 def test_compiled_arrow_coverage_rounds_as_opencv_area_resize():
