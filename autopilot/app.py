@@ -675,9 +675,11 @@ class Autopilot:
 
     def step(self, timeout: float = 0.02) -> None:
         """One iteration: wait for data (at most ``timeout``), handle it, run the periodic work."""
-        links = [self.sim.link] + self.gcs_links
-        fds = [l.fileno() for l in links]
-        live = [f for f in fds if f >= 0]
+        fds = [self.sim.link.fileno()]
+        if self.gcs_links:
+            fds += [l.fileno() for l in self.gcs_links]
+        # a lost serial link's -1 left out (the usual case: all live, the same list)
+        live = fds if min(fds) >= 0 else [f for f in fds if f >= 0]
         try:
             if self._answered and self.spin_s > 0.0 and timeout > 0.0:
                 # a command just went out: the next sample follows the simulator's turn

@@ -150,6 +150,7 @@ class Link:
                 raise LinkError(f"cannot bind {self.url}: {exc}") from exc
             sock.setblocking(False)
             self._sock = sock
+            self._watch(sock)
         elif ep.kind == "udpout":
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setblocking(False)
@@ -168,8 +169,15 @@ class Link:
                 sock.close()
                 raise LinkError(f"cannot use {self.url}: {exc}") from exc
             self._sock = sock
+            self._watch(sock)
         else:
             self._open_port()
+
+    def _watch(self, sock: socket.socket) -> None:
+        """``self._pending(0)``: non-empty while a datagram (or an error to report) is queued."""
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
+        self._pending = poller.poll
 
     def _open_port(self) -> None:
         """tcp / tcpin / serial through pymavlink's port classes (again after a serial loss)."""
@@ -308,30 +316,41 @@ class Link:
             return []
         out: list = []
         if self._sock is not None:
+            recvfrom = self._sock.recvfrom
+            pending = self._pending
+            dest = self._dest
             while True:
                 try:
-                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                    data, addr = recvfrom(_MAX_DATAGRAM)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on a later call
-                if self._dest is not None:
-                    if addr != self._dest:
+                if dest is not None:
+                    if addr != dest:
                         self.stats["rx_foreign"] += 1
-                        continue
+                        if pending(0):
+                            continue
+                        break
                 elif self.takeover_after is not None and addr not in self.clients and self._peer_live():
                     self.stats["rx_foreign"] += 1
-                    continue
+                    if pending(0):
+                        continue
+                    break
                 # A UDP datagram carries whole frames: each is framed here on its own (nothing a
                 # previous truncated or hostile datagram left can swallow the frames of this one)
                 msgs = self._parse_datagram(data)
                 if msgs:
                     self._last_sender = addr
-                    if self._dest is None:
+                    if dest is None:
                         self._register(addr)
                     for m in msgs:
                         m._link_addr = addr  # which client sent it (for replies)
                     out.extend(msgs)
+                # Drained when nothing more is queued: a poll(0), not a second recvfrom that
+                # fails with BlockingIOError (the lockstep's one datagram a tick; bench/bench_rx.py)
+                if not pending(0):
+                    break
         elif self._port is not None:
             try:
                 data = self._port.recv(4096)
@@ -428,11 +447,12 @@ class Link:
                 stats["rx_bad"] += 1
                 mav.total_receive_errors += 1
                 continue
-            mav.total_packets_received += 1
-            stats["rx_frames"] += 1
             if tlog is not None:
                 tlog.write(frame)
             out.append(m)
+        if out:   # the decoded frames counted once a datagram (each is in ``out``)
+            mav.total_packets_received += len(out)
+            stats["rx_frames"] += len(out)
         return out
 
     def _parse(self, data: bytes) -> list:

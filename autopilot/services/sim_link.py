@@ -54,8 +54,10 @@ class SimLink:
     def send_actuators(self, time_usec: int, motors, armed: bool) -> None:
         """One HIL_ACTUATOR_CONTROLS: controls 0..n-1 = motors 1..n (0..1)."""
         c = self._controls
-        for i, v in enumerate(motors):
-            c[i] = v
+        n = len(motors)
+        if n > 16:
+            raise ValueError(f"HIL_ACTUATOR_CONTROLS carries 16 controls, not {n} motors")
+        c[:n] = motors      # in place, one slice store (not a loop a sample); a mixer's n is fixed
         mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         # the frame hil_actuator_controls_send would write, packed directly (mavio.fastpack);
         # wire order: time_usec, flags, controls[16], mode
