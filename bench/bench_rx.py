@@ -3,7 +3,8 @@ datagram as quad-sitl batches it (HIL_SENSOR every tick; DISTANCE_SENSOR, HIL_OP
 and BATTERY_STATUS on some ticks), against ``mavio/link.py`` as it was at ``--before`` (read
 with ``git show`` and imported as a module of its own; it drained the socket with
 ``recvfrom`` until that raised ``BlockingIOError``: a second, failing system call and an
-exception a datagram), in the same invocation, nothing lost in either.
+exception a datagram), in the same invocation, nothing lost in either; then the socket calls
+alone, the drain variants that were measured to pick the new loop.
 
     python bench/bench_rx.py [--samples 4000] [--repeats 15] [--before REV|FILE]
 
@@ -47,6 +48,82 @@ def link_module_at(rev: str):
     sys.modules["link_before"] = module      # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
+
+
+def socket_variants(samples: int, repeats: int) -> None:
+    """The drain's socket calls alone, on one 180-byte datagram a call (what picked the loop):
+    each variant returns every datagram queued; "one recvfrom" is the floor (it would leave a
+    second datagram for the next step, after the periodic work: not taken)."""
+    import fcntl
+    import termios
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.bind(("127.0.0.1", 0))
+    tx.connect(rx.getsockname())
+    fd, recvfrom, recvfrom_into = rx.fileno(), rx.recvfrom, rx.recvfrom_into
+    poller = select.poll()
+    poller.register(fd, select.POLLIN)
+    poll = poller.poll
+    buf = bytearray(65535)
+    no_bytes = b"\0\0\0\0"
+
+    def until_eagain():                 # before: the second recvfrom raises BlockingIOError
+        out = []
+        while True:
+            try:
+                data, _addr = recvfrom(65535)
+            except BlockingIOError:
+                return out
+            out.append(data)
+
+    def then_poll():                    # now: a poll(0) says the socket is empty
+        out = []
+        while True:
+            data, _addr = recvfrom(65535)
+            out.append(data)
+            if not poll(0):
+                return out
+
+    def into_then_poll():               # into a preallocated buffer, then poll(0)
+        out = []
+        while True:
+            size, _addr = recvfrom_into(buf)
+            out.append(buf[:size])
+            if not poll(0):
+                return out
+
+    def then_fionread():                # the next datagram's size (0: empty) by ioctl
+        out = []
+        while True:
+            data, _addr = recvfrom(65535)
+            out.append(data)
+            if fcntl.ioctl(fd, termios.FIONREAD, no_bytes) == no_bytes:
+                return out
+
+    def one():
+        return [recvfrom(65535)[0]]
+
+    variants = {"recvfrom until BlockingIOError (before)": until_eagain, "recvfrom, poll(0) (now)": then_poll,
+                "recvfrom_into, poll(0)": into_then_poll, "recvfrom, ioctl(FIONREAD)": then_fionread,
+                "one recvfrom (the floor)": one}
+    payload = bytes(180)
+    best = {k: float("inf") for k in variants}
+    for _ in range(repeats):
+        for name, fn in variants.items():
+            t0 = time.perf_counter_ns()
+            for _ in range(samples):
+                tx.send(payload)
+                fn()
+            best[name] = min(best[name], (time.perf_counter_ns() - t0) / samples / 1000.0)
+    base = best["recvfrom until BlockingIOError (before)"]
+    print(f"socket calls alone (send + drain of one datagram), best of {repeats} x {samples}:")
+    for name, us in best.items():
+        print(f"  {name:50s} {us:6.2f} us   {base / us:5.2f}x")
+    rx.close()
+    tx.close()
 
 
 def tick_datagrams(sitl_mav, n: int = 8) -> list[bytes]:
@@ -117,6 +194,7 @@ def main() -> None:
     now.close()
     old_link.close()
     sitl.close()
+    socket_variants(args.samples, args.repeats)
 
 
 if __name__ == "__main__":
