@@ -47,6 +47,8 @@ def link_module_at(rev: str):
     module = importlib.util.module_from_spec(spec)
     sys.modules["link_before"] = module      # dataclasses look their module up there
     spec.loader.exec_module(module)
+    path.unlink()                             # loaded: the copy is not needed any more
+    path.parent.rmdir()
     return module
 
 
