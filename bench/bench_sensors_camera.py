@@ -87,15 +87,17 @@ def main():
     win = tracker.window
     pose = ((0.3, 0.2, -1.0), frame_q, (0.35, 0.1, 0.0), 0.7)
     window_img = cam.render(*pose, roi=win)
-    # the blob's median by a sort (extractor._median_u8) against np.median, the former form
-    median_u8 = extractor._median_u8
+    # the soft weights: OpenCV / numpy with np.median (the former form), with the median by
+    # a sort (extractor._median_u8; a camera node's form now), compiled (weights_kernel)
+    median_u8, weights_kernel = extractor._median_u8, extractor._WEIGHTS_KERNEL
     searches = {}
-    for form in ("sort", "np.median", "sort", "np.median"):
-        extractor._median_u8 = median_u8 if form == "sort" else (lambda v: float(np.median(v)))
+    for form in ("np.median", "sort", "compiled") * 2:
+        extractor._median_u8 = (lambda v: float(np.median(v))) if form == "np.median" else median_u8
+        extractor._WEIGHTS_KERNEL = weights_kernel if form == "compiled" else None
         us = best_us(lambda: tracker.search_window(window_img, intr=cam.intr, down_body=down), 2000, 7)
         searches[form] = min(us, searches.get(form, float("inf")))
-    extractor._median_u8 = median_u8
-    search = searches["sort"]
+    extractor._median_u8, extractor._WEIGHTS_KERNEL = median_u8, weights_kernel
+    search = searches["compiled"] if weights_kernel is not None else searches["sort"]
     floor_win = best_us(lambda: cam.render(pose[0], frame_q, None, roi=win), 2000, 7)
     wins = {}
     for compiled in (False, True, False, True):     # interleaved: a load change hits both
@@ -109,8 +111,10 @@ def main():
         print(f"window render, arrow {label:19s}{wins[compiled]:8.1f} us   arrow "
               f"{wins[compiled] - floor_win:6.1f} us")
     old_search = searches["np.median"]
-    print(f"window search (TargetTracker), np.median{old_search:8.1f} us")
-    print(f"window search (TargetTracker), sort     {search:8.1f} us   x{old_search / search:.2f}")
+    print(f"window search, weights numpy, np.median {old_search:8.1f} us")
+    print(f"window search, weights numpy, sort      {searches['sort']:8.1f} us   x{old_search / searches['sort']:.2f}")
+    print(f"window search, weights compiled         {searches['compiled']:8.1f} us   "
+          f"x{old_search / searches['compiled']:.2f}")
     before, after = wins[False] + old_search, wins[True] + search
     print(f"window frame (render + search): before {before:.1f} us, now {after:.1f} us, x{before / after:.2f} "
           f"(render x{wins[False] / wins[True]:.2f}, search x{old_search / search:.2f})")

@@ -134,16 +134,22 @@ def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_bod
     blob = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(blob, [best], -1, 255, thickness=cv2.FILLED, offset=(-x0, -y0))
     g_roi = g[y0:y1, x0:x1]
-    interior = cv2.erode(blob, _KERNEL3)
-    inside = g_roi[interior > 0]
-    if inside.size == 0:
-        inside = g_roi[blob > 0]
-    g_full = _median_u8(inside)
-    if g_full <= 0.0:
-        return None, True
-    region = cv2.dilate(blob, _KERNEL3)
-    weights = np.minimum(g_roi.astype(np.float32) * (1.0 / g_full), 1.0)
-    weights[region == 0] = 0.0
+    if _WEIGHTS_KERNEL is not None:
+        # the same erosion, median, dilation and weights compiled (weights_kernel): exactly
+        g_full, weights = _WEIGHTS_KERNEL(blob, g_roi)
+        if g_full <= 0.0:
+            return None, True
+    else:
+        interior = cv2.erode(blob, _KERNEL3)
+        inside = g_roi[interior > 0]
+        if inside.size == 0:
+            inside = g_roi[blob > 0]
+        g_full = _median_u8(inside)
+        if g_full <= 0.0:
+            return None, True
+        region = cv2.dilate(blob, _KERNEL3)
+        weights = np.minimum(g_roi.astype(np.float32) * (1.0 / g_full), 1.0)
+        weights[region == 0] = 0.0
     if intr is not None and (intr.width, intr.height) != (W, H):
         raise ValueError(f"extract_target: image is {W}x{H} but the intrinsics say {intr.width}x{intr.height}")
     # Without a floor normal the focal length cancels out: any value gives the same result.
@@ -308,18 +314,22 @@ def _plane_moments(weights: np.ndarray, x0: int, y0: int, f: float, cx: float, c
 
 
 _MOMENTS_KERNEL = None      # autopilot.vision.moments_kernel.KERNEL once use_compiled_moments() is called
+_WEIGHTS_KERNEL = None      # autopilot.vision.weights_kernel.KERNEL, likewise
 
 
 def use_compiled_moments(enable: bool = True) -> bool:
-    """Take the floor-plane moments with the compiled kernel (``moments_kernel``; numba) from
-    now on, in this process; True when it is in use. Opt-in: quad-sitl turns it on beside its
+    """Take the floor-plane moments with the compiled kernel (``moments_kernel``; numba), and
+    the blob's soft weights with ``weights_kernel``, from now on, in this process; True when
+    it is in use. Opt-in: quad-sitl turns it on beside its
     compiled physics; without numba the numpy form stays."""
-    global _MOMENTS_KERNEL
+    global _MOMENTS_KERNEL, _WEIGHTS_KERNEL
     if not enable:
-        _MOMENTS_KERNEL = None
+        _MOMENTS_KERNEL = _WEIGHTS_KERNEL = None
         return False
-    from . import moments_kernel
+    from . import moments_kernel, weights_kernel
 
     if moments_kernel.warm():
         _MOMENTS_KERNEL = moments_kernel.KERNEL
+    if weights_kernel.warm():
+        _WEIGHTS_KERNEL = weights_kernel.KERNEL
     return _MOMENTS_KERNEL is not None

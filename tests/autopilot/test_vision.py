@@ -198,3 +198,39 @@ def test_blob_median_is_numpys_to_the_bit():
             values = rng.integers(lo, hi, size).astype(np.uint8)
             assert _median_u8(values) == float(np.median(values))
     assert math.isnan(_median_u8(np.zeros(0, np.uint8)))
+
+
+def test_compiled_blob_weights_are_the_opencv_ones():
+    """The compiled erosion, median, dilation and weights (autopilot.vision.weights_kernel)
+    give the OpenCV / numpy form's g_full and weights exactly: random blobs (holes, thin
+    parts with no interior, touching the array's edges), strided and contiguous greenness."""
+    from autopilot.vision import weights_kernel
+    from autopilot.vision.extractor import _KERNEL3, _median_u8
+
+    if weights_kernel.KERNEL is None:
+        pytest.skip("numba not available")
+    rng = np.random.default_rng(12)
+    for trial in range(400):
+        h, w = (int(v) for v in rng.integers(1, 30, 2))
+        blob = np.where(rng.random((h, w)) < rng.uniform(0.05, 1.0), 255, 0).astype(np.uint8)
+        if trial % 3 == 0:
+            blob = cv2.dilate(blob, _KERNEL3)             # solid parts, with an interior
+        big = rng.integers(0, 256, (h + 2, w + 4)).astype(np.uint8)
+        if trial % 5 == 0:
+            big[:] = rng.integers(0, 3)                   # a median of 0, 1 or 2
+        g = big[1:h + 1, 2:w + 2] if trial % 2 else np.ascontiguousarray(big[1:h + 1, 2:w + 2])
+        interior = cv2.erode(blob, _KERNEL3)
+        inside = g[interior > 0]
+        if inside.size == 0:
+            inside = g[blob > 0]
+        g_full = _median_u8(inside)
+        got_full, got = weights_kernel.KERNEL(blob, g)
+        if math.isnan(g_full):
+            assert math.isnan(got_full)
+            continue
+        assert got_full == g_full
+        if g_full <= 0.0:
+            continue
+        ref = np.minimum(g.astype(np.float32) * (1.0 / g_full), 1.0)
+        ref[cv2.dilate(blob, _KERNEL3) == 0] = 0.0
+        assert got.dtype == np.float32 and np.array_equal(got, ref)

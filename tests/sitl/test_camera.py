@@ -181,13 +181,14 @@ def test_camera_failures(renderer):
 
 def test_compiled_moments_give_the_numpy_features(renderer):
     """quad-sitl takes the floor-plane moments with the compiled kernel
-    (autopilot.vision.moments_kernel); they are the numpy form's to round-off, on the accuracy
+    (autopilot.vision.moments_kernel) and the soft weights with weights_kernel; they are the
+    numpy form's to round-off, on the accuracy
     poses above and on random tilted views (detections and misses alike)."""
     from autopilot.vision import extractor, moments_kernel
 
     if moments_kernel.KERNEL is None:
         pytest.skip("numba not available")
-    was = extractor._MOMENTS_KERNEL
+    was = extractor._MOMENTS_KERNEL, extractor._WEIGHTS_KERNEL
     rng = np.random.default_rng(11)
     views = [(quat_from_euler(*(math.radians(a) for a in p[:3])), (p[3], p[4], 0.0), math.radians(p[5]))
              for p in POSES]
@@ -210,7 +211,7 @@ def test_compiled_moments_give_the_numpy_features(renderer):
                 assert getattr(got, name) == pytest.approx(getattr(ref, name), rel=1e-12, abs=1e-9), name
         assert detections >= 40
     finally:
-        extractor._MOMENTS_KERNEL = was
+        extractor._MOMENTS_KERNEL, extractor._WEIGHTS_KERNEL = was
 
 
 def test_window_frames_in_a_reused_buffer_are_fresh_ones():
