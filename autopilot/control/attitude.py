@@ -9,11 +9,15 @@ then the rate limits.  The paper (section IV.B) specifies PIDs on roll, pitch an
 angles; a P on the quaternion error followed by the rate PIDs of rate.py is the same
 cascade without Euler singularities (our deviation, see docs/control.md).
 
-Quaternions are (w, x, y, z), Hamilton, body -> NED.  Plain floats; no other module.
+Quaternions are (w, x, y, z), Hamilton, body -> NED.  Plain floats; the product and eq. 1 are
+autopilot.geometry's (the one copy the estimator and the vision code use too).
 """
 from __future__ import annotations
 
 import math
+
+# the one copy of the quaternion product and eq. 1 (autopilot.geometry), re-exported here
+from autopilot.geometry import quat_from_euler, quat_mul
 
 __all__ = ["AttitudeControl", "quat_mul", "quat_conj", "quat_from_euler", "quat_to_euler", "quat_rotate"]
 
@@ -21,28 +25,8 @@ Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
 
-def quat_mul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
 def quat_conj(q: Quat) -> Quat:
     return (q[0], -q[1], -q[2], -q[3])
-
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> Quat:
-    """Z-Y-X Euler angles (eq. 1: R = Rz(yaw) Ry(pitch) Rx(roll)) -> body-to-NED quaternion."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
 
 
 def quat_to_euler(q: Quat) -> Vec3:
