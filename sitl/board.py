@@ -490,7 +490,10 @@ class Board:
             rates_sp = self.attitude.update(q_sp, est.q)
             vd_sp = self.cfg.land_speed if (self.px4 and self.mode == PX4_AUTO_LAND) else 0.0
             err = vertical_speed - vd_sp              # down positive: sinking too fast -> more thrust
-            self._vz_integral = min(0.2, max(-0.2, self._vz_integral + 0.1 * err * dt))
+            # PI on the climb rate: the I (0.5 per m/s s: damping ~0.5 with the P on this airframe)
+            # takes up the hover-thrust estimate's error within ~1 s, as AC_PosControl's
+            # climb-rate loop does; a weaker I (0.1) let the vehicle go on sinking for seconds
+            self._vz_integral = min(0.2, max(-0.2, self._vz_integral + 0.5 * err * dt))
             thrust = min(0.9, max(0.0, self.hover_thrust + 0.15 * err + self._vz_integral))
         self._last_thrust = thrust
         torque = self.rate.update(rates_sp, est.rates, dt,
