@@ -136,6 +136,16 @@ def stats(P):
     return d, finite, asym
 
 
+def _rotvec_quat(rx, ry, rz):
+    """geometry.quat_from_rotvec, statement for statement (the exponential map of a rotation
+    vector): the magnetometer's attitude-error fold and the strapdown both use it."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-9:
+        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    sa = math.sin(0.5 * angle) / angle
+    return math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+
+
 def _min(a, b):           # builtins.min(a, b)
     return b if b < a else a
 
@@ -182,12 +192,7 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
     # Ekf._fused: fold the attitude error into the quaternion (left-multiplied) and zero it
     ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
     if ex != 0.0 or ey != 0.0 or ez != 0.0:
-        angle = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if angle < 1e-9:
-            aw, ax, ay, az = 1.0, 0.5 * ex, 0.5 * ey, 0.5 * ez
-        else:
-            sa = math.sin(0.5 * angle) / angle
-            aw, ax, ay, az = math.cos(0.5 * angle), ex * sa, ey * sa, ez * sa
+        aw, ax, ay, az = _rotvec_quat(ex, ey, ez)
         w = aw * qw - ax * qx - ay * qy - az * qz
         wx = aw * qx + ax * qw + ay * qz - az * qy
         wy = aw * qy - ax * qz + ay * qw + az * qx
@@ -225,12 +230,7 @@ def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
     ad += gravity
     # geometry.quat_from_rotvec(gyro_c dt), quat_mul(q, dq), quat_normalize
     rx, ry, rz = gxc * dt, gyc * dt, gzc * dt
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-9:
-        bw, bx, by, bz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    else:
-        sa = math.sin(0.5 * angle) / angle
-        bw, bx, by, bz = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+    bw, bx, by, bz = _rotvec_quat(rx, ry, rz)
     w = qw * bw - qx * bx - qy * by - qz * bz
     wx = qw * bx + qx * bw + qy * bz - qz * by
     wy = qw * by - qx * bz + qy * bw + qz * bx
@@ -288,13 +288,13 @@ def _compile():
     if jit is None:
         return None
     g = globals()
-    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "stats"):  # what mag(), health() call, first
+    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats"):  # what mag(), health() call, first
         g[name] = jit(_PYTHON[name])
     return {"propagate": jit(propagate), "fuse_scalar": g["fuse_scalar"], "stats": g["stats"],
             "mag": jit(_PYTHON["mag"]), "nominal": jit(nominal), "health": jit(_PYTHON["health"])}
 
 
-_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "stats", "mag", "health")}
+_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats", "mag", "health")}
 
 
 KERNELS = None
