@@ -39,7 +39,7 @@ from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
-from mavio.spin import SpinWait
+from mavio.spin import SpinWait, parse_spin_us
 
 __all__ = ["Autopilot", "main", "DEFAULT_SIM", "DEFAULT_GCS"]
 
@@ -686,7 +686,7 @@ class Autopilot:
                 spinner = self.spinner
                 if spinner is None or spinner.fds != live:
                     spinner = self.spinner = SpinWait(live, max_spin_s=self.spin_s)
-                readable = select.select(live, [], [], 0)[0] if spinner.wait(timeout) else []
+                readable = spinner.ready if spinner.wait(timeout) else []
             else:
                 readable, _, _ = select.select(live, [], [], timeout)
         except InterruptedError:
@@ -771,16 +771,6 @@ def _parse_origin(text: str) -> tuple[float, float, float]:
     return parts[0], parts[1], parts[2]
 
 
-def _parse_spin(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--spin-us needs a number of microseconds, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
-        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="quad-autopilot",
                                  description="quadtrack onboard software: EKF, Frenet references, PID cascade, "
@@ -799,7 +789,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign every link with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
-    ap.add_argument("--spin-us", type=_parse_spin, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)),
+    ap.add_argument("--spin-us", type=parse_spin_us, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)),
                     metavar="US",
                     help="lockstep (sitl profile): after each command, poll the links for the next sample at "
                          "most this long before blocking; the budget adapts to the simulator's turn and backs "

@@ -43,7 +43,7 @@ class SpinWait:
     """Spin-then-block wait for readability of ``fds`` (see the module docstring)."""
 
     __slots__ = ("fds", "max_spin_s", "margin", "quantile", "window", "contended_s", "min_backoff",
-                 "max_backoff", "budget_s", "stats", "_poll", "_clock", "_yield", "_samples", "_misses",
+                 "max_backoff", "budget_s", "stats", "ready", "_poll", "_clock", "_yield", "_samples", "_misses",
                  "_spins", "_backoff_left", "_backoff", "_contended")
 
     def __init__(self, fds, *, max_spin_s: float = 0.0005, margin: float = 1.3, quantile: float = 0.97,
@@ -62,6 +62,7 @@ class SpinWait:
         self.min_backoff = int(backoff)
         self.max_backoff = int(max_backoff)
         self.budget_s = self.max_spin_s          # before anything is learnt: the whole budget
+        self.ready: list[int] = []               # the sockets found readable by the last wait
         self.stats = {"hit": 0, "miss": 0, "block": 0, "contended": 0, "timeout": 0, "backoffs": 0}
         self._poll = select.poll()
         for fd in self.fds:
@@ -81,11 +82,13 @@ class SpinWait:
         return self._backoff_left == 0 and self.budget_s > 0.0
 
     def wait(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` s until one of the sockets is readable; True if one is."""
+        """Wait up to ``timeout`` s until one of the sockets is readable; True if one is.
+        ``ready`` then lists the readable ones (the caller needs no second select)."""
         clock = self._clock
         t0 = clock()
         if timeout <= 0.0:
-            return bool(self._poll.poll(0))
+            self.ready = [fd for fd, _ in self._poll.poll(0)]
+            return bool(self.ready)
         budget = min(self.budget_s, timeout)
         spun = False
         if self._backoff_left > 0:
@@ -97,7 +100,9 @@ class SpinWait:
             deadline = t0 + budget
             prev = t0
             while True:
-                if poll(0):
+                events = poll(0)
+                if events:
+                    self.ready = [fd for fd, _ in events]
                     self.stats["hit"] += 1
                     self._learn(clock() - t0, spun=True, missed=False)
                     return True
@@ -113,14 +118,16 @@ class SpinWait:
                 prev = now
         # block for the rest of the timeout
         remaining = timeout - (clock() - t0)
-        ready = False
+        found = []
         if remaining > 0.0:
             try:
-                ready = bool(select.select(self.fds, [], [], remaining)[0])
+                found = select.select(self.fds, [], [], remaining)[0]
             except (OSError, ValueError, InterruptedError):
-                ready = False
+                found = []
         else:
-            ready = bool(self._poll.poll(0))
+            found = [fd for fd, _ in self._poll.poll(0)]
+        self.ready = found
+        ready = bool(found)
         if ready:
             self.stats["miss" if spun else "block"] += 1
             self._learn(clock() - t0, spun=spun, missed=spun)
@@ -158,3 +165,16 @@ class SpinWait:
         self._samples = []
         self._spins = self._misses = 0
         self._contended = 0
+
+
+def parse_spin_us(text: str) -> float:
+    """argparse type of both programs' ``--spin-us``: a cap in microseconds, 0..10000 (0: block)."""
+    import argparse
+    import math
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--spin-us needs a number of microseconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
+        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
+    return v

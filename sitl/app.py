@@ -22,7 +22,7 @@ from time import perf_counter
 
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
-from mavio.spin import SpinWait
+from mavio.spin import SpinWait, parse_spin_us
 from mavio.timing import LatencyHistogram
 
 from sitl.config import ConfigError
@@ -366,16 +366,6 @@ def _seed(text: str) -> int:
     return v
 
 
-def _spin(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--spin-us needs a number, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
-        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="quad-sitl", description="quadtrack simulator: the world, over MAVLink.")
     ap.add_argument("--vehicle", metavar="FILE", help="vehicle file (default: the packaged plus100g.toml)")
@@ -390,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=_seed, default=None, help="seed of every noise generator (default SIM_SEED = 0)")
     ap.add_argument("--save-frames", metavar="DIR", help="write frame_000123.png per frame and frames.csv")
     ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
-    ap.add_argument("--spin-us", type=_spin, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)), metavar="US",
+    ap.add_argument("--spin-us", type=parse_spin_us, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)), metavar="US",
                     help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
                          "to the hand-off times and backs off when spinning does not pay (mavio.spin; default "
                          f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV})")

@@ -58,6 +58,7 @@ def test_data_during_the_spin_is_a_hit(pair):
                  clock=lambda: next(ticks) * 1e-5)
     assert w.wait(1.0) is True
     assert w.stats["hit"] == 1 and w.stats["miss"] == 0 and len(calls) == 3
+    assert w.ready == [rx.fileno()]          # the readable socket, for the caller
     assert rx.recv(100) == b"echo"
 
 
