@@ -126,6 +126,7 @@ class Runner:
         self.cpu_start = 0.0                     # CPU seconds used before the autopilot came
         # the lockstep critical path per tick: the echo read (wake-up) -> the next HIL_SENSOR sent
         self.critical_path = LatencyHistogram()
+        self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
         self._t_wake: float | None = None
 
     def _on_param(self, name: str, value: float) -> None:
@@ -231,7 +232,10 @@ class Runner:
                 ap.send_tick(out)
                 t2 = perf_counter()
                 if self._t_wake is not None:     # the critical path: echo read -> this sample out
-                    self.critical_path.add(int((t2 - self._t_wake) * 1e9))
+                    ns = int((t2 - self._t_wake) * 1e9)
+                    self.critical_path.add(ns)
+                    if out.frame is not None:
+                        self.critical_path_frames.add(ns)
                     self._t_wake = None
                 ls.sent(out.time_usec, clock())
                 # Everything below is for the ground stations and the books: the autopilot is
@@ -536,6 +540,7 @@ def main(argv: list[str] | None = None) -> int:
              f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)")
         if runner.critical_path.count:
             _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
+            _log(f"critical path of the ticks with a camera frame: {runner.critical_path_frames.summary()}")
         sp = runner.spinner
         if sp is not None:
             _log(f"lockstep wait: spin cap {args.spin_us:g} us, learnt budget {sp.budget_s * 1e6:.0f} us; "
