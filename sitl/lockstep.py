@@ -83,17 +83,24 @@ class Lockstep:
 class FreeRunPacer:
     """Maps simulated time to wall time at ``speed`` x real time.
 
-    If the loop falls more than ``max_lag`` s of wall time behind (a slow machine, a paused
-    process), the schedule is re-based instead of bursting to catch up.
+    If the loop falls behind (a slow machine, a descheduled process), it catches up by at most
+    ``max_catch_up`` s of *simulated* time (20 ms, five 250 Hz samples, by default); further
+    behind, the schedule is re-based at now: simulated time slips instead of bursting.  Why:
+    the autopilot closes its loops over a link with wall-clock latency; in a burst the
+    simulated vehicle would fly many samples on a stale command (a 136 ms host stall replayed in
+    ~30 ms of wall time flipped the vehicle over a 20 ms-jitter link; docs/reliability.md).
+    Gazebo and ArduPilot's SITL slip the same way (a real-time factor below 1), never burst.
     """
 
     __slots__ = ("speed", "max_lag", "_wall0", "_sim0")
 
-    def __init__(self, speed: float, wall_start: float, sim_start: float = 0.0, max_lag: float = 0.5):
+    def __init__(self, speed: float, wall_start: float, sim_start: float = 0.0, max_catch_up: float = 0.02):
         if not speed > 0.0:
             raise ValueError(f"--speed must be > 0, got {speed!r}")
+        if not max_catch_up >= 0.0:
+            raise ValueError(f"max_catch_up must be >= 0 s, got {max_catch_up!r}")
         self.speed = float(speed)
-        self.max_lag = float(max_lag)
+        self.max_lag = float(max_catch_up) / self.speed      # in wall seconds
         self._wall0 = wall_start
         self._sim0 = sim_start
 
@@ -102,7 +109,7 @@ class FreeRunPacer:
         return self._wall0 + (sim_time - self._sim0) / self.speed
 
     def wait_time(self, sim_time: float, now: float) -> float:
-        """Seconds to wait before ``sim_time`` is due (re-basing when far behind)."""
+        """Seconds to wait before ``sim_time`` is due (re-basing when too far behind)."""
         wait = self.due(sim_time) - now
         if wait < -self.max_lag:
             self._wall0, self._sim0 = now, sim_time

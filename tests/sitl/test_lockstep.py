@@ -49,8 +49,28 @@ def test_free_run_pacer_maps_sim_time_to_wall_time_and_rebases_when_far_behind()
     p = FreeRunPacer(2.0, wall_start=100.0)
     assert p.due(1.0) == pytest.approx(100.5)
     assert p.wait_time(1.0, now=100.2) == pytest.approx(0.3)
-    assert p.wait_time(1.0, now=100.7) == pytest.approx(-0.2)   # a little late: catch up
-    assert p.wait_time(1.0, now=102.0) == 0.0                   # far behind: re-based at now
-    assert p.due(2.0) == pytest.approx(102.5)
+    assert p.wait_time(1.0, now=100.505) == pytest.approx(-0.005)   # 10 ms of sim time late: catch up
+    assert p.due(2.0) == pytest.approx(101.0)                       # (not re-based)
+    assert p.wait_time(1.0, now=100.52) == 0.0                      # 40 ms of sim time late: re-based at now
+    assert p.due(2.0) == pytest.approx(101.02)
     with pytest.raises(ValueError):
         FreeRunPacer(0.0, 0.0)
+    with pytest.raises(ValueError):
+        FreeRunPacer(1.0, 0.0, max_catch_up=float("nan"))
+
+
+def test_free_run_pacer_never_bursts_more_than_its_catch_up_after_a_stall():
+    """A 136 ms stall at real time: the samples that follow are spaced on the wall clock again
+    after at most 20 ms of simulated time run back to back (five 4 ms samples)."""
+    p = FreeRunPacer(1.0, wall_start=0.0)
+    sim, now, burst = 0.0, 0.0, 0
+    for _ in range(25):                       # 100 ms on schedule
+        now = p.due(sim)
+        assert p.wait_time(sim, now) == 0.0
+        sim += 0.004
+    now += 0.136                              # descheduled
+    while p.wait_time(sim, now) <= 0.0 and burst < 1000:
+        burst += 1                            # due at once: sent back to back
+        sim += 0.004
+        now += 0.0002                         # 200 us a tick
+    assert 1 <= burst <= 6
