@@ -27,7 +27,7 @@ from autopilot.control import kernels as control_kernels
 from autopilot.estimation import Ekf, ekf_kernels
 from autopilot.hardware import MAV_COMP_ID_CAMERA
 from autopilot.inputs import InputGate, InputLimits, Verdict
-from autopilot.navigator import Navigator, NavigatorConfig, control_input
+from autopilot.navigator import Navigator, NavigatorConfig
 from autopilot.params import ParamError, ParamFileError, ParamTable, to_float32
 from autopilot.services import commands as cmds
 from autopilot.services.ftp import nak_payload
@@ -432,8 +432,8 @@ class Autopilot:
             self._last_thrust = None
         else:
             size = self._target_size_px if t - self._t_target < 0.1 else None
-            motors, status = self.cascade.update(min(max(dt, 1e-4), 0.05), control_input(est, size), sp)
-            self._last_thrust = status.thrust_sp if status is not None else None
+            # update(dt, control_input(est, size), sp) without the ControlInput and ControlStatus objects
+            motors, self._last_thrust = self.cascade.command(min(max(dt, 1e-4), 0.05), est, size, sp)
         self._last_motors = motors
         self.sim.send_actuators(t_usec, motors, armed)
         self._answered = True

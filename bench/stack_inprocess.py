@@ -43,7 +43,7 @@ class InProcessStack:
     """Simulation + Autopilot stepping in turn over loopback UDP."""
 
     def __init__(self, seed: int = 1, imu_hz: float | None = None, camera: tuple[int, int] | None = None,
-                 trajectory: str = "figure8", speed: float = 1.0, wind=(0.45, 0.15)):
+                 trajectory: str = "figure8", speed: float = 1.0, wind=(0.45, 0.15), signed: bool = False):
         import dataclasses
 
         from autopilot.app import Autopilot
@@ -76,6 +76,15 @@ class InProcessStack:
         self.link = AutopilotLink(f"udpin:127.0.0.1:{sim_port}")
         self.ap = Autopilot(params, sim_url=f"udpout:127.0.0.1:{sim_port}",
                             gcs_urls=(f"udpin:127.0.0.1:{gcs_port}",), log=None)
+        if signed:
+            # every link signed, as `quad-gcs run` signs them (the flights of bench_stack.py)
+            from mavio.signing import enable_signing, new_key
+
+            key = new_key()
+            enable_signing(self.link.link, key, 1)
+            enable_signing(self.ap.sim.link, key, 1)
+            for i, l in enumerate(self.ap.gcs_links):
+                enable_signing(l, key, 2 + i)
         self.path = shape_path(trajectory)
         self.speed = float(speed)
         self.phase = "wait"
@@ -158,8 +167,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
     ap.add_argument("--profile", action="store_true", help="cProfile the loop, print the top functions")
+    ap.add_argument("--signed", action="store_true", help="sign every link, as quad-gcs run does (the flights)")
     args = ap.parse_args()
-    stack = InProcessStack()
+    stack = InProcessStack(signed=args.signed)
     try:
         if args.profile:
             import cProfile

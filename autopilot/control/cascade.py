@@ -33,17 +33,21 @@ _CUT_STATUS = ControlStatus((0.0, 0.0), (0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0, (1.
 
 
 def _finite_input(dt: float, inp: ControlInput, sp: ControlSetpoint) -> bool:
+    return _finite(dt, inp.q, inp.roll, inp.pitch, inp.yaw, inp.rates, inp.vel_ned, inp.height, inp.climb_rate, sp)
+
+
+def _finite(dt, q4, roll, pitch, yaw, rates, vel_ned, h, climb, sp: ControlSetpoint) -> bool:
     # one expression instead of a loop of isfinite calls (it runs every sample): v - v is 0.0
     # for a finite v and NaN for an infinite or NaN one, so the sum is 0.0 iff all are finite
     if not (dt > 0.0 and dt - dt == 0.0):
         return False
-    qw, qx, qy, qz = inp.q
-    p, q, r = inp.rates
-    vn, ve, vd = inp.vel_ned
+    qw, qx, qy, qz = q4
+    p, q, r = rates
+    vn, ve, vd = vel_ned
     en, ee = sp.pos_err_ne
     fn, fe = sp.vel_ff_ne
     an, ae = sp.acc_ff_ne
-    roll, pitch, yaw, h, climb, yaw_sp = inp.roll, inp.pitch, inp.yaw, inp.height, inp.climb_rate, sp.yaw_sp
+    yaw_sp = sp.yaw_sp
     total = ((qw - qw) + (qx - qx) + (qy - qy) + (qz - qz) + (roll - roll) + (pitch - pitch) + (yaw - yaw)
              + (p - p) + (q - q) + (r - r) + (vn - vn) + (ve - ve) + (vd - vd) + (h - h) + (climb - climb)
              + (en - en) + (ee - ee) + (fn - fn) + (fe - fe) + (an - an) + (ae - ae) + (yaw_sp - yaw_sp))
@@ -70,9 +74,28 @@ class Cascade:
         self._zero = (0.0,) * mixer.n
         self._last_motors = self._zero
         self.rejected = 0          # samples whose input was not finite (the last command was held)
-        self.status: ControlStatus | None = None
+        self.status = None         # ControlStatus | None (a property: the compiled step builds it when read)
         self._kernel = None        # the compiled step (use_kernel), else the loop objects run
         self._k_mixer = None
+
+    # -- the status: the compiled step leaves its output values, built into a ControlStatus when read
+    @property
+    def status(self) -> ControlStatus | None:
+        """The intermediate setpoints of the last sample (None after a reset)."""
+        o = self._status_out
+        if o is not None:
+            self._status_out = None
+            vision = o[_k.O_VISION]
+            self._status = ControlStatus((o[0], o[1]), (o[2], o[3]), o[4], o[5], o[6], o[7], o[8],
+                                         (o[9], o[10], o[11], o[12]), o[13], (o[14], o[15], o[16]),
+                                         (o[17], o[18], o[19]), o[20] != 0.0, None if vision != vision else vision)
+        return self._status
+
+    @status.setter
+    def status(self, value: ControlStatus | None) -> None:
+        self._status = value
+        self._status_out = None
+        self._thrust_sp = None if value is None else value.thrust_sp
 
     # -- the compiled step (kernels.py): the same numerics over arrays, for the lockstep path
     def use_kernel(self) -> bool:
@@ -135,7 +158,8 @@ class Cascade:
         S[_k.S_MIX_SATURATED] = float(self._mixer_saturated)
         S[_k.S_TILT_LIMITED] = float(self._tilt_limited)
 
-    def _update_compiled(self, dt: float, inp: ControlInput, sp: ControlSetpoint, grounded: bool, p):
+    def _update_compiled(self, dt: float, q, roll, pitch, rates, vel, height, climb, target_size_px,
+                         sp: ControlSetpoint, grounded: bool, p) -> tuple[float, ...]:
         mixer = self.mixer
         if self._k_mixer is not mixer:           # a new airframe table (CA_* applied at a disarm)
             np = self._np
@@ -147,12 +171,11 @@ class Cascade:
             self._k_mixer = mixer
         nan = math.nan
         IN = self._IN
-        q, rates, vel = inp.q, inp.rates, inp.vel_ned
         descend = sp.descend_rate if sp.descend_rate is not None else \
             (p.MPC_LAND_SPEED if sp.height_sp is None else None)
         ff = sp.attitude_ff
-        IN[:] = (dt, q[0], q[1], q[2], q[3], inp.roll, inp.pitch, rates[0], rates[1], rates[2], vel[0], vel[1],
-                 inp.height, inp.climb_rate, nan if inp.target_size_px is None else inp.target_size_px,
+        IN[:] = (dt, q[0], q[1], q[2], q[3], roll, pitch, rates[0], rates[1], rates[2], vel[0], vel[1],
+                 height, climb, nan if target_size_px is None else target_size_px,
                  1.0 if sp.horizontal == "level" else 0.0, sp.pos_err_ne[0], sp.pos_err_ne[1], sp.vel_ff_ne[0],
                  sp.vel_ff_ne[1], sp.acc_ff_ne[0], sp.acc_ff_ne[1], nan if sp.height_sp is None else sp.height_sp,
                  nan if descend is None else descend, sp.yaw_sp, 0.0 if ff is None else 1.0,
@@ -162,13 +185,10 @@ class Cascade:
         self._kernel(self._S, self._G, self._C, rf, pf, yf, pairs, IN, OUT)
         o = OUT.tolist()
         motors = tuple(o[_k.O_MOTORS:])
-        vision = o[_k.O_VISION]
-        status = ControlStatus((o[0], o[1]), (o[2], o[3]), o[4], o[5], o[6], o[7], o[8], (o[9], o[10], o[11], o[12]),
-                               o[13], (o[14], o[15], o[16]), (o[17], o[18], o[19]), o[20] != 0.0,
-                               None if vision != vision else vision)
-        self.status = status
+        self._status_out = o           # the ControlStatus is built when read (status)
+        self._thrust_sp = o[_k.O_THRUST]
         self._last_motors = motors
-        return motors, status
+        return motors
 
     def set_params(self, p: ControlParams) -> None:
         """Apply a (validated) parameter set to every loop; the loops keep their state."""
@@ -204,6 +224,35 @@ class Cascade:
         if self._kernel is not None:
             self._load_state()        # the loops just reset: their state is the compiled step's again
 
+    def command(self, dt: float, est, target_size_px: float | None,
+                sp: ControlSetpoint) -> tuple[tuple[float, ...], float]:
+        """``update(dt, ControlInput from est, sp)`` for the lockstep critical path: the motor
+        commands and the collective (``thrust_sp``) of the status ``update`` would return.
+
+        ``est`` is any estimate with NavEstimate's names (the filter's FlightEstimate): its
+        fields go to the compiled step directly, as ``navigator.control_input`` maps them
+        (climb rate = -v_down), and ``status`` is built only when read. Without the compiled
+        step it is ``update`` itself. The same commands and status bit for bit
+        (tests/autopilot/test_cascade_command.py)."""
+        if self._kernel is None or sp.thrust_cut:
+            vel = est.vel_ned
+            motors, status = self.update(dt, ControlInput(est.q, est.roll, est.pitch, est.yaw, est.rates, vel,
+                                                          est.height, -vel[2], target_size_px), sp)
+            return motors, status.thrust_sp
+        q, roll, pitch, rates, vel, height = est.q, est.roll, est.pitch, est.rates, est.vel_ned, est.height
+        climb = -vel[2]
+        if not _finite(dt, q, roll, pitch, est.yaw, rates, vel, height, climb, sp):
+            self.rejected += 1
+            status = self.status
+            return self._last_motors, (status if status is not None else _CUT_STATUS).thrust_sp
+        if sp.horizontal not in HORIZONTAL_MODES:
+            raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
+        p = self.params
+        last = self._thrust_sp
+        grounded = last is not None and last <= p.MPC_THR_MIN + 1e-9
+        motors = self._update_compiled(dt, q, roll, pitch, rates, vel, height, climb, target_size_px, sp, grounded, p)
+        return motors, self._thrust_sp
+
     def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus]:
         """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints.
 
@@ -222,10 +271,12 @@ class Cascade:
             raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
         p = self.params
         # collective at its floor on the last sample (on the ground): the horizontal I holds
-        last = self.status
-        grounded = last is not None and last.thrust_sp <= p.MPC_THR_MIN + 1e-9
+        last = self._thrust_sp
+        grounded = last is not None and last <= p.MPC_THR_MIN + 1e-9
         if self._kernel is not None:
-            return self._update_compiled(dt, inp, sp, grounded, p)
+            motors = self._update_compiled(dt, inp.q, inp.roll, inp.pitch, inp.rates, inp.vel_ned, inp.height,
+                                           inp.climb_rate, inp.target_size_px, sp, grounded, p)
+            return motors, self.status
 
         # -- vertical: u_z (eqs. 14-16)
         u_z = self.altitude.update(inp.height, inp.climb_rate, dt, height_sp=sp.height_sp,
