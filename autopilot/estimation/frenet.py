@@ -43,9 +43,12 @@ def frenet_frame(vel_ned, acc_ned, v_min: float = 0.1, cross_min: float = 1e-3,
     Returns None below `v_min` (no tangent), a valid=False frame when |v x a| / |v| <
     `cross_min` (m/s^2 of normal acceleration: a straight line), otherwise the full frame.
     """
-    vx, vy, vz = (float(c) for c in vel_ned)
-    ax, ay, az = (float(c) for c in acc_ned)
-    if not all(math.isfinite(c) for c in (vx, vy, vz, ax, ay, az)):
+    # unpacked and checked without generator expressions (they ran every control sample)
+    vx, vy, vz = vel_ned
+    ax, ay, az = acc_ned
+    vx, vy, vz, ax, ay, az = float(vx), float(vy), float(vz), float(ax), float(ay), float(az)
+    isfinite = math.isfinite
+    if not (isfinite(vx) and isfinite(vy) and isfinite(vz) and isfinite(ax) and isfinite(ay) and isfinite(az)):
         raise ValueError(f"frenet_frame: non-finite input vel={vel_ned!r} acc={acc_ned!r}")
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)                       # eq. 9
     if speed < v_min:
@@ -136,7 +139,7 @@ class FilteredDifferentiator:
         self.value = (0.0, 0.0)
 
     def update(self, t_s: float, vn: float, ve: float):
-        if not all(math.isfinite(c) for c in (t_s, vn, ve)):
+        if not (math.isfinite(t_s) and math.isfinite(vn) and math.isfinite(ve)):
             return self.value
         if self._t is None or not 0.0 < t_s - self._t <= self.max_gap_s:
             self._t, self._v, self.value = t_s, (vn, ve), (0.0, 0.0)
