@@ -109,7 +109,7 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
         res.update(ap_p50_us=int(m[1]), ap_p99_us=int(m[2]), ap_max_us=int(m[3]), ap_mean_us=int(m[4]),
                    ap_rss_mb=int(m[6]))
     sl = _read(Path(out, "sitl.log"))
-    m = re.search(r"cost: physics ([\d.]+) ms, sensors ([\d.]+) ms, camera ([\d.]+) ms \((\d+) frames\), "
+    m = re.search(r"cost: physics ([\d.]+) ms, sensors ([\d.]+) ms, camera ([\d.]+) ms \((\d+) frames(?:, \d+ not drawn)?\), "
                   r"link ([\d.]+) ms per simulated s; peak RSS (\d+) MB", sl)
     if m:
         res.update(sitl_physics_ms=float(m[1]), sitl_sensors_ms=float(m[2]), sitl_camera_ms=float(m[3]),

@@ -290,7 +290,7 @@ class Runner:
         cam = self.sim.camera_s
         ms = 1e3 / sim_s
         return (f"physics {self.cost_physics * ms:.1f} ms, sensors {(self.cost_sample - cam) * ms:.1f} ms, "
-                f"camera {cam * ms:.1f} ms ({self.sim.frame_index} frames), link {self.cost_link * ms:.1f} ms "
+                f"camera {cam * ms:.1f} ms ({self.sim.frame_index} frames, {self.sim.frames_skipped} not drawn), link {self.cost_link * ms:.1f} ms "
                 f"per simulated s")
 
     def _run_free(self) -> None:

@@ -162,6 +162,10 @@ class CameraRenderer(FailureMixin):
         self._buffer: np.ndarray | None = None     # the window frames' buffer (_window_frame)
         self._dirty: tuple[int, int, int, int] | None = None   # what the last window frame drew there
         self._arrow_pts = np.empty((len(ARROW_POLYGON), 2), np.int32)   # the compiled outline's output
+        # skip_frame(): the pose and noise pick of frames not drawn (nothing could be detected in
+        # them), so that a FREEZE that begins right after one repeats that frame as drawn
+        self._skipped: tuple | None = None
+        self._green_bound_cache: tuple | None = None   # (texture, noise scale, bound)
 
     def _make_noise(self, count: int):
         std = self.cfg.noise_std
@@ -194,7 +198,7 @@ class CameraRenderer(FailureMixin):
         return [(tn + L * (x * ch - y * sh), te + L * (x * sh + y * ch), td) for x, y in ARROW_POLYGON]
 
     def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
-               roi: tuple[int, int, int, int] | None = None) -> np.ndarray | None:
+               roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None) -> np.ndarray | None:
         """One frame (H, W, 3) uint8 BGR; None while the camera is stopped.
 
         ``roi`` = (x0, y0, x1, y1): render only that rectangle of the frame (floor, horizon,
@@ -211,8 +215,18 @@ class CameraRenderer(FailureMixin):
         if self._inject.failure is Failure.STOP:
             return None
         if self._inject.failure is Failure.FREEZE:
+            if self._skipped is not None:
+                # the last frame was skipped (skip_frame): draw it now, as it would have been
+                *pose, index = self._skipped
+                self._skipped = None
+                self._inject.failure = Failure.NONE
+                try:
+                    self.render(*pose, _noise_index=index)
+                finally:
+                    self._inject.failure = Failure.FREEZE
             last = self._inject.apply(None)
             return None if last is None else last.copy()
+        self._skipped = None
         intr = self.intr
         W, H = intr.width, intr.height
         # Floor: the texture repeats, so the vehicle can be moved by whole periods, into the
@@ -245,7 +259,8 @@ class CameraRenderer(FailureMixin):
         if roi is not None:
             self._dirty = dirty
         if self._noise and self.noise_scale > 0.0:
-            pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
+            index = int(self._rng.integers(len(self._noise))) if _noise_index is None else _noise_index
+            pos, neg = self._noise[index]
             if roi is not None:
                 x0, y0, x1, y1 = roi
                 pos, neg = pos[y0:y1, x0:x1], neg[y0:y1, x0:x1]
@@ -259,6 +274,69 @@ class CameraRenderer(FailureMixin):
                 view = frame[y0:y1, x0:x1]
                 view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
+
+    def shows_no_target(self, vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading: float,
+                        min_greenness: int) -> bool:
+        """True if the frame of this pose, drawn, could hold no pixel whose greenness
+        (G - max(R, B), the extractor's) exceeds ``min_greenness``: the arrow's outline falls
+        wholly outside the image (or behind the lens), and the floor, the wall and the black
+        of a window frame have G == R (make_floor_texture, WALL_BGR), so a pixel's greenness
+        is at most the noise's G-plus part plus its R-minus part, bounded over the noise
+        patterns at the current noise scale. The extractor then finds no blob in it, window
+        or whole frame. Only with the compiled outline (it is the test) and no camera failure;
+        False whenever in doubt. The inputs are checked as ``render`` checks them."""
+        pn, pe, pd = vehicle_pos_ned
+        check_finite("CameraRenderer.render vehicle_pos_ned", pn, pe, pd)
+        q = check_quaternion(vehicle_q)
+        if self._inject.failure is not Failure.NONE or _ARROW_KERNEL is None or target_pos_ned is None:
+            return False
+        check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
+        check_finite("CameraRenderer.render target_heading", target_heading)
+        if self._green_bound() > min_greenness:
+            return False
+        outline = _ARROW_KERNEL[0]
+        intr = self.intr
+        tn, te, td = target_pos_ned
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation_matrix(q)
+        drawn = outline(_ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading),
+                        math.sin(target_heading), self.target_length, float(pn), float(pe), float(pd), r00, r01,
+                        r02, r10, r11, r12, r20, r21, r22, intr.f, intr.cx, intr.cy, intr.width, intr.height,
+                        _SUPERSAMPLE, self._arrow_pts)[0]
+        return not drawn
+
+    def skip_frame(self, vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading: float, renders: int = 1) -> None:
+        """Account for ``renders`` calls of ``render`` of a pose that ``shows_no_target``
+        without drawing them: the same noise draws (the camera's stream stays the one of the
+        drawn frames) and, for a FREEZE that follows, the frame the last one would have left."""
+        index = None
+        for _ in range(renders):
+            if self._noise and self.noise_scale > 0.0:
+                index = int(self._rng.integers(len(self._noise)))
+        self._skipped = (vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading, index)
+
+    def _green_bound(self) -> int:
+        """An upper bound of the greenness noise can give a pixel whose G equals its R: the
+        largest G-plus part plus the largest R-minus part of the noise patterns at the current
+        scale (plus one level for convertScaleAbs's rounding); 255 if G == R does not hold."""
+        scale = self.noise_scale
+        key = self._green_bound_cache
+        if key is not None and key[0] is self.texture and key[1] == scale:
+            return key[2]
+        tex = self.texture
+        floor_ok = bool(np.array_equal(tex[:, :, 1], tex[:, :, 2])) and WALL_BGR[1] == WALL_BGR[2]
+        if not floor_ok:
+            bound = 255
+        elif not self._noise or scale <= 0.0:
+            bound = 0
+        else:
+            g_plus = max(int(pos[:, :, 1].max()) for pos, _ in self._noise)
+            r_minus = max(int(neg[:, :, 2].max()) for _, neg in self._noise)
+            if scale == 1.0:
+                bound = g_plus + r_minus
+            else:
+                bound = min(255, int(math.ceil(g_plus * scale)) + 1) + min(255, int(math.ceil(r_minus * scale)) + 1)
+        self._green_bound_cache = (tex, scale, bound)
+        return bound
 
     def _window_frame(self, H: int, W: int) -> np.ndarray:
         """The frame a window is drawn into: one buffer, reused, black but for the window

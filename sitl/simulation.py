@@ -104,7 +104,8 @@ class FrameOut:
     time_usec: int
     index: int                          # 0, 1, 2 ... per rendered frame
     image: Any                          # (H, W, 3) uint8 BGR (the renderer's; copy to keep); only the
-                                        # extractor's window is drawn unless Simulation.full_frames
+                                        # extractor's window is drawn unless Simulation.full_frames;
+                                        # None: not drawn, the target out of view (never when full_frames)
     features: TargetFeatures | None     # the onboard extractor's output (None: no detection)
     landing_target: dict | None         # LANDING_TARGET fields (landing_target_send kwargs, no time)
     position: tuple[float, float, float]          # vehicle NED at capture [m]
@@ -233,6 +234,7 @@ class Simulation:
 
         self.time_usec = 0
         self.frame_index = 0
+        self.frames_skipped = 0      # frames not drawn: the target out of view (_camera_frame)
         self.camera_s = 0.0          # perf_counter seconds spent rendering and extracting (bench)
         self.thrust_scale = [1.0] * len(vehicle.airframe.rotors)
         self.floor_textured = world.floor_textured
@@ -434,6 +436,18 @@ class Simulation:
         down = down_in_body(q)
         features = None
         window = None if self.full_frames else tracker.window
+        if not self.full_frames and cam.shows_no_target(*pose, tracker.cfg.min_greenness):
+            # No arrow pixel in the frame and no green the floor, wall and noise could make: the
+            # window search and the full search would find nothing (and the window go), so the
+            # frame is not drawn; the same noise draws as its one or two renders (docs/sitl.md).
+            # Saves a whole frame's render and search while the target is out of view (on the
+            # ground before take-off, after it has left the view).
+            cam.skip_frame(*pose, renders=1 if window is None else 2)
+            tracker.reset()
+            self.frames_skipped += 1
+            index = self.frame_index
+            self.frame_index += 1
+            return FrameOut(t, index, None, None, None, self.dynamics.position, q)
         if window is not None:
             # only the extractor's tracking window is rendered (the features are those of the
             # whole frame: the window search reads nothing else); a miss renders everything
