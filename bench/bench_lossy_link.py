@@ -24,7 +24,10 @@ from mavio.link import mavlink as M  # noqa: E402
 from mavio.proxy import parse_faults  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
-from tests.integration.flight_helpers import AP, SIM, TARGET, TRACK, circle_through_origin  # noqa: E402
+from tests.integration.flight_helpers import (AP, HOLD, LAND, SIM, STANDBY, TAKEOFF, TARGET, TRACK,  # noqa: E402
+                                              circle_through_origin)
+
+MODE_NAMES = {STANDBY: "STANDBY", TAKEOFF: "TAKEOFF", HOLD: "HOLD", LAND: "LAND", TRACK: "TRACK"}
 from tests.reliability.stack import Stack  # noqa: E402
 
 DEFAULT_CASES = ["clean::", "test (5% loss, 20 ms sensor jitter):loss=0.05:loss=0.05,jitter=0.02",
@@ -53,7 +56,7 @@ def fly(up, down, seconds: float) -> dict:
                 for d in ("up", "down")}
         return {"in_view": 100.0 * seen / max(1, frames), "rms_m": math.sqrt(sum(e * e for e in errors) / len(errors)),
                 "h_min": min(heights), "h_max": max(heights), "lost_up": 100 * lost["up"], "lost_down": 100 * lost["down"],
-                "mode": "TRACK" if s.mode() == TRACK else str(s.mode())}
+                "mode": MODE_NAMES.get(s.mode(), str(s.mode()))}
     finally:
         s.close()
         start.stop_all()
