@@ -93,6 +93,46 @@ def frenet_frame(vel_ned, acc_ned, v_min: float = 0.1, cross_min: float = 1e-3,
                        yaw, r)
 
 
+# eq. 11's R_c^r = R_y(alpha)^T R_z(-beta)^T with alpha = beta = 0 (no body attitude): its first
+# row, by frenet_frame's own expressions (_matmul's sums, in order), for _path_reference
+_C0, _C1, _C2 = _matmul(((math.cos(0.0), 0.0, -math.sin(0.0)), (0.0, 1.0, 0.0), (math.sin(0.0), 0.0, math.cos(0.0))),
+                        ((math.cos(0.0), -math.sin(0.0), 0.0), (math.sin(0.0), math.cos(0.0), 0.0), (0.0, 0.0, 1.0)))[0]
+
+
+def _path_reference(vx: float, vy: float, vz: float, ax: float, ay: float, az: float, v_min: float,
+                    cross_min: float):
+    """What FrenetReference.update reads of ``frenet_frame((vx, vy, vz), (ax, ay, az), v_min,
+    cross_min)`` (floats, no body attitude): None where that is None, else (yaw, tangent,
+    curvature, centripetal, tangential_accel, speed), by frenet_frame's own statements (the
+    same values bit for bit: tests/autopilot/test_frenet_path.py) without the FrenetFrame, the
+    reference's roll and pitch and the rows of R_i^r the yaw does not read (every TRACK sample)."""
+    isfinite = math.isfinite
+    if not (isfinite(vx) and isfinite(vy) and isfinite(vz) and isfinite(ax) and isfinite(ay) and isfinite(az)):
+        raise ValueError(f"frenet_frame: non-finite input vel={(vx, vy, vz)!r} acc={(ax, ay, az)!r}")
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)                       # eq. 9
+    if speed < v_min:
+        return None
+    t = (vx / speed, vy / speed, vz / speed)                              # eq. 10: e_t
+    a_t = ax * t[0] + ay * t[1] + az * t[2]
+    vxa = _cross((vx, vy, vz), (ax, ay, az))
+    n_vxa = _norm(vxa)
+    if n_vxa / speed < cross_min:
+        return math.atan2(t[1], t[0]), t, 0.0, (0.0, 0.0, 0.0), a_t, speed
+    b = (vxa[0] / n_vxa, vxa[1] / n_vxa, vxa[2] / n_vxa)                 # eq. 10: e_b
+    n = _cross(b, t)                                                      # eq. 10: e_n
+    kappa = n_vxa / (speed * speed * speed)
+    a_c = speed * speed * kappa
+    centripetal = (a_c * n[0], a_c * n[1], a_c * n[2])
+    if b[2] < 0.0:                                                        # eq. 11, as frenet_frame
+        r1, r2 = (-n[0], -n[1], -n[2]), (-b[0], -b[1], -b[2])
+    else:
+        r1, r2 = n, b
+    # eq. 12's yaw from the first row of R_i^r = R_c^r R_i^c
+    r00 = _C0 * t[0] + _C1 * r1[0] + _C2 * r2[0]
+    r01 = _C0 * t[1] + _C1 * r1[1] + _C2 * r2[1]
+    return math.atan2(r01, r00), t, kappa, centripetal, a_t, speed
+
+
 def tilt_for_acceleration(acc_n: float, acc_e: float, acc_d: float, yaw: float, gravity: float,
                           tilt_max: float):
     """Roll and pitch whose thrust (along -body z) gives the NED acceleration at this yaw.
@@ -180,13 +220,13 @@ class FrenetReference:
         an, ae = self.diff.update(t_s, vn, ve)
         if not (math.isfinite(vn) and math.isfinite(ve)):
             return AttitudeReference(False, self._yaw, 0.0, 0.0, (0.0, 0.0), 0.0, 0.0)
-        frame = frenet_frame((vn, ve, 0.0), (an, ae, 0.0), self.v_min, self.cross_min)
+        # frenet_frame((vn, ve, 0.0), (an, ae, 0.0), ...)'s values this reads (the same, bit for bit)
+        frame = _path_reference(vn, ve, 0.0, float(an), float(ae), 0.0, self.v_min, self.cross_min)
         if frame is None:
             return AttitudeReference(False, self._yaw, 0.0, 0.0, (0.0, 0.0), 0.0, math.hypot(vn, ve))
-        self._yaw = frame.yaw
-        t = frame.tangent
-        acc_n = frame.centripetal[0] + frame.tangential_accel * t[0]
-        acc_e = frame.centripetal[1] + frame.tangential_accel * t[1]
-        roll, pitch = tilt_for_acceleration(acc_n, acc_e, 0.0, frame.yaw, self.gravity, self.tilt_max)
-        return AttitudeReference(True, frame.yaw, roll, pitch, (acc_n, acc_e), frame.curvature,
-                                 frame.speed)
+        yaw, t, curvature, centripetal, tangential_accel, speed = frame
+        self._yaw = yaw
+        acc_n = centripetal[0] + tangential_accel * t[0]
+        acc_e = centripetal[1] + tangential_accel * t[1]
+        roll, pitch = tilt_for_acceleration(acc_n, acc_e, 0.0, yaw, self.gravity, self.tilt_max)
+        return AttitudeReference(True, yaw, roll, pitch, (acc_n, acc_e), curvature, speed)
