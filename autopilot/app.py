@@ -364,13 +364,6 @@ class Autopilot:
             dt = (t_usec - prev_t) * 1e-6
             self._imu_dt_avg = dt if self._imu_dt_avg == 0.0 else self._imu_dt_avg + 0.02 * (dt - self._imu_dt_avg)
         t = gate.flight_s
-        # the wire's widths (a board's stamps may be huge): time_boot_ms wraps after 49.7 days, as MAVLink's does
-        self.time_usec = gate.flight_usec & 0xFFFFFFFFFFFFFFFF
-        self.time_boot_ms = (gate.flight_usec // 1000) & 0xFFFFFFFF
-        gx, gy, gz = sample.gyro
-        ax, ay, az = sample.accel
-        self._last_gyro_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
-        self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
 
         ekf = self.ekf
         split = self._split_sample
@@ -440,6 +433,14 @@ class Autopilot:
         self.compute_times.add(time.perf_counter_ns() - self._t_rx_ns)
         t_sent_cpu = time.thread_time_ns()
         self.compute_cpu.add(t_sent_cpu - self._t_rx_cpu_ns)
+        # what only telemetry and the pre-arm check read, after the send
+        # the wire's widths (a board's stamps may be huge): time_boot_ms wraps after 49.7 days, as MAVLink's does
+        self.time_usec = gate.flight_usec & 0xFFFFFFFFFFFFFFFF
+        self.time_boot_ms = (gate.flight_usec // 1000) & 0xFFFFFFFF
+        gx, gy, gz = sample.gyro
+        ax, ay, az = sample.accel
+        self._last_gyro_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
+        self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
         if split:
             if deferred:
                 ekf.predict_covariance()
