@@ -44,6 +44,7 @@ AUTOPILOT_LINK_ID, CONTROL_LINK_ID = 1, 2   # MAVLink 2 signing link ids of the 
 # measurement behind it); the environment variable overrides it (benchmarks, quad-gcs run's children)
 DEFAULT_SPIN_US = 500.0
 SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
+DEFER_CAMERA_ENV = "QUADTRACK_SITL_DEFER_CAMERA"   # "1": --defer-camera (benchmarks, quad-gcs run's children)
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -101,11 +102,16 @@ class Runner:
     """The main loop: one simulation, its autopilot link and its control link."""
 
     def __init__(self, sim: Simulation, ap: AutopilotLink, ctl: ControlLink, *, speed: float | None = None,
-                 saver: FrameSaver | None = None, spin_s: float = 0.0, clock=time.monotonic):
+                 saver: FrameSaver | None = None, spin_s: float = 0.0, defer_camera: bool = False,
+                 clock=time.monotonic):
         self.sim = sim
         self.ap = ap
         self.ctl = ctl
         self.speed = speed                # None: lockstep
+        # --defer-camera (lockstep only): the camera frame is rendered once the tick's HIL_SENSOR
+        # is out (while the autopilot computes), its LANDING_TARGET sent with the next tick
+        # (docs/sitl.md "The camera frame after the sample")
+        sim.defer_camera = speed is None and defer_camera
         self.saver = saver
         self.spin_s = spin_s
         # --spin-us: the spin budget's cap; the waiter learns the budget from the hand-off times
@@ -234,12 +240,24 @@ class Runner:
                 if self._t_wake is not None:     # the critical path: echo read -> this sample out
                     ns = int((t2 - self._t_wake) * 1e9)
                     self.critical_path.add(ns)
-                    if out.frame is not None:
+                    if out.frame is not None or sim.frame_pending:
                         self.critical_path_frames.add(ns)
                     self._t_wake = None
                 ls.sent(out.time_usec, clock())
                 # Everything below is for the ground stations and the books: the autopilot is
                 # computing meanwhile (on the other CPU), so it costs the loop nothing there.
+                if sim.frame_pending:
+                    # --defer-camera: the camera frame of this tick (the state has not moved yet),
+                    # rendered while the autopilot computes; its LANDING_TARGET (stamped t, the
+                    # capture) goes with the next tick's datagram, so the autopilot fuses it one
+                    # sample (4 ms) later. With the attitude of that later sample the line of sight
+                    # is misregistered (RMS 0.038 -> 0.077 m measured): off unless the autopilot
+                    # fuses it with the attitude at its stamp (docs/sitl.md)
+                    out = sim.render_frame()
+                    ap.carry_frame(out.frame)
+                    t_cam = perf_counter()
+                    self.cost_sample += t_cam - t2
+                    t1 += t_cam - t2             # the link's cost excludes the render
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
                 t3 = perf_counter()
@@ -388,6 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
                          "to the hand-off times and backs off when spinning does not pay (mavio.spin; default "
                          f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV})")
+    ap.add_argument("--defer-camera", action="store_true",
+                    default=os.environ.get(DEFER_CAMERA_ENV, "") == "1",
+                    help="lockstep: render a camera frame after its tick's HIL_SENSOR is out, while the autopilot "
+                         "computes, and send its LANDING_TARGET (stamped with the capture time) before the next "
+                         "HIL_SENSOR; for an autopilot that fuses a LANDING_TARGET with the attitude of its time "
+                         f"stamp (docs/sitl.md; default off, or ${DEFER_CAMERA_ENV}=1)")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
@@ -500,7 +524,8 @@ def main(argv: list[str] | None = None) -> int:
     ctl.rejected_input = rejected_input
     if saver is not None:
         sim.full_frames = True      # saved frames are whole (otherwise only the tracking window is drawn)
-    runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6)
+    runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6,
+                    defer_camera=args.defer_camera)
 
     def on_signal(signum, frame):
         runner.stop = True

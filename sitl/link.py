@@ -104,6 +104,9 @@ class AutopilotLink:
         self._flow = FramePacker(self.mav, mavlink.MAVLink_hil_optical_flow_message)
         self._range = FramePacker(self.mav, mavlink.MAVLink_distance_sensor_message)
         self._landing_target = FramePacker(self.mav, mavlink.MAVLink_landing_target_message)
+        # lockstep: a frame rendered after its tick's HIL_SENSOR went out (Simulation.defer_camera);
+        # its LANDING_TARGET leaves in the next tick's datagram, before that HIL_SENSOR
+        self._carried: FrameOut | None = None
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -111,6 +114,11 @@ class AutopilotLink:
     @property
     def connected(self) -> bool:
         return self.heard and bool(self.link.clients)
+
+    def carry_frame(self, frame: FrameOut | None) -> None:
+        """A frame of the tick just sent: its LANDING_TARGET (if any) goes with the next tick."""
+        if frame is not None and frame.landing_target is not None:
+            self._carried = frame
 
     def send_tick(self, out: TickOutput) -> None:
         """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order), in one datagram."""
@@ -146,19 +154,26 @@ class AutopilotLink:
                                    current, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
                                    mavlink.MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                                    quality))
+        carried = self._carried
+        if carried is not None:
+            self._carried = None
+            self._write_landing_target(write, carried)
         if out.frame is not None and out.frame.landing_target is not None:
-            lt = out.frame.landing_target
-            q = lt["q"]
-            write(self._landing_target.pack(out.frame.time_usec, lt["angle_x"], lt["angle_y"], lt["distance"],
-                                            lt["size_x"], lt["size_y"], lt["target_num"], lt["frame"], lt["x"],
-                                            lt["y"], lt["z"], q[0], q[1], q[2], q[3], lt["type"],
-                                            lt["position_valid"]))
+            self._write_landing_target(write, out.frame)
         if out.battery is not None:
             b = out.battery.status
             mv = max(0, min(65534, b.voltage_mv))
             mav.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
                                     (mv,) + (65535,) * 9, b.current_ca, b.consumed_mah, -1, b.remaining_pct)
         self.send_hil_sensor(out)
+
+    def _write_landing_target(self, write, frame: FrameOut) -> None:
+        lt = frame.landing_target
+        q = lt["q"]
+        write(self._landing_target.pack(frame.time_usec, lt["angle_x"], lt["angle_y"], lt["distance"],
+                                        lt["size_x"], lt["size_y"], lt["target_num"], lt["frame"], lt["x"],
+                                        lt["y"], lt["z"], q[0], q[1], q[2], q[3], lt["type"],
+                                        lt["position_valid"]))
 
     def send_hil_sensor(self, out: TickOutput) -> None:
         h = out.hil_sensor

@@ -221,6 +221,11 @@ class Simulation:
         self._tracker = TargetTracker()
         # True: every frame rendered whole (--save-frames); False: the tracking window only
         self.full_frames = False
+        # True (quad-sitl in lockstep): a due camera frame is not rendered in sample() but by
+        # render_frame(), which the app calls once the tick's HIL_SENSOR is out, so the render
+        # overlaps the autopilot's turn instead of delaying the sample (docs/sitl.md)
+        self.defer_camera = False
+        self._frame_due = False
         self.target_length = world.target_length
         tgt = world.target
         self.target = GroundTarget(tgt.north_m, tgt.east_m, math.radians(tgt.heading_deg), tgt.speed_mps)
@@ -328,6 +333,8 @@ class Simulation:
 
     def advance(self, commands: Sequence[float], armed: bool) -> None:
         """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
+        if self._frame_due:
+            self.render_frame()              # a deferred frame is of the state at t: before it moves
         dyn = self.dynamics
         n = len(self._zero)
         if armed:
@@ -395,12 +402,14 @@ class Simulation:
                                   self.floor_textured, distance=self._last_range)
             if fs is not None:
                 flow_out = FlowOut(t, fs)
+        frame_out = None
         if self._camera_stream.due(t):
-            t_cam = perf_counter()
-            frame_out = self._camera_frame(t, q)
-            self.camera_s += perf_counter() - t_cam
-        else:
-            frame_out = None
+            if self.defer_camera:
+                self._frame_due = True       # render_frame(), after the sample is out
+            else:
+                t_cam = perf_counter()
+                frame_out = self._camera_frame(t, q)
+                self.camera_s += perf_counter() - t_cam
         bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
         truth = self._truth(t) if self._truth_stream.due(t) else None
 
@@ -422,6 +431,30 @@ class Simulation:
             fields |= FIELDS_RESET
         hil = HilSensorOut(t, ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields)
         out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
+        self._last = out
+        return out
+
+    @property
+    def frame_pending(self) -> bool:
+        """True if this tick's camera frame is due and not yet rendered (``defer_camera``)."""
+        return self._frame_due
+
+    def render_frame(self) -> TickOutput | None:
+        """Render the current tick's deferred camera frame (``defer_camera``) from the state at
+        t, as ``sample()`` would have; returns the tick's output with the frame in it (what
+        ``sample()`` returns from now on, a resend included). The same frame, features and
+        noise draws as an undeferred one (the camera has its own noise stream): only its
+        LANDING_TARGET leaves later. Without a pending frame: the sample as it was."""
+        last = self._last
+        if not self._frame_due:
+            return last
+        self._frame_due = False
+        t_cam = perf_counter()
+        frame = self._camera_frame(self.time_usec, self.dynamics.quaternion)
+        self.camera_s += perf_counter() - t_cam
+        if frame is None or last is None:
+            return last
+        out = dataclasses.replace(last, frame=frame)
         self._last = out
         return out
 
