@@ -469,14 +469,14 @@ class Simulation:
         down = down_in_body(q)
         features = None
         window = None if self.full_frames else tracker.window
-        if not self.full_frames and cam.shows_no_target(*pose, tracker.cfg.min_greenness):
+        if window is None and not self.full_frames and cam.shows_no_target(*pose, tracker.cfg.min_greenness):
             # No arrow pixel in the frame and no green the floor, wall and noise could make: the
-            # window search and the full search would find nothing (and the window go), so the
-            # frame is not drawn; the same noise draws as its one or two renders (docs/sitl.md).
-            # Saves a whole frame's render and search while the target is out of view (on the
-            # ground before take-off, after it has left the view).
-            cam.skip_frame(*pose, renders=1 if window is None else 2)
-            tracker.reset()
+            # full search would find nothing, so the frame is not drawn; the same noise draw as
+            # its render (docs/sitl.md). Saves a whole frame's render and search while the target
+            # is out of view (on the ground before take-off, after it has left the view). Asked
+            # only without a tracking window: with one, the target was seen a frame ago, the
+            # answer is nearly always no, and the test (~6 us) would tax every tracked frame.
+            cam.skip_frame(*pose, renders=1)
             self.frames_skipped += 1
             index = self.frame_index
             self.frame_index += 1

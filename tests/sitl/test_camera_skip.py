@@ -81,9 +81,9 @@ def test_no_skip_when_the_noise_could_make_green_or_the_camera_fails():
 
 def _flight(sim, ticks, drawn_every_frame):
     """The vehicle carried (set_state) along a path that takes the target in and out of view,
-    on the ground first, jumping away now and then (a tracked target gone at once: the
-    window's miss and the full search, two renders); a FREEZE starting right after
-    out-of-view frames, then cleared."""
+    on the ground first, jumping away now and then (a tracked target gone at once: that frame
+    is drawn, the later ones skipped); a FREEZE starting right after out-of-view frames, then
+    cleared."""
     if drawn_every_frame:
         sim.camera.shows_no_target = lambda *a, **k: False
     sim.params.set("SIM_TGT_SPEED", 0.8)
@@ -145,11 +145,15 @@ def test_the_tracker_window_goes_with_a_skipped_frame():
     assert sim._tracker.window is not None            # the target below: found, a window
     sim.advance([0.0] * 4, False)
     sim.dynamics.set_state(position=(3.0, 3.0, -1.0))  # gone from the view
-    while True:
+    frames = []
+    while len(frames) < 2:
         out = sim.sample()
         sim.advance([0.0] * 4, False)
         if out.frame is not None:
-            break
-    assert out.frame.image is None and out.frame.features is None
-    assert sim._tracker.window is None
+            frames.append(out.frame)
+    # the first frame after it is drawn (the window's miss, then the full search: the window
+    # goes); only then, without a window, are frames skipped
+    assert frames[0].image is not None and frames[0].features is None
+    assert frames[1].image is None and frames[1].features is None
+    assert sim._tracker.window is None and sim.frames_skipped == 1
     assert isinstance(sim._tracker, TargetTracker)
