@@ -43,7 +43,8 @@ class InProcessStack:
     """Simulation + Autopilot stepping in turn over loopback UDP."""
 
     def __init__(self, seed: int = 1, imu_hz: float | None = None, camera: tuple[int, int] | None = None,
-                 trajectory: str = "figure8", speed: float = 1.0, wind=(0.45, 0.15), signed: bool = False):
+                 trajectory: str = "figure8", speed: float = 1.0, wind=(0.45, 0.15), signed: bool = False,
+                 evict_mb: float = 0.0):
         import dataclasses
 
         from autopilot.app import Autopilot
@@ -85,6 +86,13 @@ class InProcessStack:
             enable_signing(self.ap.sim.link, key, 1)
             for i, l in enumerate(self.ap.gcs_links):
                 enable_signing(l, key, 2 + i)
+        # --evict-mb: memory written (one store per 64-byte line) before each autopilot turn, as
+        # another process's working set evicts the caches at a hand-off; outside the CPU counted
+        self._evict = None
+        if evict_mb > 0.0:
+            import numpy as np
+
+            self._evict = np.zeros(int(evict_mb * (1 << 20)) // 8 + 1)
         self.path = shape_path(trajectory)
         self.speed = float(speed)
         self.phase = "wait"
@@ -123,6 +131,9 @@ class InProcessStack:
         t1 = pc()
         link.send_tick(out)
         t2 = pc()
+        if self._evict is not None:
+            self._evict[::8] += 1.0
+        t2e = pc()
         ap.step(timeout=0.05)
         t3 = pc()
         for msg in link.link.recv():
@@ -133,7 +144,7 @@ class InProcessStack:
         t5 = pc()
         cost["sim.sample"] += t1 - t0
         cost["sim.send"] += t2 - t1
-        cost["autopilot"] += t3 - t2
+        cost["autopilot"] += t3 - t2e
         cost["sim.recv"] += t4 - t3
         cost["sim.advance"] += t5 - t4
         self.ticks += 1
@@ -168,8 +179,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
     ap.add_argument("--profile", action="store_true", help="cProfile the loop, print the top functions")
     ap.add_argument("--signed", action="store_true", help="sign every link, as quad-gcs run does (the flights)")
+    ap.add_argument("--evict-mb", type=float, default=0.0, metavar="MB",
+                    help="write MB of memory before each autopilot turn (the caches another process leaves)")
     args = ap.parse_args()
-    stack = InProcessStack(signed=args.signed)
+    stack = InProcessStack(signed=args.signed, evict_mb=args.evict_mb)
     try:
         if args.profile:
             import cProfile
