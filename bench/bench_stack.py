@@ -118,6 +118,16 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
                   r"mean (\d+) us", sl)
     if m:
         res.update(sitl_crit_p50_us=int(m[1]), sitl_crit_p99_us=int(m[2]), sitl_crit_mean_us=int(m[4]))
+    m = re.search(r"critical path of the ticks with a camera frame: p50 (\d+) us, p99 (\d+) us, max (\d+) us, "
+                  r"mean (\d+) us over (\d+) samples", sl)
+    if m:
+        res.update(sitl_crit_frame_p50_us=int(m[1]), sitl_crit_frame_mean_us=int(m[4]), sitl_frame_ticks=int(m[5]))
+    m = re.search(r"\((\d+) frames, (\d+) not drawn\)", sl)
+    if m:
+        res.update(sitl_frames=int(m[1]), sitl_frames_skipped=int(m[2]))
+    m = re.search(r"per-sample compute \(receive to send\): p50 (\d+) us, p99 (\d+) us, max (\d+) us, mean (\d+) us", ap)
+    if m:
+        res["ap_mean_us"] = int(m[4])
     # CPU seconds of the two lockstep processes while streaming: simulated time over their sum is
     # what the pair reaches when nothing else wants the CPUs (the hand-offs' own CPU included,
     # not the time spent waiting for a busy CPU) -- the figure this shared machine cannot spoil
@@ -153,6 +163,11 @@ def bench_stack(runs: int, duration: float, tmp: str, baseline: bool = True) -> 
         print(f"    run {k + 1}: RTF {r.get('rtf')}x, status {r.get('status')}, RMS {r.get('rms_m')} m, "
               f"in view {r.get('in_view_pct')} %, wall {r['wall_s']:.1f} s, load {os.getloadavg()[0]:.1f}{cpu}",
               flush=True)
+        if "sitl_crit_mean_us" in r:
+            print(f"           sitl critical path p50 {r['sitl_crit_p50_us']} / mean {r['sitl_crit_mean_us']} us "
+                  f"(camera ticks p50 {r.get('sitl_crit_frame_p50_us')} / mean {r.get('sitl_crit_frame_mean_us')} us), "
+                  f"autopilot receive-to-send p50 {r.get('ap_p50_us')} / mean {r.get('ap_mean_us')} us, "
+                  f"frames {r.get('sitl_frames')} ({r.get('sitl_frames_skipped')} not drawn)", flush=True)
     rtfs = [r["rtf"] for r in results if r.get("rtf")]
     if rtfs:
         SUMMARY["stack_rtf_median"] = round(statistics.median(rtfs), 2)
@@ -388,7 +403,9 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str) -> None:
             print(f"    {name} {k + 1}: RTF {r.get('rtf')}x, CPU-bound {r.get('rtf_cpu', 0):.2f}x (sitl "
                   f"{r.get('cpu_sitl_s', 0):.2f} s + autopilot {r.get('cpu_ap_s', 0):.2f} s for {r.get('sim_s', 0):.0f} s "
                   f"simulated), RMS {r.get('rms_m')} m, in view {r.get('in_view_pct')} %, bare pair "
-                  f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}", flush=True)
+                  f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}; sitl critical path p50 "
+                  f"{r.get('sitl_crit_p50_us')} / mean {r.get('sitl_crit_mean_us')} us, autopilot p50 "
+                  f"{r.get('ap_p50_us')} / mean {r.get('ap_mean_us')} us", flush=True)
     med = {}
     for name, rs in res.items():
         ok = [r for r in rs if r.get("rtf") and r.get("rtf_cpu")]
