@@ -275,6 +275,28 @@ class CameraRenderer(FailureMixin):
                 view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
 
+    def warm_up(self) -> None:
+        """Run once each OpenCV and numpy path a frame takes (the warp in both border modes, the
+        fills, the saturating noise arithmetic) on scratch arrays: their first call in a
+        process costs milliseconds (lazy initialisation), which would otherwise fall on the
+        first frame drawn, on the lockstep's critical path (Simulation.warm). No state of
+        the renderer is touched: no noise draw, no buffer, no failure state."""
+        W, H = self.intr.width, self.intr.height
+        h = _translate(1.0, 1.0)
+        for border in (cv2.BORDER_REPLICATE, cv2.BORDER_WRAP):
+            frame = cv2.warpPerspective(self.texture, h, (W, H), flags=cv2.INTER_NEAREST, borderMode=border)
+        pts = np.array([[16, 16], [160, 16], [160, 160]], np.int32)
+        cv2.fillPoly(frame, [pts], WALL_BGR, lineType=cv2.LINE_8, shift=4)
+        mask = np.zeros((32, 32), np.uint8)
+        cv2.fillPoly(mask, [pts // 8], 255, lineType=cv2.LINE_8, shift=8)
+        view = frame[8:40, 8:40]
+        if self._noise:
+            pos, neg = self._noise[0]
+            view[...] = cv2.subtract(cv2.add(view, pos[8:40, 8:40]), neg[8:40, 8:40])
+            cv2.add(frame, pos, dst=frame)
+            cv2.subtract(frame, neg, dst=frame)
+            cv2.convertScaleAbs(pos[:8, :8], alpha=0.5)
+
     def shows_no_target(self, vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading: float,
                         min_greenness: int) -> bool:
         """True if the frame of this pose, drawn, could hold no pixel whose greenness

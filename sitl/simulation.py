@@ -325,6 +325,13 @@ class Simulation:
             from sitl import camera
 
             camera.use_compiled_arrow()
+            # and the first call of each OpenCV path a frame and its search take (milliseconds
+            # of lazy initialisation): now, not on the first frame drawn, which since frames of
+            # an empty view are not drawn comes at take-off, on the critical path
+            self.camera.warm_up()
+            warm = np.zeros((self.intrinsics.height, self.intrinsics.width, 3), np.uint8)
+            warm[100:110, 100:140] = (40, 200, 40)
+            extractor.extract_target(warm, intr=self.intrinsics, down_body=(0.0, 0.0, 1.0))
             self._warm = True
 
     @property

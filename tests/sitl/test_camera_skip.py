@@ -157,3 +157,22 @@ def test_the_tracker_window_goes_with_a_skipped_frame():
     assert frames[1].image is None and frames[1].features is None
     assert sim._tracker.window is None and sim.frames_skipped == 1
     assert isinstance(sim._tracker, TargetTracker)
+
+
+def test_warming_the_camera_up_changes_no_frame():
+    vehicle, world = load_vehicle(), load_world()
+    a, b = Simulation(vehicle, world, 8), Simulation(vehicle, world, 8)
+    a.warm(), b.warm()
+    for _ in range(3):
+        b.camera.warm_up()                       # again and again: no noise draw, no buffer, no state
+    seen = 0
+    for k in range(600):
+        for sim in (a, b):
+            sim.dynamics.set_state(position=(0.1 * math.sin(k * 0.01), 0.05, -1.0))
+        x, y = a.sample(), b.sample()
+        if x.frame is not None:
+            assert np.array_equal(x.frame.image, y.frame.image) and x.frame.features == y.frame.features
+            seen += x.frame.features is not None
+        for sim in (a, b):
+            sim.advance([0.0] * 4, False)
+    assert seen > 50
