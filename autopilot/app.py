@@ -367,41 +367,27 @@ class Autopilot:
 
         ekf = self.ekf
         split = self._split_sample
-        # lockstep: a sample with no aiding measurement pending sends its command from the
-        # propagated state; the covariance step and the magnetometer's heading update (the
-        # filter's same operations in the same order) run after the send, overlapping the
-        # simulator's turn. With aiding pending they come first, as the aiding needs them.
-        deferred = split and self._pending_range is None and not self._pending_flow and not self._pending_target
+        # lockstep: the command goes out from the propagated state; the covariance step, the
+        # magnetometer's heading and the range and flow measurements that arrived since the last
+        # sample are fused after the send, the filter's same operations in the same order, while
+        # the simulator computes (docs/performance.md). A camera measurement is fused before the
+        # command, with all the rest first (its 4 ms later effect cost ~5 % of the tracking RMS).
+        deferred = split and not self._pending_target
         if deferred:
             ekf.predict_state(t_usec, sample.gyro, sample.accel)
+            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
+            if self._pending_flow:
+                self._t_flow = t            # flow received (its age for the failsafe), fused after the send
         else:
             ekf.predict(t_usec, sample.gyro, sample.accel)
             if sample.mag is not None:
                 ekf.update_mag(sample.mag)
-        if self._pending_range is not None:
-            ekf.update_range(self._pending_range)
-            self._pending_range = None
-        if self._pending_flow:
-            for s in self._pending_flow:
-                ekf.update_flow(s.integrated_x, s.integrated_y, s.integrated_xgyro, s.integrated_ygyro,
-                                s.integration_time_s, s.quality, s.distance)
-            self._pending_flow.clear()
-            self._t_flow = t
-        if self._pending_target:
-            for s in self._pending_target:
-                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y) \
-                        and s.distance is not None:
-                    # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
-                    tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
-                    depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)
-                    self._target_size_px = self.cascade.params.TRK_FOCAL_PX * self.cascade.params.TRK_TGT_LEN / depth
-                    self._t_target = t
-            self._pending_target.clear()
-        if split:
-            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
-        else:
-            est = ekf.output()
-            self.estimate = est
+            self._fuse_aiding(t)
+            if split:
+                est = ekf.flight_estimate()
+            else:
+                est = ekf.output()
+                self.estimate = est
 
         com = self.commander
         nav = self.navigator
@@ -446,8 +432,33 @@ class Autopilot:
                 ekf.predict_covariance()
                 if sample.mag is not None:
                     ekf.update_mag(sample.mag)
+                self._fuse_aiding(t)
             self._estimate_due = True          # built when read (telemetry, checks), not per sample
             self.after_send_cpu.add(time.thread_time_ns() - t_sent_cpu)
+
+    def _fuse_aiding(self, t: float) -> None:
+        """The aiding measurements that arrived since the last IMU sample, in the filter's order:
+        range, flow, camera (after predict and the magnetometer)."""
+        ekf = self.ekf
+        if self._pending_range is not None:
+            ekf.update_range(self._pending_range)
+            self._pending_range = None
+        if self._pending_flow:
+            for s in self._pending_flow:
+                ekf.update_flow(s.integrated_x, s.integrated_y, s.integrated_xgyro, s.integrated_ygyro,
+                                s.integration_time_s, s.quality, s.distance)
+            self._pending_flow.clear()
+            self._t_flow = t
+        if self._pending_target:
+            for s in self._pending_target:
+                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y) \
+                        and s.distance is not None:
+                    # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
+                    tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
+                    depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)
+                    self._target_size_px = self.cascade.params.TRK_FOCAL_PX * self.cascade.params.TRK_TGT_LEN / depth
+                    self._t_target = t
+            self._pending_target.clear()
 
     # ------------------------------------------------------------------ checks
     def _gcs_lost(self, wall: float) -> bool:
