@@ -165,6 +165,8 @@ class CameraRenderer(FailureMixin):
         # skip_frame(): the pose and noise pick of frames not drawn (nothing could be detected in
         # them), so that a FREEZE that begins right after one repeats that frame as drawn
         self._skipped: tuple | None = None
+        self._hg = np.zeros((3, 3))                    # render's homography, filled in place
+        self._shift = _translate(0.0, 0.0)            # render's window shift, filled in place
         self._green_bound_cache: tuple | None = None   # (texture, noise scale, bound)
 
     def _make_noise(self, count: int):
@@ -235,7 +237,11 @@ class CameraRenderer(FailureMixin):
         pn_w, pe_w = pn - per * math.floor(pn / per), pe - per * math.floor(pe / per)
         pn_w += per if pn_w < 0.5 * per else 0.0
         pe_w += per if pe_w < 0.5 * per else 0.0
-        hg = np.array(ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0))
+        # the 3x3 arrays filled in place: a fresh np.array from nested tuples costs ~10 us a frame
+        # in the flight (cold); the same values, so the same products
+        hg = self._hg
+        (hg[0, 0], hg[0, 1], hg[0, 2]), (hg[1, 0], hg[1, 1], hg[1, 2]), (hg[2, 0], hg[2, 1], hg[2, 2]) = \
+            ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0)
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
         # nearest texel: the floor is 1-2 texels per pixel at flight height and carries no
         # green, so bilinear filtering bought looks only, at twice the cost of the whole frame
@@ -245,7 +251,10 @@ class CameraRenderer(FailureMixin):
         else:
             x0, y0, x1, y1 = roi
             frame = self._window_frame(H, W)
-            frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, _translate(-x0, -y0) @ h_idx, (x1 - x0, y1 - y0),
+            shift = self._shift                  # _translate(-x0, -y0), reused
+            shift[0, 2] = -x0
+            shift[1, 2] = -y0
+            frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, shift @ h_idx, (x1 - x0, y1 - y0),
                                                       flags=cv2.INTER_NEAREST, borderMode=border)
             dirty = roi
         if self._paint_above_horizon(frame, q, pd) and roi is not None:

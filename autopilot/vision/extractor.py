@@ -117,7 +117,8 @@ def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_bod
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return None, True
-    best = max(contours, key=cv2.contourArea)
+    # the usual case is one blob: no area to compare (contourArea's call costs ~10 us cold)
+    best = contours[0] if len(contours) == 1 else max(contours, key=cv2.contourArea)
     x, y, w, h = cv2.boundingRect(best)        # window coordinates
     if window is not None and ((x <= 1 and wx0 > 0) or (y <= 1 and wy0 > 0)
                                or (x + w >= wx1 - wx0 - 1 and wx1 < W) or (y + h >= wy1 - wy0 - 1 and wy1 < H)):
