@@ -20,8 +20,8 @@ import signal
 import sys
 import time
 
-from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode, PrearmInputs, Severity,
-                                 mode_from_px4, prearm_failures)
+from autopilot.commander import (Commander, CommanderConfig, FlightInputs, Mode, PrearmInputs, PrearmReport,
+                                 Severity, mode_from_px4, prearm_failures)
 from autopilot.control import Cascade, Mixer, frame_rotors
 from autopilot.control import kernels as control_kernels
 from autopilot.estimation import Ekf, ekf_kernels
@@ -144,6 +144,7 @@ class Autopilot:
         self.battery_pct = math.nan
         self.sensors_ok = 0
         self.prearm_ok = False
+        self._prearm_report = PrearmReport()     # why arming would be refused, said unasked
         self.origin = self._origin()
 
         # sensor bookkeeping on the flight clock (seconds)
@@ -495,7 +496,11 @@ class Autopilot:
         if not (self.battery_pct < self.params["FS_BAT_PCT"]):
             ok |= _SENSOR_BATTERY
         self.sensors_ok = ok
-        self.prearm_ok = not self.commander.armed and not self.prearm_failures()
+        failures = () if self.commander.armed else self.prearm_failures()
+        self.prearm_ok = not self.commander.armed and not failures
+        text = self._prearm_report.update(failures, self.commander.armed, t)
+        if text is not None:
+            self.announce(Severity.WARNING, text)
 
     # ------------------------------------------------------------------ ground stations
     def _reply(self, link, msg, request) -> None:

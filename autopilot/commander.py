@@ -23,7 +23,7 @@ from enum import IntEnum
 
 __all__ = ["Mode", "LandedState", "Severity", "Decision", "PrearmInputs", "FlightInputs",
            "CommanderConfig", "Commander", "custom_mode", "mode_from_custom", "mode_from_px4",
-           "prearm_failures", "PX4_MAIN_AUTO", "PX4_SUB_MODE"]
+           "prearm_failures", "PrearmReport", "PX4_MAIN_AUTO", "PX4_SUB_MODE"]
 
 
 class Mode(IntEnum):
@@ -164,6 +164,39 @@ def prearm_failures(inp: PrearmInputs, cfg: CommanderConfig) -> tuple[str, ...]:
     if not (inp.gyro_norm < cfg.rest_gyro and abs(inp.accel_norm - cfg.gravity) < cfg.rest_acc):
         out.append("vehicle not at rest")
     return tuple(out)
+
+
+class PrearmReport:
+    """When to say why arming would be refused, unasked (ArduPilot's "PreArm:" texts, PX4's
+    "Preflight Fail"): a ground station shows the reason before the operator tries to arm.
+
+    Disarmed, a set of failures that has held for ``settle_s`` (start-up convergence is not
+    news) is said once, again whenever it changes, and every ``repeat_s`` while it lasts;
+    nothing is said while armed or while the checks pass.  Times on the flight clock.
+    """
+
+    __slots__ = ("settle_s", "repeat_s", "_since", "_said", "_said_at")
+
+    def __init__(self, settle_s: float = 2.0, repeat_s: float = 30.0):
+        self.settle_s = settle_s
+        self.repeat_s = repeat_s
+        self._since: float | None = None
+        self._said: tuple[str, ...] = ()
+        self._said_at = -math.inf
+
+    def update(self, failures: tuple[str, ...], armed: bool, t: float) -> str | None:
+        """The text to announce now, or None."""
+        if armed or not failures:
+            self._since, self._said = None, ()
+            return None
+        if self._since is None:
+            self._since = t
+        if t - self._since < self.settle_s:
+            return None
+        if failures == self._said and t - self._said_at < self.repeat_s:
+            return None
+        self._said, self._said_at = failures, t
+        return "pre-arm: " + "; ".join(failures)
 
 
 class Commander:

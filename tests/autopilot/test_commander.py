@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from autopilot.commander import (Commander, CommanderConfig, FlightInputs, LandedState, Mode, PrearmInputs,
+from autopilot.commander import (Commander, CommanderConfig, FlightInputs, LandedState, Mode, PrearmInputs, PrearmReport,
                                  Severity, custom_mode, mode_from_custom, mode_from_px4, prearm_failures)
 
 CFG = CommanderConfig(fs_tgt_tmo=1.0, fs_tgt_land_t=5.0, fs_ekf_tmo=0.5, fs_bat_pct=15.0, fs_bat_tmo=2.0,
@@ -241,3 +241,21 @@ def test_imu_lost_terminates_in_air_and_blocks_arming():
     c = Commander(CFG)
     c.on_imu_lost()
     assert "IMU lost" in texts(c) and not c.terminated
+
+
+def test_prearm_report_says_a_settled_failure_once_on_change_and_every_30_s_never_armed():
+    r = PrearmReport(settle_s=2.0, repeat_s=30.0)
+    conv, bat = ("estimator not converged",), ("battery 20% below 30%",)
+    assert r.update(conv, False, 0.0) is None          # start-up: not yet news
+    assert r.update(conv, False, 1.9) is None
+    assert r.update(conv, False, 2.0) == "pre-arm: estimator not converged"
+    assert r.update(conv, False, 10.0) is None         # said; not every health update
+    assert r.update(conv + bat, False, 11.0) == "pre-arm: estimator not converged; battery 20% below 30%"
+    assert r.update(conv + bat, False, 40.9) is None
+    assert r.update(conv + bat, False, 41.0) is not None   # every 30 s while it lasts
+    assert r.update((), False, 42.0) is None           # passes: silent, and forgotten
+    assert r.update(bat, False, 43.0) is None          # a new failure settles again
+    assert r.update(bat, False, 45.0) == "pre-arm: battery 20% below 30%"
+    assert r.update(bat, True, 46.0) is None           # armed (forced): nothing said
+    assert r.update(bat, False, 47.0) is None          # disarmed again: settles again
+    assert r.update(bat, False, 49.0) == "pre-arm: battery 20% below 30%"

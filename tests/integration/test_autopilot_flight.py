@@ -43,11 +43,15 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4 and hb.custom_mode == STANDBY
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
-    # 1. pre-arm refuses while the estimator has not converged, then allows arming
+    # 1. pre-arm refuses while the estimator has not converged, then allows arming; the
+    # reason is said unasked first (ArduPilot's "PreArm:"), once it has held for 2 s
     assert not rig.prearm_ok()
+    rig.wait(lambda: any(t.startswith("pre-arm: ") and "estimator not converged" in t
+                         for _, s, t in g.texts if s == AP), 10.0, "the unasked pre-arm STATUSTEXT")
     result, dt = g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     assert result == M.MAV_RESULT_DENIED and dt < 0.5
-    rig.wait(lambda: g.text_seen("estimator not converged", AP), 2.0, "the refusal's STATUSTEXT")
+    rig.wait(lambda: g.text_seen("arming refused: pre-arm: estimator not converged", AP), 2.0,
+             "the refusal's STATUSTEXT")
     assert not rig.armed()
     # take-off while disarmed is refused too
     result, dt = g.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7))
@@ -57,6 +61,8 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
     assert g.param_get("MIS_TAKEOFF_ALT").param_value == pytest.approx(1.0)
     rig.arm_and_take_off(timeout=40.0)
     assert rig.armed()
+    # the unchanged failure was said once in the 4 s before convergence, not at every health update
+    assert len([t for _, s, t in g.texts if s == AP and t.startswith("pre-arm: ")]) == 1
     ext = g.msg(AP, "EXTENDED_SYS_STATE")
     rig.wait(lambda: g.msg(AP, "EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_IN_AIR, 3.0, "in air")
 

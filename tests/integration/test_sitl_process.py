@@ -429,19 +429,21 @@ def test_free_running_streams_on_the_clock_and_saves_frames(start_process, tmp_p
         ap.heartbeat()
         first = ap.wait_for(is_sensor, 5.0)
         assert first is not None
-        # Let start-up (first frames written, caches warmed) pass, then take the newest sample
-        # as the reference: a pacer catching up after a stall must not count as a faster clock.
+        # Let start-up (first frames written, caches warmed) pass.  After a host stall the
+        # pacer slips (sitl/lockstep.py: at most 20 ms of catch-up), so the clock's rate is the
+        # median over 0.25 s windows: a stall slows one window, it does not change the rate.
         settle = time.monotonic()
-        ref = first.time_usec
         while time.monotonic() - settle < 0.5:
-            ref = max([ref] + [m.time_usec for m in ap.drain(0.05) if is_sensor(m)])
+            ap.drain(0.05)
         t0 = time.monotonic()
-        times = []
+        times, marks = [], []                           # every sample; (wall, newest sample) per window
         while time.monotonic() - t0 < 2.0:
             times += [m.time_usec for m in ap.drain(0.05) if is_sensor(m)]   # never echoed
-        wall = time.monotonic() - t0
-        sim = (times[-1] - ref) * 1e-6
-        assert sim / wall == pytest.approx(2.0, rel=0.15)
+            if times and (not marks or time.monotonic() - marks[-1][0] >= 0.25):
+                marks.append((time.monotonic(), times[-1]))
+        rates = sorted((b[1] - a[1]) * 1e-6 / (b[0] - a[0]) for a, b in zip(marks, marks[1:]))
+        assert len(rates) >= 5
+        assert rates[len(rates) // 2] == pytest.approx(2.0, rel=0.15)
         assert times == sorted(set(times))               # no resends when free-running
     finally:
         ap.close()
