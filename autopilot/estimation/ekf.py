@@ -19,7 +19,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from . import ekf_model as m
-from . import ekf_kernels
+from . import ekf_kernels, fuse_kernel
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 from .types import EkfParams, FlightEstimate, NavEstimate, TestRatios
 
@@ -73,6 +73,8 @@ class Ekf:
         self.counters: dict[str, int] = {}
         self._flight = FlightEstimate()     # reused by flight_estimate() every sample
         ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
+        if ekf_kernels.KERNELS is not None:
+            fuse_kernel.warm()
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -301,14 +303,19 @@ class Ekf:
             kf.S = np.array(((s,),))
             ratio = y0 * y0 / (g2 * s)
         else:
-            PHT = P @ H.T
-            S = H @ PHT
-            S += R
             if residual is None:
                 y = np.array([z[i] - hx[i] for i in range(n)])
             else:
                 y = residual(np.array(z, dtype=float), np.array(hx, dtype=float))
             kf.y = y
+            vector = fuse_kernel.compiled() if ekf_kernels.KERNELS is not None else None
+            if vector is not None:
+                # gate and (if accepted) apply in one compiled call, in place (fuse_kernel)
+                ratio, kf.S = vector(P, kf.x, H, R, y, g2)
+                return self._fused(kind, ratio_key, ratio, P)
+            PHT = P @ H.T
+            S = H @ PHT
+            S += R
             kf.S = S
             ratio = 0.0
             yl = y.tolist()
