@@ -367,6 +367,7 @@ class Autopilot:
         t = gate.flight_s
 
         ekf = self.ekf
+        ekf.landed = not self.commander.in_air
         split = self._split_sample
         # lockstep: the command goes out from the propagated state; the covariance step, the
         # magnetometer's heading and the range and flow measurements that arrived since the last

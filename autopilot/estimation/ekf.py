@@ -26,7 +26,9 @@ from .types import EkfParams, FlightEstimate, NavEstimate, TestRatios
 if TYPE_CHECKING:  # the vision module is optional at run time: only .f, .width, .height are read
     from autopilot.vision.pinhole import CameraIntrinsics
 
-KINDS = ("range", "flow", "mag", "target", "target_heading", "fake_vel")
+KINDS = ("range", "flow", "mag", "target", "target_heading", "fake_vel", "ground_height")
+# an unseen target's position variance is bounded at this many times its initial one (10 x std)
+_TARGET_VAR_CAP = 100.0
 
 
 class _Filter(ExtendedKalmanFilter):
@@ -71,6 +73,10 @@ class Ekf:
         self._H_mag[0, I_TH + 2] = 1.0
         self._Rm = {k: np.zeros((k, k)) for k in (1, 2, 3)}
         self.counters: dict[str, int] = {}
+        # the vehicle rests on the ground (disarmed or landed: the commander's judgement, set by
+        # the app every sample, as PX4's EKF2 is told its in-air status): the height is held at
+        # the ground while the rangefinder has no valid reading
+        self.landed = False
         self._flight = FlightEstimate()     # reused by flight_estimate() every sample
         ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
         if ekf_kernels.KERNELS is not None:
@@ -102,6 +108,8 @@ class Ekf:
         self._acc_ned = (0.0, 0.0, 0.0)
         self._t_flow_ok: int | None = None
         self._t_fake = 0
+        self._t_range_ok: int | None = None
+        self._t_ground = 0
         self._target_init = False
         self._t_target: int | None = None
         self._target_rel_heading: float | None = None
@@ -267,6 +275,23 @@ class Ekf:
                 and (t_usec - self._t_fake) * 1e-6 >= p.fake_vel_interval_s:
             self._t_fake = t_usec
             self._fuse_fake_velocity()
+        # on the ground the rangefinder is below its minimum range: hold the height at the ground
+        # (PX4's EKF2 takes its minimum range there), or the height's variance grows without
+        # bound while the vehicle waits (unhealthy after ~8 minutes at rest: pre-arm refused)
+        if self.landed:
+            t_rng = self._t_range_ok if self._t_range_ok is not None else self._t_aligned
+            if (t_usec - t_rng) * 1e-6 > p.no_aid_timeout_s \
+                    and (t_usec - self._t_ground) * 1e-6 >= p.fake_vel_interval_s:
+                self._t_ground = t_usec
+                self._fuse_ground_height()
+        # a target never seen, or unseen past re-initialisation: its block is re-initialised at the next
+        # detection, so it is bounded meanwhile (it never feeds the vehicle's states: the
+        # transition couples them one way); unbounded, it reached 1e4 m std in 8 minutes,
+        # beside variances of 1e-7: roundoff against the small ones
+        if kf.P[I_R, I_R] > _TARGET_VAR_CAP * p.init_target_pos_std ** 2 \
+                and (self._t_target is None or (t_usec - self._t_target) * 1e-6 > p.target_reinit_s):
+            self._reset_block((I_R, I_R + 1, I_VT, I_VT + 1),
+                              (p.init_target_pos_std ** 2,) * 2 + (p.init_target_vel_std ** 2,) * 2)
 
     # ------------------------------------------------------------------ update machinery
     def _fuse(self, kind: str, z, hx, H, R, gate: float, ratio_key: str | None,
@@ -381,6 +406,14 @@ class Ekf:
         for i, var in zip(idx, variances):
             P[i, i] = var
 
+    def _fuse_ground_height(self) -> None:
+        H = self._H[1]
+        H.fill(0.0)
+        H[0, I_P + 2] = -1.0                    # height = -p_d
+        R = self._Rm[1]
+        R[0, 0] = self.params.ground_height_noise ** 2
+        self._fuse("ground_height", (0.0,), (-float(self._kf.x[I_P + 2]),), H, R, gate=1e3, ratio_key=None)
+
     def _fuse_fake_velocity(self) -> None:
         H = self._H[3]
         m.velocity_ned_model(H)
@@ -407,6 +440,7 @@ class Ekf:
             self.counters["range_invalid"] += 1
             return False
         self._last_range = float(distance)
+        self._t_range_ok = self._t_usec
         if not self._aligned:
             return False
         r = m.quat_to_dcm(self._q)

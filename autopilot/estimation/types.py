@@ -57,6 +57,7 @@ class EkfParams:
     fake_vel_noise: float = _p(0.2, 1e-3, 10.0, "std of the zero-velocity fusion used while no flow aids the filter [m/s]")
     fake_vel_interval_s: float = _p(0.04, 0.004, 1.0, "interval of the zero-velocity fusion [s]")
     no_aid_timeout_s: float = _p(0.2, 0.01, 10.0, "no accepted flow for this long starts the zero-velocity fusion [s]")
+    ground_height_noise: float = _p(0.05, 1e-3, 1.0, "on the ground with no valid range reading: std of the height-zero fusion [m]")
 
     # --- innovation gates (per-axis, in standard deviations) ---
     range_gate: float = _p(5.0, 1.0, 100.0, "rangefinder innovation gate [sigma]")

@@ -309,6 +309,40 @@ def test_converged_at_rest_after_a_couple_of_seconds_and_not_before():
     assert ekf.counters["fake_vel_accepted"] > 0
 
 
+def _rest_on_the_ground(ekf, seconds, hz=50):
+    """At rest, level, no flow, no range (below its minimum on the ground), no target."""
+    rng = np.random.default_rng(3)
+    r = _rot(0.01, -0.02, 1.0)
+    f = _mat_t_vec(r, (0.0, 0.0, -G))
+    mb = _mat_t_vec(r, MAG_NED)
+    step = int(1e6 / hz)
+    for k in range(int(seconds * hz)):
+        ekf.predict((k + 1) * step, tuple(rng.normal(0, 0.003) for _ in range(3)),
+                    tuple(f[i] + rng.normal(0, 0.05) for i in range(3)))
+        if k % 2 == 0:
+            ekf.update_mag(tuple(v + rng.normal(0, 0.003) for v in mb))
+    return ekf.output()
+
+
+def test_waiting_on_the_ground_stays_healthy_height_held_and_target_bounded():
+    """A clean-clone run waited ~8 minutes of simulated time on the ground (the suite's
+    earlier tests) and pre-arm then failed: the height's variance, with the rangefinder below its
+    minimum range, grew past the health limit (1 m std after ~470 s). Landed, the height is held
+    at the ground; the never-seen target's block stays bounded either way (it had reached 1e4 m)."""
+    landed = Ekf(EkfParams())
+    landed.landed = True
+    o = _rest_on_the_ground(landed, 120.0)
+    assert o.healthy and o.converged
+    assert o.std_height < 0.05 and abs(o.height) < 0.05
+    assert landed.counters["ground_height_accepted"] > 0
+    assert o.std_target < 10 * EkfParams().init_target_pos_std
+    flying = Ekf(EkfParams())                   # the same samples, not told it is on the ground
+    f = _rest_on_the_ground(flying, 120.0)
+    assert f.std_height > 0.5                   # the growth the ground constraint stops
+    assert flying.counters["ground_height_accepted"] == 0
+    assert f.std_target < 10 * EkfParams().init_target_pos_std
+
+
 def test_health_flag_follows_covariance():
     ekf = Ekf(EkfParams())
     assert not ekf.output().healthy  # not aligned yet
