@@ -5,13 +5,14 @@ The kernels (``sitl.dynamics_kernel``, ``autopilot.estimation.ekf_kernels``,
 numpy form as the reference; they compile only through this function, so
 ``QUADTRACK_NO_NUMBA=1`` (or numba missing) turns all of them off in one place. Importing this
 module does not import numba: a program that never compiles (the autopilot's hardware
-profile) never loads it.
+profile) never loads it. ``KernelSet`` is the compile / ``enable()`` / ``warm()`` of a module whose
+kernels are switched on at run time (the EKF's, the cascade's).
 """
 from __future__ import annotations
 
 import os
 
-__all__ = ["njit", "NO_NUMBA_ENV"]
+__all__ = ["njit", "NO_NUMBA_ENV", "KernelSet"]
 
 NO_NUMBA_ENV = "QUADTRACK_NO_NUMBA"
 
@@ -25,3 +26,49 @@ def njit(**options):
     except ImportError:
         return None
     return numba.njit(**options)
+
+
+class KernelSet:
+    """A kernel module's compiled functions, off until ``enable()``: the module's ``KERNELS``
+    (None, or a dict name -> dispatcher) is what its callers read, and what tests swap.
+
+    ``helpers`` are compiled first and bound into the module's globals under their own names:
+    the entry points call them through those globals, so numba sees compiled functions. Both are
+    compiled from the Python functions taken here, at import, so a second ``compile()`` never
+    wraps a dispatcher. ``sample(kernels)`` calls each kernel once with small arguments of the
+    flight's types, so that ``warm()`` loads (or compiles) them now, not at the first sample.
+    """
+
+    def __init__(self, module_globals: dict, helpers, entries, sample, **options):
+        self._globals = module_globals
+        self._helpers = tuple(helpers)
+        self._entries = tuple(entries)
+        self._python = {name: module_globals[name] for name in self._helpers + self._entries}
+        self._sample = sample
+        self._options = options
+
+    def compile(self):
+        """A fresh dict of the entry points (helpers among them are the bound ones), or None
+        without numba (or with $QUADTRACK_NO_NUMBA set). Does not switch the module's KERNELS."""
+        jit = njit(**self._options)
+        if jit is None:
+            return None
+        for name in self._helpers:
+            self._globals[name] = jit(self._python[name])
+        return {name: self._globals[name] if name in self._helpers else jit(self._python[name])
+                for name in self._entries}
+
+    def enable(self) -> bool:
+        """Use the compiled kernels from now on (compiled, or loaded from the cache, now).
+        False when numba is not there (or QUADTRACK_NO_NUMBA is set): the Python forms stay."""
+        if self._globals["KERNELS"] is None:
+            self._globals["KERNELS"] = self.compile()
+        return self.warm()
+
+    def warm(self) -> bool:
+        """Load the enabled kernels now (at start-up, not at the first sample); False when off."""
+        kernels = self._globals["KERNELS"]
+        if kernels is None:
+            return False
+        self._sample(kernels)
+        return True

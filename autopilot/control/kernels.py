@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from mavio.jit import njit
+from mavio.jit import KernelSet
 
 __all__ = ["KERNELS", "enable", "warm", "N_STATE", "N_GAINS", "N_CONST", "N_IN", "N_OUT"]
 
@@ -426,38 +426,8 @@ def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
     OUT[O_VISION] = S[S_ALT_VISION]
 
 
-def _compile():
-    jit = njit(cache=True)
-    if jit is None:
-        return None
-    g = globals()
-    # the helpers first: cascade_step calls them through these module globals (compiled from the
-    # Python functions kept in _PYTHON, so a second _compile() does not wrap a dispatcher)
-    for name in _HELPERS:
-        g[name] = jit(_PYTHON[name])
-    return {"cascade_step": jit(_PYTHON["cascade_step"])}
-
-
-_HELPERS = ("pid_update", "_min", "_max", "_quat_mul", "altitude_update", "horizontal_update", "horizontal_reset")
-_PYTHON = {name: globals()[name] for name in _HELPERS + ("cascade_step",)}
-
-
-KERNELS = None
-
-
-def enable() -> bool:
-    """Use the compiled cascade from now on (compiled, or loaded from the cache, now).
-    False when numba is not there (or QUADTRACK_NO_NUMBA is set): the Python form stays."""
-    global KERNELS
-    if KERNELS is None:
-        KERNELS = _compile()
-    return warm()
-
-
-def warm() -> bool:
-    """Load the enabled kernel now (at start-up, not at the first sample)."""
-    if KERNELS is None:
-        return False
+def _warm_up(kernels) -> None:
+    # one step with small arguments of the flight's types (warm(): the cache loaded at start-up)
     S = np.zeros(N_STATE)
     G = np.zeros(N_GAINS)
     G[5::8] = 1.0
@@ -474,5 +444,14 @@ def warm() -> bool:
     f = np.array((1.0, -1.0, 1.0, -1.0))
     pairs = np.array(((0, 1), (1, 0)), dtype=np.int64)
     OUT = np.zeros(N_OUT + 4)
-    KERNELS["cascade_step"](S, G, C, f, f, f, pairs, IN, OUT)
-    return True
+    kernels["cascade_step"](S, G, C, f, f, f, pairs, IN, OUT)
+
+
+# the helpers first: cascade_step calls them through these module globals
+_KERNEL_SET = KernelSet(globals(), helpers=("pid_update", "_min", "_max", "_quat_mul", "altitude_update",
+                                            "horizontal_update", "horizontal_reset"),
+                        entries=("cascade_step",), sample=_warm_up, cache=True)
+_compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
+KERNELS = None
+enable = _KERNEL_SET.enable         # the compiled cascade from now on; False without numba
+warm = _KERNEL_SET.warm             # load the enabled kernel now (at start-up, not at the first sample)

@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from mavio.jit import njit
+from mavio.jit import KernelSet
 
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 
@@ -283,44 +283,25 @@ def health(P, qw, qx, qy, qz, aligned, tilt_max, vel_max, height_max):
     return roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy
 
 
-def _compile():
-    jit = njit(cache=True)
-    if jit is None:
-        return None
-    g = globals()
-    for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats"):  # what mag(), health() call, first
-        g[name] = jit(_PYTHON[name])
-    return {"propagate": jit(propagate), "fuse_scalar": g["fuse_scalar"], "stats": g["stats"],
-            "mag": jit(_PYTHON["mag"]), "nominal": jit(nominal), "health": jit(_PYTHON["health"])}
-
-
-_PYTHON = {name: globals()[name] for name in ("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats", "mag", "health")}
-
-
-KERNELS = None
-
-
-def enable() -> bool:
-    """Use the compiled kernels from now on (compiled, or loaded from the cache, now).
-    False when numba is not there (or QUADTRACK_NO_NUMBA is set): the numpy forms stay."""
-    global KERNELS
-    if KERNELS is None:
-        KERNELS = _compile()
-    return warm()
-
-
-def warm() -> bool:
-    """Load the enabled kernels now (at start-up, not at the first sample)."""
-    if KERNELS is None:
-        return False
+def _warm_up(kernels) -> None:
+    # each kernel once with small arguments of the flight's types (warm(): the cache loaded at start-up)
     P = np.eye(N_STATES)
     x = np.zeros(N_STATES)
-    KERNELS["propagate"](P, ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), 0.0, 0.0, -9.8, 0.004, 0.0, 0.0, 0.0, 0.0, 0.0)
+    kernels["propagate"](P, ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), 0.0, 0.0, -9.8, 0.004, 0.0, 0.0, 0.0, 0.0, 0.0)
     h = np.zeros(N_STATES)
     h[2] = 1.0
-    KERNELS["fuse_scalar"](P, x, h, 1.0, 0.0, 1.0)
-    KERNELS["stats"](P)
-    KERNELS["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
-    KERNELS["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
-    KERNELS["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
-    return True
+    kernels["fuse_scalar"](P, x, h, 1.0, 0.0, 1.0)
+    kernels["stats"](P)
+    kernels["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
+    kernels["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
+    kernels["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
+
+
+# the helpers first: mag() and health() call them through these module globals
+_KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats"),
+                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health"),
+                        sample=_warm_up, cache=True)
+_compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
+KERNELS = None
+enable = _KERNEL_SET.enable         # the compiled kernels from now on; False without numba
+warm = _KERNEL_SET.warm             # load the enabled kernels now (at start-up, not at the first sample)
