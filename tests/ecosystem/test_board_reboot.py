@@ -1,6 +1,6 @@
 """A flight-control board that reboots under ``quad-autopilot --profile hardware``: its clock
 restarts at 0 without the reset bit of the simulator's lockstep contract.  The board is played
-by the test with pymavlink (``ScriptedBoard`` of test_board.py, HIGHRES_IMU at 100 Hz); what
+by the test with pymavlink (``board_rig.ScriptedBoard``, HIGHRES_IMU at 100 Hz); what
 the autopilot makes of it is read on a ground-station link: the STATUSTEXT, and its flight
 clock (``time_boot_ms`` of ATTITUDE) still rising where, before, every sample of the rebooted
 board was refused as out of order and the clock stood still.  Every wait has a wall-clock bound.
@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from tests.ecosystem.test_board import ScriptedBoard, _autopilot_on_a_scripted_board
+from tests.ecosystem.board_rig import ScriptedBoard, autopilot_on_a_scripted_board
 from tests.integration.flight_helpers import AP
 
 pytestmark = pytest.mark.integration
@@ -26,10 +26,10 @@ def _clock_ms(gcs) -> int:
 
 
 def test_a_board_rebooting_without_the_reset_bit_reinitialises_and_the_clock_keeps_rising(start_process, tmp_path):
-    board_port, gcs = _autopilot_on_a_scripted_board(start_process, tmp_path, "ARM_AUTO_DISARM 0\n")
+    board_port, gcs = autopilot_on_a_scripted_board(start_process, tmp_path, "ARM_AUTO_DISARM 0\n")
     board = ScriptedBoard(board_port, gcs, accept_mode=True)
     try:
-        board._t_us = 10_000_000                      # the board has been up for 10 s
+        board.clock_us = 10_000_000                      # the board has been up for 10 s
         board.wait_for_companion()
         board.serve(1.5)
         before = _clock_ms(gcs)
@@ -37,7 +37,7 @@ def test_a_board_rebooting_without_the_reset_bit_reinitialises_and_the_clock_kee
         assert not gcs.text_seen(RESTARTED)
 
         mark = time.monotonic()
-        board._t_us = 0                               # it reboots: its clock from 0, no reset bit
+        board.clock_us = 0                               # it reboots: its clock from 0, no reset bit
         board.serve(1.0)
         texts = [t for _, _, t in gcs.texts]
         assert gcs.text_seen(RESTARTED, AP, since=mark), texts
