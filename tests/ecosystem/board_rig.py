@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import console_command, free_udp_ports, wait_for_peer
 from tests.integration.flight_helpers import Station
 
 AUTOPILOT = console_command("quad-autopilot", "autopilot.app")
@@ -29,10 +29,7 @@ class ScriptedBoard:
         self._next_imu = 0.0
 
     def wait_for_companion(self, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not self.link.has_peer and time.monotonic() < deadline:
-            self.link.recv(0.1)
-        assert self.link.has_peer, "the autopilot never spoke on the board link"
+        wait_for_peer(self.link, timeout)      # the autopilot speaks first on the board link
 
     def heartbeat(self) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)

@@ -22,7 +22,7 @@ from autopilot.vision import CameraIntrinsics, extract_target, landing_target_fi
 from autopilot.vision.camera_node import CameraNode, Frame
 from autopilot.vision.pinhole import down_in_body
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import console_command, free_udp_ports, wait_for_peer
 from sitl.camera import CameraRenderer
 from sitl.world import load_world
 from tests.integration.flight_helpers import AP, HOLD, SIM, TRACK, Station, circle_through_origin, upload_target_path
@@ -169,10 +169,8 @@ def test_camera_node_takes_the_floor_normal_from_the_autopilots_attitude(tmp_pat
     node = CameraNode(node_link, hfov=math.radians(90.0), target_length=0.2)
     try:
         node.service()                                   # its HEARTBEAT makes it a client
-        deadline = time.monotonic() + 2.0
-        while not autopilot.has_peer and time.monotonic() < deadline:
-            autopilot.recv(0.05)
-        assert [m.get_type() for m in autopilot.recv(0.2)] in ([], ["HEARTBEAT"]) and autopilot.has_peer
+        wait_for_peer(autopilot, 2.0, poll=0.05)
+        assert [m.get_type() for m in autopilot.recv(0.2)] in ([], ["HEARTBEAT"])
         autopilot.mav.attitude_send(1000, 0.2, -0.1, 1.0, 0.0, 0.0, 0.0)
         deadline = time.monotonic() + 2.0
         while node.attitude is None and time.monotonic() < deadline:

@@ -8,6 +8,9 @@
   ``.wait_for_output(text, timeout)``, ``.terminate_and_wait(timeout)`` and ``.popen``.
 * ``console_command(script, module)``: the installed console script (``.venv/bin/quad-sitl``)
   or, when it is missing, ``python -m module``.
+* ``wait_for_peer(link, timeout)``: read a udpin link until its peer has spoken (asserted).
+* ``cpu_used(pid, seconds)``: the CPU time a process spends over ``seconds`` of wall time (a
+  process that should block, not spin).
 
 Logs of every process a failed test started are printed in the test report.
 """
@@ -24,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-__all__ = ["free_udp_port", "free_udp_ports", "console_command", "Proc"]
+__all__ = ["free_udp_port", "free_udp_ports", "console_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
 
 
 def free_udp_ports(count: int) -> list[int]:
@@ -51,6 +54,29 @@ def console_command(script: str, module: str) -> list[str]:
     if exe.exists():
         return [str(exe)]
     return [sys.executable, "-m", module]
+
+
+def wait_for_peer(link, timeout: float, poll: float = 0.1) -> None:
+    """Read ``link`` (a udpin link, whose peer is whoever speaks first) until it has a peer;
+    what arrives meanwhile is dropped. Asserts the peer spoke within ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not link.has_peer and time.monotonic() < deadline:
+        link.recv(poll)
+    assert link.has_peer, f"no peer spoke on the link within {timeout} s"
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of ``pid`` so far (Linux /proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
+
+
+def cpu_used(pid: int, seconds: float) -> float:
+    """The CPU seconds ``pid`` uses over the next ``seconds`` of wall time."""
+    c0 = cpu_seconds(pid)
+    time.sleep(seconds)
+    return cpu_seconds(pid) - c0
 
 
 @dataclass

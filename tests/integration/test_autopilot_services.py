@@ -11,7 +11,7 @@ import pytest
 
 from mavio.link import mavlink, open_link
 
-from .conftest import console_command, free_udp_ports
+from .conftest import console_command, free_udp_ports, wait_for_peer
 from .flight_helpers import AP, STANDBY, Station
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
@@ -149,10 +149,7 @@ def test_lockstep_handshake_with_a_pymavlink_peer(autopilot):
     _, gcs, sim_port, _ = autopilot
     sim = open_link(f"udpin:127.0.0.1:{sim_port}", system=200, component=1, max_clients=1)
     try:
-        deadline = time.monotonic() + 5.0
-        while not sim.has_peer and time.monotonic() < deadline:   # the autopilot speaks first
-            sim.recv(0.1)
-        assert sim.has_peer
+        wait_for_peer(sim, 5.0)       # the autopilot speaks first
 
         def sample(t, acc=(0.0, 0.0, -9.80665), bits=0x1FF):
             sim.mav.hil_sensor_send(t, acc[0], acc[1], acc[2], 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 25.0, bits)
@@ -236,10 +233,7 @@ def test_hardware_profile_takes_highres_imu_and_sitl_ignores_it(start_process, p
                             "--profile", profile], name="quad-autopilot")
     board = open_link(f"udpin:127.0.0.1:{sim_port}", system=1, component=2, max_clients=1)
     try:
-        deadline = time.monotonic() + 15.0
-        while not board.has_peer and time.monotonic() < deadline:
-            board.recv(0.1)
-        assert board.has_peer
+        wait_for_peer(board, 15.0)
         board.mav.highres_imu_send(4000, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0, 0, 0, 25.0, 0x1FF)
         # a board gets SET_ATTITUDE_TARGET (docs/hardware.md), the SITL an echo; HIGHRES_IMU is
         # only a sample in the hardware profile

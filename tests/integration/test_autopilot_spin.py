@@ -2,24 +2,17 @@
 peer in the simulator's place: the lockstep contract holds with and without the spin, an idle
 or abandoned autopilot blocks instead of spinning, and SIGTERM still ends it at once."""
 import os
-import signal
 import time
 
 import pytest
 
 from mavio.link import open_link
 
-from .conftest import console_command, free_udp_ports
+from .conftest import console_command, cpu_used, free_udp_ports, wait_for_peer
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 AP_CMD = console_command("quad-autopilot", "autopilot.app")
-
-
-def _cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs Linux /proc for CPU times")
@@ -30,15 +23,10 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
                                    "--spin-us", spin_us], name="quad-autopilot")
     sim = open_link(f"udpin:127.0.0.1:{sim_port}", system=200, component=1, max_clients=1)
     try:
-        deadline = time.monotonic() + 15.0
-        while not sim.has_peer and time.monotonic() < deadline:   # the autopilot speaks first
-            sim.recv(0.1)
-        assert sim.has_peer
+        wait_for_peer(sim, 15.0)      # the autopilot speaks first
         # waiting for a simulator: blocked in select (the spin follows a command only)
         time.sleep(0.2)
-        c0 = _cpu_seconds(proc.pid)
-        time.sleep(0.6)
-        assert _cpu_seconds(proc.pid) - c0 < 0.12
+        assert cpu_used(proc.pid, 0.6) < 0.12
 
         # 300 lockstep samples (1.2 s simulated), each answered once with its own time_usec
         t = 4000
@@ -60,14 +48,11 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
 
         # the simulator stops: after its last bounded spin the autopilot blocks again
         time.sleep(0.2)
-        c0 = _cpu_seconds(proc.pid)
-        time.sleep(0.6)
-        assert _cpu_seconds(proc.pid) - c0 < 0.12
+        assert cpu_used(proc.pid, 0.6) < 0.12
     finally:
         sim.close()
     t0 = time.monotonic()
-    proc.popen.send_signal(signal.SIGTERM)
-    assert proc.popen.wait(2.0) == 0 and time.monotonic() - t0 < 2.0
+    assert proc.terminate_and_wait(2.0) == 0 and time.monotonic() - t0 < 2.0
     err = proc.stderr()
     if spin_us == "0":
         assert "lockstep spin:" not in err

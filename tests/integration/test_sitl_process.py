@@ -12,7 +12,7 @@ import time
 import pytest
 
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import console_command, cpu_used, free_udp_ports
 
 pytestmark = pytest.mark.integration
 
@@ -84,6 +84,22 @@ def start_sitl(start_process, *extra, ports=None):
     assert proc.wait_for_output("quad-sitl: ", 20.0), proc.output()
     assert proc.popen.poll() is None, proc.output()
     return proc, ap_port, ctl_port
+
+
+def start_sitl_with_peers(start_process):
+    """A quad-sitl with a peer for its autopilot port (not heard yet) and a ground station on its
+    control port that it has answered; returns (autopilot port, autopilot peer, ground station)."""
+    _, ap_port, ctl_port = start_sitl(start_process)
+    ap = Peer(ap_port, 1, 1)
+    gcs = Peer(ctl_port, 255, 190)
+    try:
+        gcs.heartbeat(gcs=True)
+        assert gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0) is not None
+    except BaseException:
+        ap.close()
+        gcs.close()
+        raise
+    return ap_port, ap, gcs
 
 
 def lockstep(ap: Peer, ticks: int, command: float = 0.0, armed: bool = False, gcs: Peer | None = None):
@@ -177,12 +193,8 @@ def test_lockstep_handshake(start_process, wait):
 
 
 def test_control_link_truth_target_and_landing_target_copies_and_wind_param(start_process):
-    proc, ap_port, ctl_port = start_sitl(start_process)
-    ap = Peer(ap_port, 1, 1)
-    gcs = Peer(ctl_port, 255, 190)
+    _, ap, gcs = start_sitl_with_peers(start_process)
     try:
-        gcs.heartbeat(gcs=True)
-        assert gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0) is not None
         ap.heartbeat()
         # Climb for 1.6 s of simulated time with the motors armed: the target below comes into view.
         lockstep(ap, 400, CLIMB, True, gcs)
@@ -260,12 +272,8 @@ def _mission(speed, waypoints, jump_p2=-1.0):
 
 
 def test_mission_upload_moves_the_target_and_a_malformed_one_is_refused(start_process):
-    proc, ap_port, ctl_port = start_sitl(start_process)
-    ap = Peer(ap_port, 1, 1)
-    gcs = Peer(ctl_port, 255, 190)
+    _, ap, gcs = start_sitl_with_peers(start_process)
     try:
-        gcs.heartbeat(gcs=True)
-        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0)
         # Malformed first (DO_JUMP not forever): refused with a reason, the target stays still.
         ack = _upload(gcs, _mission(0.5, [(0.0, 0.0), (2.0, 0.0)], jump_p2=3.0))
         assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM2 and ack.get_srcSystem() == 201
@@ -309,12 +317,8 @@ def test_mission_upload_moves_the_target_and_a_malformed_one_is_refused(start_pr
 
 
 def test_stopped_actuator_stream_is_announced_and_a_restarted_autopilot_takes_over(start_process):
-    proc, ap_port, ctl_port = start_sitl(start_process)
-    ap = Peer(ap_port, 1, 1)
-    gcs = Peer(ctl_port, 255, 190)
+    ap_port, ap, gcs = start_sitl_with_peers(start_process)
     try:
-        gcs.heartbeat(gcs=True)
-        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3.0)
         ap.heartbeat()
         times = lockstep(ap, 30, gcs=gcs)
         pending = times[-1] + 4000
@@ -367,29 +371,19 @@ def test_second_instance_on_the_same_ports_refuses_and_sigterm_is_quick(start_pr
         ap.close()
 
 
-def _cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
-
-
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs Linux /proc for CPU times")
 @WAITS
 def test_idle_and_stalled_loops_do_not_spin_and_sigint_is_quick(start_process, wait):
     proc, ap_port, _ = start_sitl(start_process, *wait)
     time.sleep(0.3)
     # Waiting for an autopilot: blocked in select.
-    c0 = _cpu_seconds(proc.pid)
-    time.sleep(1.0)
-    assert _cpu_seconds(proc.pid) - c0 < 0.2
+    assert cpu_used(proc.pid, 1.0) < 0.2
     # Streaming to an autopilot that never answers: resends, but no busy wait.
     ap = Peer(ap_port, 1, 1)
     try:
         ap.heartbeat()
         assert ap.wait_for(is_sensor, 5.0) is not None
-        c0 = _cpu_seconds(proc.pid)
-        time.sleep(1.0)
-        assert _cpu_seconds(proc.pid) - c0 < 0.2
+        assert cpu_used(proc.pid, 1.0) < 0.2
     finally:
         ap.close()
     t0 = time.monotonic()

@@ -10,7 +10,7 @@ import pytest
 
 from mavio.link import mavlink, open_link
 
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import console_command, free_udp_ports, wait_for_peer
 from tests.integration.flight_helpers import AP, Station
 
 from .fuzzer import Fuzzer
@@ -83,10 +83,7 @@ def test_a_hostile_simulator_is_refused_counted_and_still_answered(lone):
     lockstep wants one), nothing bad reaches the estimator, the counters say why."""
     proc, gcs, sim = lone
     sim.mav.heartbeat_send(0, 8, 0, 0, 0)
-    deadline = time.monotonic() + 10
-    while not sim.has_peer and time.monotonic() < deadline:
-        sim.recv(0.05)
-    assert sim.has_peer
+    wait_for_peer(sim, 10.0, poll=0.05)
     fz = Fuzzer(seed=21)
     rng = random.Random(21)
     sensor_types = [M.MAVLink_hil_sensor_message, M.MAVLink_hil_optical_flow_message, M.MAVLink_distance_sensor_message,
