@@ -72,7 +72,7 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("ARM_IDLE_THR", 0.05, 0.0, 0.3, "motor command while armed on the ground [0..1]"),
     _own("ARM_AUTO_DISARM", 10.0, 0.0, 120.0, "armed on the ground without take-off for this long -> disarm [s] (0 off)"),
     # --- failsafes
-    _own("FS_IMU_TMO", 0.5, 0.05, 5.0, "no IMU sample for this long (wall clock) -> flight termination [s]"),
+    _own("FS_IMU_TMO", 0.5, 0.05, 5.0, "no IMU sample for this long (wall clock) -> IMU lost, flight termination (sitl profile, airborne: judged when samples resume) [s]"),
     _own("FS_RNG_TMO", 0.5, 0.05, 10.0, "no valid rangefinder reading for this long in flight -> LAND [s]"),
     _own("FS_FLOW_TMO", 0.5, 0.05, 10.0, "no valid optical flow for this long in flight -> LAND [s]"),
     _own("FS_EKF_TMO", 0.5, 0.0, 10.0, "estimator unhealthy for this long in flight -> LAND [s]"),
