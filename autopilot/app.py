@@ -33,10 +33,11 @@ from autopilot.services import commands as cmds
 from autopilot.services.ftp import nak_payload
 from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
-from autopilot.services.sim_link import SimLink
+from autopilot.services.sim_link import SIM_DEFERRED, SimLink
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
+from mavio import fastparse
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait, parse_spin_us
@@ -71,9 +72,11 @@ _SENSOR_CONTROL = (_S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _S.MAV_SYS_ST
                    | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 _SENSOR_BATTERY = _S.MAV_SYS_STATUS_SENSOR_BATTERY
 _INF = math.inf
-# sitl profile: a silent sensor link is judged when the samples resume (a paused simulator, its
-# world paused with it, loses no sensor time), or after this many FS_IMU_TMO of silence
-IMU_SILENCE_TERMINATE = 4.0
+_HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
+# the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
+# (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
+_READ_AFTER_SEND = frozenset(SIM_DEFERRED) | frozenset(fastparse.lazy_class(c) for c in SIM_DEFERRED)
+
 
 
 class _Named:
@@ -132,6 +135,10 @@ class Autopilot:
         # lockstep (the sitl profile): what the command does not need runs after it is sent;
         # a board (hardware) reads the estimate while sending its setpoint, so it keeps one order
         self._split_sample = profile == "sitl"
+        # lockstep: the range, flow and battery frames before this datagram's HIL_SENSOR, read
+        # after its send, with the input gate's clock as it was before the sample
+        self._early: list = []
+        self._early_clock: tuple[int | None, int] = (None, 0)
         # lockstep: after answering a sample, poll the links briefly before blocking (mavio.spin:
         # bounded, yields, learns the simulator's turn, backs off when it does not pay)
         self.spin_s = spin_us * 1e-6 if profile == "sitl" else 0.0
@@ -148,7 +155,6 @@ class Autopilot:
         self.sensors_ok = 0
         self.prearm_ok = False
         self._prearm_report = PrearmReport()     # why arming would be refused, said unasked
-        self._imu_silent_since: float | None = None   # sitl profile: IMU-loss verdict pending (wall)
         self.origin = self._origin()
 
         # sensor bookkeeping on the flight clock (seconds)
@@ -295,6 +301,50 @@ class Autopilot:
             link.send(msg)
 
     # ------------------------------------------------------------------ the sensor path
+    def _on_sim_messages(self, msgs: list, wall: float) -> None:
+        """The simulator's messages of one receive, in order. Lockstep: when the first
+        frames are only range, flow and battery, followed by a HIL_SENSOR (the simulator sends
+        it last), the sample runs first and they are unpacked and gated after its command went
+        out (``_read_early``), before its deferred fusion: the same gate verdicts and the same
+        filter operations in the same order (tests/autopilot/test_aiding_read_after_send.py).
+        A camera frame among them keeps the datagram's order (its measurement goes before the
+        command). What that sample's command does not see: that datagram's range reading and
+        ages and battery (the commander's and navigator's inputs, one sample, 4 ms, later)."""
+        start = 0
+        if self._split_sample and len(msgs) > 1:
+            n = len(msgs)
+            while start < n and type(msgs[start]) in _READ_AFTER_SEND:
+                start += 1
+            if 0 < start < n and type(msgs[start]) is _HIL_SENSOR:
+                gate = self.gate
+                self._early = msgs[:start]
+                self._early_clock = (gate.last_t_usec, gate.flight_usec)
+            else:
+                start = 0
+        for msg in msgs[start:] if start else msgs:
+            try:
+                self._on_sim_message(msg, wall)
+            except Exception as exc:
+                self._internal_error("sensor path", msg, exc)
+            if self._early:              # the sample failed before reading them
+                self._read_early(wall)
+
+    def _read_early(self, wall: float) -> None:
+        """The aiding frames that preceded the sample's HIL_SENSOR, gated as they would have
+        been before it: the gate's clock (stale checks, the range's time) as it was then."""
+        early, self._early = self._early, []
+        gate = self.gate
+        now = gate.last_t_usec, gate.flight_usec
+        gate.last_t_usec, gate.flight_usec = self._early_clock
+        try:
+            for msg in early:
+                try:
+                    self._on_sim_message(msg, wall)
+                except Exception as exc:
+                    self._internal_error("sensor path", msg, exc)
+        finally:
+            gate.last_t_usec, gate.flight_usec = now
+
     def _on_sim_message(self, msg, wall: float) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT" or kind == "BAD_DATA":
@@ -340,22 +390,12 @@ class Autopilot:
         gate = self.gate
         prev_t = gate.last_t_usec
         verdict, sample = gate.imu(t_usec, acc, gyro, mag, fields_updated)
+        if self._early and (sample is None or verdict == Verdict.RESET or verdict == Verdict.GAP
+                            or self._pending_target or not self._split_sample):
+            self._read_early(wall)      # not a deferred sample: what preceded it, first
         if self.sim.note_sample(wall):
-            # the sitl profile's pending verdict: did sensor time pass unseen (a lost link, a new
-            # simulator), or did the simulator's world pause with its samples?
-            pending, self._imu_silent_since = self._imu_silent_since, None
-            lost_s = _INF if prev_t is None or t_usec < prev_t else (t_usec - prev_t) * 1e-6
-            if pending is not None and lost_s <= self.params["FS_IMU_TMO"]:
-                self.announce(Severity.NOTICE, f"sensor link: samples resumed after {wall - pending:.1f} s with "
-                                               f"{lost_s * 1e3:.0f} ms of sensor time between them (the "
-                                               f"simulator paused): the flight goes on")
-            else:
-                if pending is not None:
-                    self.announce(Severity.CRITICAL, "sensor link: " + (f"{lost_s:.2f} s of sensor time lost"
-                                  if lost_s < _INF else "a new sensor clock") + " while it was silent")
-                    self._imu_lost()
-                self.commander.on_imu_restored()
-                self.announce(Severity.NOTICE, "sensor link: samples resumed")
+            self.commander.on_imu_restored()
+            self.announce(Severity.NOTICE, "sensor link: samples resumed")
         if sample is None:
             # REPEAT / OLD / REJECT: the handshake still wants an answer, the filter nothing
             self.sim.send_actuators(t_usec, self._last_motors, self.commander.armed)
@@ -448,6 +488,8 @@ class Autopilot:
         self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
         if split:
             if deferred:
+                if self._early:
+                    self._read_early(wall)  # this datagram's range and flow: gated now, fused below
                 ekf.predict_covariance()
                 if sample.mag is not None:
                     ekf.update_mag(sample.mag)
@@ -688,23 +730,11 @@ class Autopilot:
         return cmds.RESULT_UNSUPPORTED, f"storage: action {action:g} not supported"
 
     # ------------------------------------------------------------------ loop
-    def _imu_lost(self) -> None:
-        self.commander.on_imu_lost()
-        self._last_motors = (0.0,) * self.cascade.mixer.n
-
     def _periodic(self, wall: float) -> None:
         if self.sim.check_loss(wall):
             self.announce(Severity.CRITICAL, "sensor link: no IMU samples (simulator or board lost)")
-            if self.profile == "hardware" or not self.commander.in_air:
-                self._imu_lost()
-            else:
-                # a simulator's world stops with its samples (lockstep, or a stalled process): the
-                # verdict waits for the next sample's time, or IMU_SILENCE_TERMINATE x FS_IMU_TMO
-                self._imu_silent_since = self.sim.last_sample_wall
-        elif self._imu_silent_since is not None \
-                and wall - self._imu_silent_since > IMU_SILENCE_TERMINATE * self.params["FS_IMU_TMO"]:
-            self._imu_silent_since = None
-            self._imu_lost()
+            self.commander.on_imu_lost()
+            self._last_motors = (0.0,) * self.cascade.mixer.n
         self.sim.heartbeat_due(wall, self.commander.custom_mode, self.commander.armed)
         now = self.tclock.tick(self.gate.flight_s, wall)
         due = self.scheduler.due(now)
@@ -744,11 +774,7 @@ class Autopilot:
         wall = time.monotonic()
         if readable:
             if fds[0] in readable:
-                for msg in self.sim.recv():
-                    try:
-                        self._on_sim_message(msg, wall)
-                    except Exception as exc:
-                        self._internal_error("sensor path", msg, exc)
+                self._on_sim_messages(self.sim.recv(), wall)
             for link, fd in zip(self.gcs_links, fds[1:]):
                 if fd in readable:
                     for msg in link.recv():

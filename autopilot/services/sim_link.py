@@ -11,13 +11,17 @@ from mavio import fastparse
 from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
-__all__ = ["SimLink", "SIM_STREAM"]
+__all__ = ["SimLink", "SIM_STREAM", "SIM_DEFERRED"]
 
 _LOCKSTEP_FLAG = 1
 # what the simulator streams every tick (decoded directly: the same checks and messages)
 SIM_STREAM = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_optical_flow_message,
               mavlink.MAVLink_distance_sensor_message, mavlink.MAVLink_landing_target_message,
               mavlink.MAVLink_battery_status_message)
+# the aiding frames the lockstep sample may read after its send (Autopilot._on_sim_messages):
+# checked (CRC, signature) in the datagram's order at once, unpacked when first read
+SIM_DEFERRED = (mavlink.MAVLink_hil_optical_flow_message, mavlink.MAVLink_distance_sensor_message,
+                mavlink.MAVLink_battery_status_message)
 
 
 class SimLink:
@@ -34,7 +38,7 @@ class SimLink:
         self._controls = [0.0] * 16
         self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
         # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse)
-        fastparse.install(self.link.mav, *SIM_STREAM)
+        fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED)
 
     def fileno(self) -> int:
         return self.link.fileno()
