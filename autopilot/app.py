@@ -72,11 +72,13 @@ _SENSOR_CONTROL = (_S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _S.MAV_SYS_ST
                    | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 _SENSOR_BATTERY = _S.MAV_SYS_STATUS_SENSOR_BATTERY
 _INF = math.inf
+# sitl profile: a silent sensor link is judged when the samples resume (a paused simulator, its
+# world paused with it, loses no sensor time), or after this many FS_IMU_TMO of silence
+IMU_SILENCE_TERMINATE = 4.0
 _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
 _READ_AFTER_SEND = frozenset(SIM_DEFERRED) | frozenset(fastparse.lazy_class(c) for c in SIM_DEFERRED)
-
 
 
 class _Named:
@@ -155,6 +157,7 @@ class Autopilot:
         self.sensors_ok = 0
         self.prearm_ok = False
         self._prearm_report = PrearmReport()     # why arming would be refused, said unasked
+        self._imu_silent_since: float | None = None   # sitl profile: IMU-loss verdict pending (wall)
         self.origin = self._origin()
 
         # sensor bookkeeping on the flight clock (seconds)
@@ -394,8 +397,21 @@ class Autopilot:
                             or self._pending_target or not self._split_sample):
             self._read_early(wall)      # not a deferred sample: what preceded it, first
         if self.sim.note_sample(wall):
-            self.commander.on_imu_restored()
-            self.announce(Severity.NOTICE, "sensor link: samples resumed")
+            # the sitl profile's pending verdict: did sensor time pass unseen (a lost link, a new
+            # simulator), or did the simulator's world pause with its samples?
+            pending, self._imu_silent_since = self._imu_silent_since, None
+            lost_s = _INF if prev_t is None or t_usec < prev_t else (t_usec - prev_t) * 1e-6
+            if pending is not None and lost_s <= self.params["FS_IMU_TMO"]:
+                self.announce(Severity.NOTICE, f"sensor link: samples resumed after {wall - pending:.1f} s with "
+                                               f"{lost_s * 1e3:.0f} ms of sensor time between them (the "
+                                               f"simulator paused): the flight goes on")
+            else:
+                if pending is not None:
+                    self.announce(Severity.CRITICAL, "sensor link: " + (f"{lost_s:.2f} s of sensor time lost"
+                                  if lost_s < _INF else "a new sensor clock") + " while it was silent")
+                    self._imu_lost()
+                self.commander.on_imu_restored()
+                self.announce(Severity.NOTICE, "sensor link: samples resumed")
         if sample is None:
             # REPEAT / OLD / REJECT: the handshake still wants an answer, the filter nothing
             self.sim.send_actuators(t_usec, self._last_motors, self.commander.armed)
@@ -730,11 +746,23 @@ class Autopilot:
         return cmds.RESULT_UNSUPPORTED, f"storage: action {action:g} not supported"
 
     # ------------------------------------------------------------------ loop
+    def _imu_lost(self) -> None:
+        self.commander.on_imu_lost()
+        self._last_motors = (0.0,) * self.cascade.mixer.n
+
     def _periodic(self, wall: float) -> None:
         if self.sim.check_loss(wall):
             self.announce(Severity.CRITICAL, "sensor link: no IMU samples (simulator or board lost)")
-            self.commander.on_imu_lost()
-            self._last_motors = (0.0,) * self.cascade.mixer.n
+            if self.profile == "hardware" or not self.commander.in_air:
+                self._imu_lost()
+            else:
+                # a simulator's world stops with its samples (lockstep, or a stalled process): the
+                # verdict waits for the next sample's time, or IMU_SILENCE_TERMINATE x FS_IMU_TMO
+                self._imu_silent_since = self.sim.last_sample_wall
+        elif self._imu_silent_since is not None \
+                and wall - self._imu_silent_since > IMU_SILENCE_TERMINATE * self.params["FS_IMU_TMO"]:
+            self._imu_silent_since = None
+            self._imu_lost()
         self.sim.heartbeat_due(wall, self.commander.custom_mode, self.commander.armed)
         now = self.tclock.tick(self.gate.flight_s, wall)
         due = self.scheduler.due(now)
