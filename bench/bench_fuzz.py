@@ -26,8 +26,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MAVLINK20", "1")
 
-from mavio.link import mavlink as M  # noqa: E402
-
 from tests.integration.conftest import Proc  # noqa: E402
 from tests.integration.flight_helpers import AP, HOLD, SIM  # noqa: E402
 from tests.reliability.fuzzer import udp_ports_of  # noqa: E402
@@ -59,19 +57,10 @@ class Starter:
 
 
 def counters(station, system) -> dict:
-    station.keep.add("NAMED_VALUE_INT")
-    for _ in range(3):
-        mark = len(station.log)
-        station.link.mav.command_long_send(system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                           float(M.MAVLINK_MSG_ID_NAMED_VALUE_INT), 0, 0, 0, 0, 0, 0)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            station.pump(0.05)
-            out = {m.name: m.value for _, m in station.log[mark:] if m.get_type() == "NAMED_VALUE_INT"
-                   and m.get_srcSystem() == system}
-            if "rx_foreign" in out:
-                return out
-    return {}
+    try:
+        return station.counters(system, "rx_foreign", tries=3, timeout=1.0)
+    except AssertionError:
+        return {}          # printed as such: the run's other figures are not lost to a lost reply
 
 
 def phase(s: Stack, hold, seconds: float | None, fuzz_cmd: list[str] | None) -> dict:

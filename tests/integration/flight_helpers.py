@@ -126,6 +126,25 @@ class Station:
         return [m for w, m in self.log if w >= since and m.get_type() == kind
                 and (system is None or m.get_srcSystem() == system)]
 
+    def counters(self, system: int, until: str, *, tries: int = 1, timeout: float = 3.0) -> dict:
+        """REQUEST_MESSAGE NAMED_VALUE_INT: the rejected-input counters of ``system`` (name ->
+        value), once the one named ``until`` has arrived; asked up to ``tries`` times, ``timeout``
+        s each (on a lossy link a request or a reply can be lost)."""
+        self.keep.add("NAMED_VALUE_INT")
+        out: dict = {}
+        for _ in range(tries):
+            mark = len(self.log)
+            self.link.mav.command_long_send(system, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                            float(mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT), 0, 0, 0, 0, 0, 0)
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                self.pump(0.05)
+                out = {m.name: m.value for _, m in self.log[mark:]
+                       if m.get_type() == "NAMED_VALUE_INT" and m.get_srcSystem() == system}
+                if until in out:
+                    return out
+        raise AssertionError(f"no counters from system {system} (waiting for {until!r}): {out}")
+
     def close(self) -> None:
         self.link.close()
 

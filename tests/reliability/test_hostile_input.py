@@ -113,7 +113,7 @@ def test_a_hostile_simulator_is_refused_counted_and_still_answered(lone):
         echoes |= {m.time_usec for m in sim.recv(0.05) if m.get_type() == "HIL_ACTUATOR_CONTROLS"}
     missing = set(times) - echoes
     assert len(missing) <= 0.02 * len(times), f"{len(missing)} of {len(times)} samples not answered"
-    counts = _counters(gcs)
+    counts = gcs.counters(AP, "errors")
     print(f"hostile simulator: {len(times)} bad samples + {3000 - len(times)} other frames; refused {counts}")
     assert proc.popen.poll() is None
     assert counts["in_nan"] > 0 and counts["in_absurd"] > 0 and counts["errors"] == 0
@@ -134,16 +134,6 @@ def _random_message(fz: Fuzzer, cls) -> bytes:
         return cls(*values).pack(mav)
     except Exception:
         return cls(*[(INF if isinstance(v, float) and abs(v) > 3.4e38 else v) for v in values]).pack(mav)
-
-
-def _counters(station):
-    station.keep.add("NAMED_VALUE_INT")
-    mark = len(station.log)
-    station.link.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, float(M.MAVLINK_MSG_ID_NAMED_VALUE_INT),
-                                       0, 0, 0, 0, 0, 0)
-    station.wait_for(lambda: any(m.get_type() == "NAMED_VALUE_INT" and m.name == "errors"
-                                 for _, m in station.log[mark:]), 3.0, "the counters")
-    return {m.name: m.value for _, m in station.log[mark:] if m.get_type() == "NAMED_VALUE_INT"}
 
 
 def test_gate_refuses_a_time_stamp_hours_ahead_and_keeps_its_clock():

@@ -87,8 +87,8 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     # the hover, from the simulator's truth
     during = s.sim.messages("LOCAL_POSITION_NED", SIM, since)
     worst = max(math.dist(hold, (m.x, m.y, m.z)) for m in during)
-    ap_counts = _counters(s.gcs, AP)
-    sim_counts = _counters(s.sim, SIM)
+    ap_counts = s.gcs.counters(AP, "rx_foreign", tries=3, timeout=1.0)
+    sim_counts = s.sim.counters(SIM, "rx_foreign", tries=3, timeout=1.0)
     print(f"fuzz: {report['frames']} frames in {report['datagrams']} datagrams to {len(ports)} ports in "
           f"{report['wall_s']:.1f} s ({report['kinds']}); control loop {rate:.1f} Hz over {sim_s:.1f} s simulated; "
           f"hover within {100 * worst:.1f} cm; autopilot refused {ap_counts}; simulator refused {sim_counts}")
@@ -103,23 +103,6 @@ def test_hostile_input_on_every_port_while_hovering(flight):
     assert ap_counts["rx_foreign"] == 0 and ap_counts["errors"] == 0
     # the simulator's single-client autopilot port dropped the strangers unread, its control port parsed them
     assert sim_counts["rx_bad"] > 0 and sim_counts["rx_foreign"] > 0
-
-
-def _counters(station, system):
-    """REQUEST_MESSAGE NAMED_VALUE_INT: the rejected-input counters of ``system``."""
-    station.keep.add("NAMED_VALUE_INT")
-    for _ in range(3):
-        mark = len(station.log)
-        station.link.mav.command_long_send(system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                           float(M.MAVLINK_MSG_ID_NAMED_VALUE_INT), 0, 0, 0, 0, 0, 0)
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            station.pump(0.05)
-            out = {m.name: m.value for _, m in station.log[mark:]
-                   if m.get_type() == "NAMED_VALUE_INT" and m.get_srcSystem() == system}
-            if "rx_foreign" in out:
-                return out
-    raise AssertionError(f"no counters from system {system}")
 
 
 def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):

@@ -262,8 +262,8 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         s.gcs.link._sock.sendto(first, s.gcs.link._dest)
         s.pump(0.3)
         assert s.gcs.param_get("FS_TGT_TMO").param_value == pytest.approx(1.0)
-        counters = _counters(s.gcs, AP)
-        sim_counters = _counters(s.sim, SIM)
+        counters = s.gcs.counters(AP, "replayed")
+        sim_counters = s.sim.counters(SIM, "replayed")
         proxy = s.sim_proxy.stats()
         print(f"signed lockstep through loss: autopilot refused {counters}, simulator refused {sim_counters}; "
               f"proxy duplicated {proxy['up']['duplicated']} up / {proxy['down']['duplicated']} down, dropped "
@@ -291,20 +291,3 @@ def test_signed_stack_flies_in_lockstep_through_loss_and_duplicates_and_refuses_
         s.close()
     assert s.ap.terminate_and_wait(3.0) == 0 and s.sitl.terminate_and_wait(3.0) == 0
     assert "rejected input: rx_bad" in s.ap.stderr() and "replayed" in s.sitl.stderr()
-
-
-def _counters(station, system):
-    """REQUEST_MESSAGE NAMED_VALUE_INT: the rejected-input counters of ``system``."""
-    mark = len(station.log)
-    station.keep.add("NAMED_VALUE_INT")
-    station.link.mav.command_long_send(system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                       float(M.MAVLINK_MSG_ID_NAMED_VALUE_INT), 0, 0, 0, 0, 0, 0)
-    deadline = time.monotonic() + 3.0
-    out = {}
-    while time.monotonic() < deadline:
-        station.pump(0.05)
-        out = {m.name: m.value for _, m in station.log[mark:]
-               if m.get_type() == "NAMED_VALUE_INT" and m.get_srcSystem() == system}
-        if "replayed" in out:
-            return out
-    raise AssertionError(f"no counters from system {system}: {out}")
