@@ -20,15 +20,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mavio.link import mavlink as M  # noqa: E402
 from mavio.proxy import parse_faults  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
-from tests.integration.flight_helpers import (AP, HOLD, LAND, SIM, STANDBY, TAKEOFF, TARGET, TRACK,  # noqa: E402
+from tests.integration.flight_helpers import (HOLD, LAND, SIM, STANDBY, TAKEOFF, TRACK,  # noqa: E402
                                               circle_through_origin)
 
 MODE_NAMES = {STANDBY: "STANDBY", TAKEOFF: "TAKEOFF", HOLD: "HOLD", LAND: "LAND", TRACK: "TRACK"}
-from tests.reliability.stack import Stack  # noqa: E402
+from tests.reliability.stack import Stack, loss_between  # noqa: E402
 
 DEFAULT_CASES = ["clean::", "test (5% loss, 20 ms sensor jitter):loss=0.05:loss=0.05,jitter=0.02",
                  "15 ms each way:jitter=0.015:jitter=0.015", "20 ms each way:jitter=0.02:jitter=0.02"]
@@ -40,11 +39,7 @@ def fly(up, down, seconds: float) -> dict:
     s = Stack(start, log_dir, speed=1.0, sim_faults=(up, down))
     try:
         s.arm_and_take_off(timeout=60.0)
-        s.upload_target_path(circle_through_origin(1.0), 1.0)
-        s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
-        assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
-        s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
-        s.wait_sim(1.0, 10.0)
+        s.follow_target(circle_through_origin(1.0), 1.0)
         before = s.sim_proxy.stats()
         since = time.monotonic()
         s.wait_sim(seconds, seconds * 3 + 10)
@@ -52,8 +47,7 @@ def fly(up, down, seconds: float) -> dict:
         seen, frames = s.in_view(since)
         errors = s.horizontal_errors(since)
         heights = [-m.z for m in s.sim.messages("LOCAL_POSITION_NED", SIM, since)]
-        lost = {d: (after[d]["dropped"] - before[d]["dropped"]) / max(1, after[d]["received"] - before[d]["received"])
-                for d in ("up", "down")}
+        lost = loss_between(before, after)
         return {"in_view": 100.0 * seen / max(1, frames), "rms_m": math.sqrt(sum(e * e for e in errors) / len(errors)),
                 "h_min": min(heights), "h_max": max(heights), "lost_up": 100 * lost["up"], "lost_down": 100 * lost["down"],
                 "mode": MODE_NAMES.get(s.mode(), str(s.mode()))}

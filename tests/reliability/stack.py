@@ -16,17 +16,24 @@ import subprocess
 import time
 from pathlib import Path
 
+from mavio.link import mavlink
 from mavio.proxy import Faults
 from mavio.signing import enable_signing, load_key
 
 from tests.integration.conftest import console_command, free_udp_ports
-from tests.integration.flight_helpers import SIM, TARGET, FlyingStack, Station
+from tests.integration.flight_helpers import AP, SIM, TARGET, TRACK, FlyingStack, Station
 
-__all__ = ["ProxyProcess", "Stack", "faults_arg"]
+__all__ = ["ProxyProcess", "Stack", "faults_arg", "loss_between"]
 
 
 def faults_arg(f: Faults) -> str:
     return ",".join(f"{k}={getattr(f, k)}" for k in Faults.__slots__)
+
+
+def loss_between(before: dict, after: dict) -> dict[str, float]:
+    """The fraction of datagrams a proxy dropped in each direction between two of its stats()."""
+    return {d: (after[d]["dropped"] - before[d]["dropped"]) / max(1, after[d]["received"] - before[d]["received"])
+            for d in ("up", "down")}
 
 
 class ProxyProcess:
@@ -169,6 +176,15 @@ class Stack(FlyingStack):
             elif m.get_srcSystem() == SIM and target is not None:
                 errors.append(math.hypot(m.x - target.x, m.y - target.y))
         return errors
+
+    def follow_target(self, waypoints_ne: list[tuple[float, float]], speed: float) -> None:
+        """The target on ``waypoints_ne`` at ``speed``; once its estimate is in, DO_FOLLOW
+        (accepted), TRACK, and 1 s of simulated time to settle in."""
+        self.upload_target_path(waypoints_ne, speed)
+        self.wait(lambda: self.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
+        assert self.command(mavlink.MAV_CMD_DO_FOLLOW, float(TARGET)) == mavlink.MAV_RESULT_ACCEPTED
+        self.wait(lambda: self.mode() == TRACK, 3.0, "TRACK")
+        self.wait_sim(1.0, 10.0)
 
     def in_view(self, since: float) -> tuple[int, int]:
         frames = self.sim.messages("CAMERA_IMAGE_CAPTURED", SIM, since)

@@ -20,10 +20,10 @@ import pytest
 from mavio.link import mavlink
 from mavio.proxy import Faults
 
-from tests.integration.flight_helpers import AP, HOLD, LAND, SIM, STANDBY, TARGET, TRACK, circle_through_origin
+from tests.integration.flight_helpers import AP, HOLD, LAND, SIM, STANDBY, TRACK, circle_through_origin
 
 from .fuzzer import udp_ports_of
-from .stack import Stack
+from .stack import Stack, loss_between
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 M = mavlink
@@ -109,19 +109,14 @@ def test_tracks_through_5_percent_loss_and_20_ms_jitter_at_real_time(flight):
     s = flight
     s.sim_proxy.set("up", COMMANDS_LINK)
     s.sim_proxy.set("down", SENSOR_LINK)
-    s.upload_target_path(circle_through_origin(1.0), 1.0)
-    s.wait(lambda: s.gcs.msg(AP, "LANDING_TARGET") is not None, 5.0, "the target estimate")
-    assert s.command(M.MAV_CMD_DO_FOLLOW, float(TARGET)) == M.MAV_RESULT_ACCEPTED
-    s.wait(lambda: s.mode() == TRACK, 3.0, "TRACK")
-    s.wait_sim(1.0, 10.0)
+    s.follow_target(circle_through_origin(1.0), 1.0)
     before = s.sim_proxy.stats()
     since = time.monotonic()
     s.wait_sim(8.0, 20.0)
     after = s.sim_proxy.stats()
     seen, frames = s.in_view(since)
     errors = s.horizontal_errors(since)
-    lost = {d: (after[d]["dropped"] - before[d]["dropped"]) / max(1, after[d]["received"] - before[d]["received"])
-            for d in ("up", "down")}
+    lost = loss_between(before, after)
     print(f"real time, lossy link: target in view {100 * seen / frames:.1f}% of {frames} frames, horizontal rms "
           f"{math.sqrt(sum(e * e for e in errors) / len(errors)) * 100:.1f} cm; datagrams lost up "
           f"{100 * lost['up']:.1f}%, down {100 * lost['down']:.1f}%")
