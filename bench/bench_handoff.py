@@ -97,14 +97,7 @@ def child(port_in: int, port_out: int, mode: str, work_us: float, rounds: int, c
         print("child spin " + ", ".join(f"{k} {v}" for k, v in waiter.spin.stats.items()), file=sys.stderr)
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 def run(mode: str, work_us: float, rounds: int, placement: str) -> dict:

@@ -23,7 +23,6 @@ import os
 import re
 import select
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -41,16 +40,7 @@ AP, SIM, TARGET = 1, 200, 201
 HOLD, TRACK = 50593792, 134479872
 
 
-def free_ports(n):
-    socks = []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from tests.integration.conftest import free_udp_ports as free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 class Client:

@@ -46,14 +46,7 @@ BIN = Path(sys.executable).parent
 SUMMARY: dict[str, object] = {}
 
 
-def _free_ports(n):
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 def _program(name: str) -> list[str]:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import socket
 import sys
 import time
 from pathlib import Path
@@ -29,14 +28,7 @@ sys.path.insert(0, str(ROOT))
 NAN = math.nan
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 class InProcessStack:

@@ -4,7 +4,6 @@ the magnetometer first, as in the one-order form); the filter does the same oper
 same order either way, bit for bit (docs/performance.md, docs/autopilot.md)."""
 import math
 import random
-import socket
 import time
 
 import numpy as np
@@ -15,14 +14,7 @@ from autopilot.params import ParamTable
 from mavio.link import mavlink
 
 
-def _free_ports(n):
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+from tests.integration.conftest import free_udp_ports as _free_ports  # loopback UDP ports free now
 
 
 def _stream(n_samples, seed=1):
