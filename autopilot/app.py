@@ -37,7 +37,6 @@ from autopilot.services.sim_link import SIM_DEFERRED, SimLink
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
-from mavio import fastparse
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait, parse_spin_us
@@ -78,7 +77,7 @@ IMU_SILENCE_TERMINATE = 4.0
 _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
-_READ_AFTER_SEND = frozenset(SIM_DEFERRED) | frozenset(fastparse.lazy_class(c) for c in SIM_DEFERRED)
+_READ_AFTER_SEND = frozenset(SIM_DEFERRED)
 
 
 class _Named:
@@ -307,9 +306,11 @@ class Autopilot:
     def _on_sim_messages(self, msgs: list, wall: float) -> None:
         """The simulator's messages of one receive, in order. Lockstep: when the first
         frames are only range, flow and battery, followed by a HIL_SENSOR (the simulator sends
-        it last), the sample runs first and they are unpacked and gated after its command went
+        it last), the sample runs first and they are gated after its command went
         out (``_read_early``), before its deferred fusion: the same gate verdicts and the same
         filter operations in the same order (tests/autopilot/test_aiding_read_after_send.py).
+        (Their decoding stays in the receive: unpacking them after the send too cost more
+        than it saved.)
         A camera frame among them keeps the datagram's order (its measurement goes before the
         command). What that sample's command does not see: that datagram's range reading and
         ages and battery (the commander's and navigator's inputs, one sample, 4 ms, later)."""

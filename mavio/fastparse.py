@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from mavio.link import mavlink
 
-__all__ = ["FrameDecoder", "FrameRejected", "install", "lazy_class"]
+__all__ = ["FrameDecoder", "FrameRejected", "install"]
 
 try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -51,12 +51,10 @@ class FrameDecoder:
     """``decode(mav, frame)``: one ``msg_class`` message from a MAVLink 2 frame received by
     the pymavlink ``MAVLink`` object ``mav`` (its signing state and counters)."""
 
-    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings", "_deferred")
+    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings")
 
-    def __init__(self, msg_class, *, deferred: bool = False):
+    def __init__(self, msg_class):
         self.msg_class = msg_class
-        # deferred: the checks now, the payload when the message is first read (lazy_class)
-        self._deferred = lazy_class(msg_class) if deferred else None
         self.msg_id = int(msg_class.id)
         self._extra = int(msg_class.crc_extra)
         self._unpacker = msg_class.unpacker
@@ -116,16 +114,6 @@ class FrameDecoder:
                     signing.reject_count += 1
             if not accept:
                 raise FrameRejected("Invalid signature")
-        deferred = self._deferred
-        if deferred is not None:
-            m = deferred.__new__(deferred)
-            m.__dict__["_fp_frame"] = (self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component)
-            return m
-        return self._message(frame, end, crc, sig_ok, flags, mlen, src_system, src_component)
-
-    def _message(self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component, m=None):
-        """The payload unpacked into a message (``m``: a deferred one filled in place)."""
-        msg_id = self.msg_id
         size = self._size
         payload = bytes(frame[_HEADER_LEN:end])
         if len(payload) < size:
@@ -146,10 +134,7 @@ class FrameDecoder:
                 if isinstance(v, bytes):
                     values[i] = v.rstrip(b"\x00")
         try:
-            if m is None:
-                m = self.msg_class(*values)
-            else:
-                self.msg_class.__init__(m, *values)
+            m = self.msg_class(*values)
         except Exception as exc:
             raise FrameRejected(f"unable to instantiate {self.msg_class.msgname}: {exc}") from None
         m._signed = sig_ok
@@ -160,33 +145,6 @@ class FrameDecoder:
         m._crc = crc
         m._header = mavlink.MAVLink_header(msg_id, flags, frame[3], mlen, frame[4], src_system, src_component)
         return m
-
-
-class _Deferred:
-    """Mixed in before a message class (:func:`lazy_class`): the frame passed its checks
-    (framing, CRC, signature, in the link's order); its payload is unpacked on the first
-    read of any attribute the message object does not hold yet (``get_type()`` included),
-    into this same object, exactly as an eager decode fills it."""
-
-    def __getattr__(self, name):
-        pending = self.__dict__.pop("_fp_frame", None)
-        if pending is None or name.startswith("__"):
-            if pending is not None:
-                self.__dict__["_fp_frame"] = pending
-            raise AttributeError(name)
-        pending[0]._message(*pending[1:], m=self)
-        return getattr(self, name)
-
-
-_LAZY: dict = {}
-
-
-def lazy_class(msg_class):
-    """The deferred form of a pymavlink message class (a subclass: ``isinstance`` holds)."""
-    cls = _LAZY.get(msg_class)
-    if cls is None:
-        cls = _LAZY[msg_class] = type(msg_class.__name__, (_Deferred, msg_class), {"__module__": __name__})
-    return cls
 
 
 class _Dispatch:
@@ -207,15 +165,13 @@ class _Dispatch:
         return self.fallback(frame)
 
 
-def install(mav, *msg_classes, deferred=()) -> None:
+def install(mav, *msg_classes) -> None:
     """From now on decode the MAVLink 2 frames of ``msg_classes`` that ``mav`` (a pymavlink
     ``MAVLink``, e.g. ``link.mav``) receives with :class:`FrameDecoder`; a refused frame
-    raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before).
-    Those also in ``deferred`` are checked at once but unpacked when first read
-    (:func:`lazy_class`: the autopilot reads its aiding frames after the command went out)."""
+    raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before)."""
     dispatch = mav.__dict__.get("decode")
     if not isinstance(dispatch, _Dispatch):
         dispatch = _Dispatch(mav, mav.decode)
         mav.decode = dispatch
     for cls in msg_classes:
-        dispatch.decoders[int(cls.id)] = FrameDecoder(cls, deferred=cls in deferred)
+        dispatch.decoders[int(cls.id)] = FrameDecoder(cls)

@@ -9,7 +9,7 @@ import types
 
 import pytest
 
-from mavio.fastparse import FrameDecoder, FrameRejected, install, lazy_class
+from mavio.fastparse import FrameDecoder, FrameRejected, install
 from mavio.link import mavlink, open_link
 from mavio.signing import enable_signing, rejections
 
@@ -47,8 +47,7 @@ def _fields(m):
 
 
 def _same(a, b):
-    # a deferred decode is of the message's lazy subclass (fastparse.lazy_class)
-    assert type(a) is type(b) or (type(b) is lazy_class(type(a)) and isinstance(b, type(a)))
+    assert type(a) is type(b)
     assert _fields(a) == _fields(b)
     assert a.get_type() == b.get_type() and a.get_srcSystem() == b.get_srcSystem()
     assert a.get_srcComponent() == b.get_srcComponent() and a.get_seq() == b.get_seq()
@@ -106,16 +105,15 @@ def _random_frames(mav, sink, rng, n):
     return sink.frames
 
 
-@pytest.mark.parametrize("deferred", [False, True], ids=["eager", "deferred"])
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
-def test_same_messages_and_refusals_as_pymavlink(key, deferred):
-    # deferred: the checks (and their counters) at decode, the payload at the first read
+def test_same_messages_and_refusals_as_pymavlink(key):
     rng = random.Random(7)
     enc, sink = _encoder(key)
     frames = _random_frames(enc, sink, rng, 500)
-    decoders = {cls.id: FrameDecoder(cls, deferred=deferred)
-                for cls in (mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_hil_sensor_message,
-                            mavlink.MAVLink_statustext_message, *SIM_STREAM)}
+    decoders = {cls.id: FrameDecoder(cls) for cls in (mavlink.MAVLink_hil_actuator_controls_message,
+                                                      mavlink.MAVLink_hil_sensor_message,
+                                                      mavlink.MAVLink_statustext_message,
+                                                      *SIM_STREAM)}
     ref, fast = _receiver(key), _receiver(key)
     corrupted = 0
     for frame in frames:
@@ -131,18 +129,12 @@ def test_same_messages_and_refusals_as_pymavlink(key, deferred):
                 continue                 # framing the link does before either decoder is asked
             a = _outcome(ref, None, v)
             b = _outcome(fast, decoders[msg_id], v)
-            assert _counters(ref) == _counters(fast)     # before any field of b is read
             if a is None:
                 corrupted += 1
                 assert b is None
             else:
                 assert b is not None
-                if deferred:
-                    assert "_fp_frame" in vars(b) and "_type" not in vars(b)   # nothing unpacked yet
-                    b._link_addr = ("127.0.0.1", 1)    # what mavio.link sets survives the unpack
                 _same(a, b)
-                if deferred:
-                    assert "_fp_frame" not in vars(b) and b._link_addr == ("127.0.0.1", 1)
             assert _counters(ref) == _counters(fast)
     assert corrupted > 100               # the flips did reach the checks
     assert {f[7] for f in frames} >= {c.id & 0xFF for c in SIM_STREAM}   # every kind was drawn
