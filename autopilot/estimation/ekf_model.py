@@ -206,35 +206,50 @@ def line_of_sight_model(H, r: Mat3, rel_n, rel_e, pos_d, with_depth: bool):
     H.fill(0.0)
     inv_z = 1.0 / tz
     # d t_b / d state: rel_n -> column 0 of R^T, rel_e -> column 1, pos_d -> -column 2,
-    # d_theta -> R^T [t_ned x]
-    dt_rows = []
-    for row in range(3):
-        dth = _rt_cross_row(r, row, rn, re, rd)
-        dt_rows.append((r[0][row], r[1][row], -r[2][row], dth))
+    # d_theta -> R^T [t_ned x] (_rt_cross_row's expressions). Written out, not looped: the
+    # products and sums of the loop form in its order (0.0 + first term, then the second;
+    # a zero coefficient's term skipped as it skipped it), so the same values bit for bit
+    # (tests/autopilot/test_los_model.py), at a fraction of the interpreter's work
+    r0, r1, r2 = r
+    a0, a1, a2 = r0[0], r1[0], r2[0]
+    b0, b1, b2 = r0[1], r1[1], r2[1]
+    c0, c1, c2 = r0[2], r1[2], r2[2]
+    tha = (a1 * rd - a2 * re, -a0 * rd + a2 * rn, a0 * re - a1 * rn)
+    thb = (b1 * rd - b2 * re, -b0 * rd + b2 * rn, b0 * re - b1 * rn)
+    thc = (c1 * rd - c2 * re, -c0 * rd + c2 * rn, c0 * re - c1 * rn)
     # u1 = ty / tz: du1/dt = (0, 1/z, -ty/z^2); u2 = -tx / tz: du2/dt = (-1/z, 0, tx/z^2)
-    coeffs = ((0.0, inv_z, -ty * inv_z * inv_z), (-inv_z, 0.0, tx * inv_z * inv_z))
+    cy = inv_z
+    cz = -ty * inv_z * inv_z
+    if cz != 0.0:
+        row = (0.0 + cy * b0 + cz * c0, 0.0 + cy * b1 + cz * c1, 0.0 + cy * -b2 + cz * -c2,
+               0.0 + cy * thb[0] + cz * thc[0], 0.0 + cy * thb[1] + cz * thc[1], 0.0 + cy * thb[2] + cz * thc[2])
+    else:
+        row = (0.0 + cy * b0, 0.0 + cy * b1, 0.0 + cy * -b2, 0.0 + cy * thb[0], 0.0 + cy * thb[1], 0.0 + cy * thb[2])
+    _set_los_row(H, 0, row)
+    cx = -inv_z
+    cz = tx * inv_z * inv_z
+    if cz != 0.0:
+        row = (0.0 + cx * a0 + cz * c0, 0.0 + cx * a1 + cz * c1, 0.0 + cx * -a2 + cz * -c2,
+               0.0 + cx * tha[0] + cz * thc[0], 0.0 + cx * tha[1] + cz * thc[1], 0.0 + cx * tha[2] + cz * thc[2])
+    else:
+        row = (0.0 + cx * a0, 0.0 + cx * a1, 0.0 + cx * -a2, 0.0 + cx * tha[0], 0.0 + cx * tha[1], 0.0 + cx * tha[2])
+    _set_los_row(H, 1, row)
     if with_depth:
-        coeffs = coeffs + ((0.0, 0.0, 1.0),)
-    for m, (cx, cy, cz) in enumerate(coeffs):
-        acc_rn = acc_re = acc_pd = a0 = a1 = a2 = 0.0
-        for c, (drn, dre, dpd, dth) in zip((cx, cy, cz), dt_rows):
-            if c == 0.0:
-                continue
-            acc_rn += c * drn
-            acc_re += c * dre
-            acc_pd += c * dpd
-            a0 += c * dth[0]
-            a1 += c * dth[1]
-            a2 += c * dth[2]
-        H[m, I_R + 0] = acc_rn
-        H[m, I_R + 1] = acc_re
-        H[m, I_P + 2] = acc_pd
-        H[m, I_TH + 0] = a0
-        H[m, I_TH + 1] = a1
-        H[m, I_TH + 2] = a2
-    if with_depth:
+        # the depth Z = t_z: du/dt = (0, 0, 1)
+        _set_los_row(H, 2, (0.0 + 1.0 * c0, 0.0 + 1.0 * c1, 0.0 + 1.0 * -c2,
+                            0.0 + 1.0 * thc[0], 0.0 + 1.0 * thc[1], 0.0 + 1.0 * thc[2]))
         return ty * inv_z, -tx * inv_z, tz
     return ty * inv_z, -tx * inv_z
+
+
+def _set_los_row(H, m: int, row) -> None:
+    """Row m of the line-of-sight H: (rel_n, rel_e, pos_d, d_theta 0..2)."""
+    H[m, I_R + 0] = row[0]
+    H[m, I_R + 1] = row[1]
+    H[m, I_P + 2] = row[2]
+    H[m, I_TH + 0] = row[3]
+    H[m, I_TH + 1] = row[4]
+    H[m, I_TH + 2] = row[5]
 
 
 def target_course_model(H, tvel_n, tvel_e, yaw):
