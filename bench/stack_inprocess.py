@@ -166,6 +166,38 @@ class InProcessStack:
         self.link.link.close()
 
 
+def _split_by_kind(ap) -> dict[str, list[int]]:
+    """Wraps the autopilot's sensor receive and its receive-to-send record: each sample's CPU
+    time filed under what its datagram carried (the camera's, range / flow, the IMU alone)."""
+    samples: dict[str, list[int]] = {"a camera frame": [], "range / flow": [], "HIL_SENSOR alone": []}
+    kind = ["HIL_SENSOR alone"]
+    recv = ap.sim.recv
+
+    def recv_and_classify():
+        msgs = recv()
+        names = {m.get_type() for m in msgs}
+        kind[0] = ("a camera frame" if "LANDING_TARGET" in names else
+                   "range / flow" if names & {"HIL_OPTICAL_FLOW", "DISTANCE_SENSOR"} else "HIL_SENSOR alone")
+        return msgs
+
+    class Filed:
+        """The autopilot's receive-to-send record, each sample also filed under its kind."""
+
+        def __init__(self, record):
+            self.record = record
+
+        def add(self, ns):
+            samples[kind[0]].append(ns)
+            self.record.add(ns)
+
+        def __getattr__(self, name):
+            return getattr(self.record, name)
+
+    ap.sim.recv = recv_and_classify
+    ap.compute_cpu = Filed(ap.compute_cpu)
+    return samples
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
@@ -173,8 +205,11 @@ def main() -> None:
     ap.add_argument("--signed", action="store_true", help="sign every link, as quad-gcs run does (the flights)")
     ap.add_argument("--evict-mb", type=float, default=0.0, metavar="MB",
                     help="write MB of memory before each autopilot turn (the caches another process leaves)")
+    ap.add_argument("--by-kind", action="store_true",
+                    help="the autopilot's receive-to-send split by what its datagram carried (wraps two calls)")
     args = ap.parse_args()
     stack = InProcessStack(signed=args.signed, evict_mb=args.evict_mb)
+    by_kind = _split_by_kind(stack.ap) if args.by_kind else None
     try:
         if args.profile:
             import cProfile
@@ -202,6 +237,11 @@ def main() -> None:
             print(f"  autopilot receive-to-send in CPU time: {stack.ap.compute_cpu.summary()}")
         if getattr(getattr(stack.ap, "after_send_cpu", None), "count", 0):
             print(f"  autopilot work after the send in CPU time: {stack.ap.after_send_cpu.summary()}")
+        for kind, v in (by_kind or {}).items():
+            v.sort()
+            if v:
+                print(f"  receive-to-send (CPU), datagrams with {kind}: {len(v) / stack.ticks * 100:.1f} % of the "
+                      f"samples, p50 {v[len(v) // 2] / 1e3:.1f} us, mean {sum(v) / len(v) / 1e3:.1f} us")
     finally:
         stack.close()
 
