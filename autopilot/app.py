@@ -34,6 +34,7 @@ from autopilot.services.ftp import nak_payload
 from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SIM_DEFERRED, SimLink
+from mavio.fastparse import Pending
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
@@ -77,7 +78,7 @@ IMU_SILENCE_TERMINATE = 4.0
 _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
-_READ_AFTER_SEND = frozenset(SIM_DEFERRED)
+_READ_AFTER_SEND = frozenset(SIM_DEFERRED) | {Pending}   # Pending: one of those, checked, not unpacked
 
 
 class _Named:
@@ -309,8 +310,8 @@ class Autopilot:
         it last), the sample runs first and they are gated after its command went
         out (``_read_early``), before its deferred fusion: the same gate verdicts and the same
         filter operations in the same order (tests/autopilot/test_aiding_read_after_send.py).
-        (Their decoding stays in the receive: unpacking them after the send too cost more
-        than it saved.)
+        The sim link hands them over as checked frames (mavio.fastparse.Pending: CRC and
+        signature verified in the datagram's order), unpacked when read here.
         A camera frame among them keeps the datagram's order (its measurement goes before the
         command). What that sample's command does not see: that datagram's range reading and
         ages and battery (the commander's and navigator's inputs, one sample, 4 ms, later)."""
@@ -327,6 +328,8 @@ class Autopilot:
                 start = 0
         for msg in msgs[start:] if start else msgs:
             try:
+                if type(msg) is Pending:
+                    msg = msg.message()
                 self._on_sim_message(msg, wall)
             except Exception as exc:
                 self._internal_error("sensor path", msg, exc)
@@ -343,6 +346,8 @@ class Autopilot:
         try:
             for msg in early:
                 try:
+                    if type(msg) is Pending:
+                        msg = msg.message()
                     self._on_sim_message(msg, wall)
                 except Exception as exc:
                     self._internal_error("sensor path", msg, exc)

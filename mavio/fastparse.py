@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from mavio.link import mavlink
 
-__all__ = ["FrameDecoder", "FrameRejected", "install"]
+__all__ = ["FrameDecoder", "FrameRejected", "Pending", "install"]
 
 try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -51,10 +51,11 @@ class FrameDecoder:
     """``decode(mav, frame)``: one ``msg_class`` message from a MAVLink 2 frame received by
     the pymavlink ``MAVLink`` object ``mav`` (its signing state and counters)."""
 
-    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings")
+    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings", "_deferred")
 
-    def __init__(self, msg_class):
+    def __init__(self, msg_class, *, deferred: bool = False):
         self.msg_class = msg_class
+        self._deferred = deferred       # return a Pending frame: checked now, unpacked on .message()
         self.msg_id = int(msg_class.id)
         self._extra = int(msg_class.crc_extra)
         self._unpacker = msg_class.unpacker
@@ -114,6 +115,13 @@ class FrameDecoder:
                     signing.reject_count += 1
             if not accept:
                 raise FrameRejected("Invalid signature")
+        if self._deferred:
+            return Pending(self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component))
+        return self._message(frame, end, crc, sig_ok, flags, mlen, src_system, src_component)
+
+    def _message(self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component):
+        """The checked frame's payload unpacked into its message object."""
+        msg_id = self.msg_id
         size = self._size
         payload = bytes(frame[_HEADER_LEN:end])
         if len(payload) < size:
@@ -147,6 +155,33 @@ class FrameDecoder:
         return m
 
 
+class Pending:
+    """A frame of a deferred message type (``install(..., deferred=...)``) that passed every
+    check (framing, CRC, signature, in the link's order, with their counters); ``message()``
+    unpacks it into the message an eager decode returns (the same object contents; a payload
+    that cannot be instantiated raises :class:`FrameRejected` there). Not a message: its
+    reader calls ``message()`` first (``get_type()`` only names it, for error reports)."""
+
+    __slots__ = ("decoder", "_checked", "_link_addr")
+
+    def __init__(self, decoder: FrameDecoder, checked: tuple):
+        self.decoder = decoder
+        self._checked = checked
+        self._link_addr = None
+
+    def get_type(self) -> str:
+        return self.decoder.msg_class.msgname
+
+    def get_msgbuf(self) -> bytearray:
+        return self._checked[0]         # the frame (a tlog records it)
+
+    def message(self):
+        m = self.decoder._message(*self._checked)
+        if self._link_addr is not None:
+            m._link_addr = self._link_addr
+        return m
+
+
 class _Dispatch:
     """``mav.decode`` replaced: the chosen ids through their decoder, the rest as before."""
 
@@ -165,13 +200,15 @@ class _Dispatch:
         return self.fallback(frame)
 
 
-def install(mav, *msg_classes) -> None:
+def install(mav, *msg_classes, deferred=()) -> None:
     """From now on decode the MAVLink 2 frames of ``msg_classes`` that ``mav`` (a pymavlink
     ``MAVLink``, e.g. ``link.mav``) receives with :class:`FrameDecoder`; a refused frame
-    raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before)."""
+    raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before).
+    Those also in ``deferred`` come back as :class:`Pending` frames (checked, not unpacked:
+    the autopilot unpacks its aiding frames after the command went out)."""
     dispatch = mav.__dict__.get("decode")
     if not isinstance(dispatch, _Dispatch):
         dispatch = _Dispatch(mav, mav.decode)
         mav.decode = dispatch
     for cls in msg_classes:
-        dispatch.decoders[int(cls.id)] = FrameDecoder(cls)
+        dispatch.decoders[int(cls.id)] = FrameDecoder(cls, deferred=cls in deferred)

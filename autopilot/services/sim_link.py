@@ -19,8 +19,8 @@ SIM_STREAM = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_optical_fl
               mavlink.MAVLink_distance_sensor_message, mavlink.MAVLink_landing_target_message,
               mavlink.MAVLink_battery_status_message)
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
-# (Autopilot._on_sim_messages; decoded with the rest of the datagram: unpacking them later too
-# cost more than it saved, 7.0 against 4.5 us a frame read in order)
+# (Autopilot._on_sim_messages): checked at once, in the datagram's order, unpacked when read
+# (mavio.fastparse.Pending; in lockstep only)
 SIM_DEFERRED = (mavlink.MAVLink_hil_optical_flow_message, mavlink.MAVLink_distance_sensor_message,
                 mavlink.MAVLink_battery_status_message)
 
@@ -39,7 +39,7 @@ class SimLink:
         self._controls = [0.0] * 16
         self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
         # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse)
-        fastparse.install(self.link.mav, *SIM_STREAM)
+        fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED if lockstep else ())
 
     def fileno(self) -> int:
         return self.link.fileno()

@@ -1,5 +1,6 @@
 """Lockstep (the sitl profile): the range, flow and battery frames that precede a datagram's
-HIL_SENSOR are gated after the sample's command went out (Autopilot._on_sim_messages), with the input gate's clock as it was before the sample; a
+HIL_SENSOR are unpacked and gated after the sample's command went out (Autopilot._on_sim_messages;
+the sim link hands them over checked, as mavio.fastparse.Pending frames), with the input gate's clock as it was before the sample; a
 camera frame keeps the datagram's order. The same gate verdicts and the same filter operations
 in the same order as handling the datagram's messages one by one in order, bit for bit
 (docs/performance.md, AP4)."""
@@ -11,6 +12,7 @@ import numpy as np
 
 from autopilot.app import Autopilot
 from autopilot.params import ParamTable
+from mavio.fastparse import Pending
 from mavio.link import mavlink
 from tests.autopilot.test_aiding_after_send import _free_ports
 
@@ -91,9 +93,7 @@ def test_aiding_read_after_the_send_the_same_filter_and_gate():
     sink = type("Sink", (), {"write": lambda self, b: None})()
     encoder = mavlink.MAVLink(sink, srcSystem=200, srcComponent=1)
     plain = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)      # pymavlink's own decode: the reference
-    decode = after_send.sim.link.mav.decode                         # the sim link's (mavio.fastparse)
-    early_kinds = (mavlink.MAVLink_hil_optical_flow_message, mavlink.MAVLink_distance_sensor_message,
-                   mavlink.MAVLink_battery_status_message)
+    decode = after_send.sim.link.mav.decode                         # the sim link's: range, flow, battery Pending
     read_after = 0
     try:
         for k, msgs in enumerate(_datagrams(1500)):
@@ -102,7 +102,7 @@ def test_aiding_read_after_the_send_the_same_filter_and_gate():
             for f in frames:                         # the reference: one by one, in the datagram's order
                 in_order._on_sim_message(plain.decode(bytearray(f)), wall)
             decoded = [decode(bytearray(f)) for f in frames]
-            deferrable = len(decoded) > 1 and all(type(m) in early_kinds for m in decoded[:-1])
+            deferrable = len(decoded) > 1 and all(type(m) is Pending for m in decoded[:-1])
             after_send._on_sim_messages(decoded, wall)
             assert not after_send._early
             read_after += deferrable

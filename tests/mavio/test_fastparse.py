@@ -9,7 +9,7 @@ import types
 
 import pytest
 
-from mavio.fastparse import FrameDecoder, FrameRejected, install
+from mavio.fastparse import FrameDecoder, FrameRejected, Pending, install
 from mavio.link import mavlink, open_link
 from mavio.signing import enable_signing, rejections
 
@@ -105,15 +105,16 @@ def _random_frames(mav, sink, rng, n):
     return sink.frames
 
 
+@pytest.mark.parametrize("deferred", [False, True], ids=["eager", "deferred"])
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
-def test_same_messages_and_refusals_as_pymavlink(key):
+def test_same_messages_and_refusals_as_pymavlink(key, deferred):
+    # deferred: every check (and its counters) at decode, a Pending frame unpacked by message()
     rng = random.Random(7)
     enc, sink = _encoder(key)
     frames = _random_frames(enc, sink, rng, 500)
-    decoders = {cls.id: FrameDecoder(cls) for cls in (mavlink.MAVLink_hil_actuator_controls_message,
-                                                      mavlink.MAVLink_hil_sensor_message,
-                                                      mavlink.MAVLink_statustext_message,
-                                                      *SIM_STREAM)}
+    decoders = {cls.id: FrameDecoder(cls, deferred=deferred)
+                for cls in (mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_hil_sensor_message,
+                            mavlink.MAVLink_statustext_message, *SIM_STREAM)}
     ref, fast = _receiver(key), _receiver(key)
     corrupted = 0
     for frame in frames:
@@ -129,11 +130,18 @@ def test_same_messages_and_refusals_as_pymavlink(key):
                 continue                 # framing the link does before either decoder is asked
             a = _outcome(ref, None, v)
             b = _outcome(fast, decoders[msg_id], v)
+            assert _counters(ref) == _counters(fast)     # before a deferred frame is unpacked
             if a is None:
                 corrupted += 1
                 assert b is None
             else:
                 assert b is not None
+                if deferred:
+                    assert type(b) is Pending and b.get_type() == a.get_type()
+                    assert bytes(b.get_msgbuf()) == bytes(a.get_msgbuf())
+                    b._link_addr = ("127.0.0.1", 1)      # what mavio.link sets reaches the message
+                    b = b.message()
+                    assert b._link_addr == ("127.0.0.1", 1)
                 _same(a, b)
             assert _counters(ref) == _counters(fast)
     assert corrupted > 100               # the flips did reach the checks
