@@ -177,13 +177,22 @@ class _Lane:
         return out
 
 
+def _pending(sock):
+    """``pending(0)``: non-empty while a datagram (or an error to report) is queued on ``sock``
+    (a poll registered once), so that a drain stops without a recvfrom that raises."""
+    poller = select.poll()
+    poller.register(sock.fileno(), select.POLLIN)
+    return poller.poll
+
+
 class _Client:
-    __slots__ = ("addr", "sock", "last")
+    __slots__ = ("addr", "sock", "last", "pending")
 
     def __init__(self, addr, sock):
         self.addr = addr
         self.sock = sock
         self.last = time.monotonic()
+        self.pending = _pending(sock)
 
 
 class FaultProxy:
@@ -206,6 +215,7 @@ class FaultProxy:
             self._sock.close()
             raise OSError(f"cannot bind {host}:{listen[1]}: {exc.strerror}") from None
         self._sock.setblocking(False)
+        self._pending = _pending(self._sock)
         self.address = self._sock.getsockname()
         self.up = _Lane("up", up or Faults(), seed * 2 + 1, mavlink)
         self.down = _Lane("down", down or Faults(), seed * 2 + 2, mavlink)
@@ -282,10 +292,14 @@ class FaultProxy:
                 if cb is not None:
                     cb()
 
+    # Both drains stop on a poll(0) of the socket, not on a second recv that fails with
+    # BlockingIOError (as mavio.link does): one syscall a datagram, not two, when one is queued.
     def _from_clients(self) -> None:
+        recvfrom = self._sock.recvfrom
+        pending = self._pending
         while True:
             try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                data, addr = recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
@@ -293,20 +307,25 @@ class FaultProxy:
             client = self._clients.get(addr)
             if client is None:
                 client = self._new_client(addr)
-                if client is None:
-                    continue
-            client.last = self.clock()
-            self._submit(self.up, data, client.sock, None)
+            if client is not None:
+                client.last = self.clock()
+                self._submit(self.up, data, client.sock, None)
+            if not pending(0):
+                return
 
     def _from_upstream(self, client: _Client) -> None:
+        recv = client.sock.recv
+        pending = client.pending
         while True:
             try:
-                data = client.sock.recv(_MAX_DATAGRAM)
+                data = recv(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return           # e.g. ICMP port unreachable while the server is down
             self._submit(self.down, data, self._sock, client.addr)
+            if not pending(0):
+                return
 
     def _new_client(self, addr) -> _Client | None:
         if len(self._clients) >= MAX_CLIENTS:
