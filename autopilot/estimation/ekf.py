@@ -681,7 +681,7 @@ class Ekf:
         vtn, vte = float(x[I_VT]), float(x[I_VT + 1])
         if math.hypot(vtn, vte) < p.target_heading_min_speed:
             return
-        yaw = m.dcm_to_euler(m.quat_to_dcm(self._q))[2]
+        yaw = m.yaw_of_quat(self._q)
         H = self._H[1]
         pred = m.target_course_model(H, vtn, vte, yaw)
         R = self._Rm[1]

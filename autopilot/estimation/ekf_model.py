@@ -275,6 +275,14 @@ def ground_intersection(r: Mat3, ray_b, height: float):
     return ray_to_floor(r, ray_b, height, 1e-3)
 
 
+def yaw_of_quat(q) -> float:
+    """``dcm_to_euler(quat_to_dcm(q))[2]`` from the two matrix elements it reads, with
+    quat_to_dcm's expressions: the same value bit for bit, without the other seven elements,
+    the roll and the pitch (the camera's course fusion needs the yaw alone)."""
+    w, x, y, z = q
+    return math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+
 def heading_from_quat_z(q) -> float:
     """Angle of a rotation about body z given as a quaternion (w, x, y, z)."""
     w, x, y, z = q

@@ -1,13 +1,15 @@
-"""ekf_model.line_of_sight_model written out (AP4): the same H and prediction as the loop form
-it replaced (kept below as the reference), bit for bit, on random attitudes and positions and on
-the cases where a coefficient is an exact zero (the target straight ahead on one image axis)."""
+"""ekf_model.line_of_sight_model written out, and ekf_model.yaw_of_quat (AP4): the same H,
+prediction and yaw as the forms they replaced (the loop form kept below as the reference), bit
+for bit, on random attitudes and positions and on the cases where a coefficient is an exact
+zero (the target straight ahead on one image axis)."""
 import random
 import struct
 
 import numpy as np
 
-from autopilot.estimation.ekf_model import I_P, I_R, I_TH, N_STATES, _rt_cross_row, line_of_sight_model, rotate_t
-from autopilot.geometry import quat_normalize, quat_to_dcm
+from autopilot.estimation.ekf_model import (I_P, I_R, I_TH, N_STATES, _rt_cross_row, line_of_sight_model, rotate_t,
+                                            yaw_of_quat)
+from autopilot.geometry import dcm_to_euler, quat_normalize, quat_to_dcm
 
 
 def _loop_form(H, r, rel_n, rel_e, pos_d, with_depth):
@@ -80,3 +82,13 @@ def test_written_out_line_of_sight_model_is_the_loop_form_bit_for_bit():
             tx, ty, _ = rotate_t(r, rel_n, rel_e, -pos_d)
             zero_coeff += tx == 0.0 or ty == 0.0
     assert zero_coeff > 1000 and invalid > 100
+
+
+def test_yaw_of_quat_is_the_euler_yaw_bit_for_bit():
+    # the camera's course fusion reads the yaw alone (ekf_model.yaw_of_quat)
+    rng = random.Random(5)
+    for k in range(20000):
+        q = quat_normalize((rng.gauss(0, 1), rng.gauss(0, 1), rng.gauss(0, 1), rng.gauss(0, 1)))
+        if k % 10 == 0:
+            q = (1.0, 0.0, 0.0, 0.0) if k % 20 == 0 else quat_normalize((rng.gauss(0, 1), 0.0, 0.0, rng.gauss(0, 1)))
+        assert _bits((yaw_of_quat(q),)) == _bits((dcm_to_euler(quat_to_dcm(q))[2],)), q
