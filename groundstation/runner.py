@@ -19,12 +19,12 @@ import math
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import time
 
 from mavio.link import mavlink
+from mavio.ports import free_udp_port, free_udp_ports   # free_udp_ports: bound at once; the runner retries if taken
 from mavio.tlog import TlogWriter, read_tlog
 
 from . import metrics, trajectory
@@ -42,26 +42,6 @@ RAMP_STEP_MPS = 0.1           # --target-accel: largest step of the target's spe
 
 class Interrupted(Exception):
     pass
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct UDP ports free right now on 127.0.0.1 (all bound to port 0 at once,
-    so the kernel cannot hand out one twice). Another process may still take one before the
-    child binds it: the runner then retries with new ports."""
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def free_udp_port() -> int:
-    return free_udp_ports(1)[0]
 
 
 def _program(console_script: str, module: str) -> list[str]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,25 +26,9 @@ from pathlib import Path
 
 import pytest
 
+from mavio.ports import free_udp_port, free_udp_ports   # re-exported: the tests and bench/ take them from here
+
 __all__ = ["free_udp_port", "free_udp_ports", "console_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct loopback UDP ports that are free now (all probed at once)."""
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def free_udp_port() -> int:
-    return free_udp_ports(1)[0]
 
 
 def console_command(script: str, module: str) -> list[str]:
