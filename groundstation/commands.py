@@ -228,13 +228,7 @@ def cmd_land(args) -> Result:
 
 def read_param_file(path: str) -> list[tuple[str, float]]:
     """MAVProxy's format: ``NAME VALUE`` per line (comma or whitespace), ``#`` comments."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            lines = fh.read().splitlines()
-    except OSError as exc:
-        raise GcsError(f"{path}: cannot read parameter file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise GcsError(f"{path}: not a text file") from None
+    lines = trajectory.read_text_lines(path, "parameter file", GcsError)
     out = []
     for lineno, raw in enumerate(lines, start=1):
         text = raw.split("#", 1)[0].strip()

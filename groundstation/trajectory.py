@@ -216,16 +216,22 @@ def _parse_csv(path, lines):
     return points
 
 
+def read_text_lines(path: str, what: str, error: type[Exception] = TrajectoryError) -> list[str]:
+    """The lines of the UTF-8 text file ``path`` (a ``what``: "waypoint file"), or ``error``
+    saying why it cannot be used: unreadable (with the system's reason) or not text."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return fh.read().splitlines()
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file") from None
+
+
 def load_waypoint_file(path: str, origin=DEFAULT_ORIGIN, center=(0.0, 0.0), heading_deg: float = 0.0):
     """Read a QGC WPL 110 file or a CSV of ``x_m,y_m`` (north, east) into a closed, densified
     path. ``center`` and ``heading_deg`` move and rotate the file's points about the origin."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            lines = fh.read().splitlines()
-    except OSError as exc:
-        raise TrajectoryError(f"{path}: cannot read waypoint file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise TrajectoryError(f"{path}: not a text file") from None
+    lines = read_text_lines(path, "waypoint file")
     first = next((ln.strip() for ln in lines if ln.strip()), "")
     if first.startswith("QGC WPL"):
         if first.split()[-1] != "110":

@@ -83,6 +83,22 @@ def test_param_file_round_trip_and_errors(tmp_path):
         read_param_file(str(g))
 
 
+def test_unreadable_and_binary_param_and_waypoint_files_are_clear_errors(tmp_path):
+    from groundstation.trajectory import TrajectoryError, load_waypoint_file
+
+    missing = tmp_path / "none.parm"
+    binary = tmp_path / "bin.parm"
+    binary.write_bytes(b"\xff\xfe\x00 not utf-8 \x80")
+    with pytest.raises(GcsError, match=r"none.parm: cannot read parameter file \(No such file"):
+        read_param_file(str(missing))
+    with pytest.raises(GcsError, match=r"bin.parm: not a text file"):
+        read_param_file(str(binary))
+    with pytest.raises(TrajectoryError, match=r"none.parm: cannot read waypoint file \(No such file"):
+        load_waypoint_file(str(missing))
+    with pytest.raises(TrajectoryError, match=r"bin.parm: not a text file"):
+        load_waypoint_file(str(binary))
+
+
 def test_param_load_with_a_bad_file_exits_1(tmp_path, capsys):
     g = tmp_path / "bad.parm"
     g.write_text("TOO_LONG_NAME_FOR_MAVLINK 1\n")
