@@ -65,6 +65,14 @@ class Peer:
                 return None
             pending = self.drain(min(left, 0.05))
 
+    def sensor_times(self, seconds: float) -> list[int]:
+        """The time_usec of every HIL_SENSOR that arrives over the next ``seconds``."""
+        t0 = time.monotonic()
+        seen = []
+        while time.monotonic() - t0 < seconds:
+            seen += [m.time_usec for m in self.drain(0.05) if is_sensor(m)]
+        return seen
+
     def echo(self, time_usec: int, command: float = 0.0, armed: bool = False):
         self.mav.hil_actuator_controls_send(time_usec, [command] * 4 + [0.0] * 12, ARMED if armed else 0, 1)
 
@@ -149,19 +157,13 @@ def test_lockstep_handshake(start_process, wait):
         # A stale echo (of 0) and a duplicate of nothing do not advance: only resends of 4000 come.
         ap.echo(0)
         ap.echo(12345)
-        t0 = time.monotonic()
-        seen = []
-        while time.monotonic() - t0 < 0.3:
-            seen += [m.time_usec for m in ap.drain(0.05) if is_sensor(m)]
+        seen = ap.sensor_times(0.3)
         assert seen and set(seen) == {4000}, seen     # resent (same time_usec), never advanced
 
         # The echo of 4000 sent twice advances exactly once.
         ap.echo(4000)
         ap.echo(4000)
-        t0 = time.monotonic()
-        seen = []
-        while time.monotonic() - t0 < 0.2:
-            seen += [m.time_usec for m in ap.drain(0.05) if is_sensor(m)]
+        seen = ap.sensor_times(0.2)
         # a resend of 4000 may have left just before the echoes arrived (its 50 ms period can
         # fall right there); after the step only 8000 (resent), never 12000
         assert 8000 in seen and set(seen[seen.index(8000):]) == {8000} and set(seen) <= {4000, 8000}, seen
