@@ -5,11 +5,8 @@ from __future__ import annotations
 import time
 
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import console_command, free_udp_ports, wait_for_peer
+from tests.integration.conftest import autopilot_command, free_udp_ports, wait_for_peer
 from tests.integration.flight_helpers import Station
-
-AUTOPILOT = console_command("quad-autopilot", "autopilot.app")
-
 
 class ScriptedBoard:
     """A PX4 board played by the test with pymavlink, at rest: HEARTBEAT at 5 Hz with its mode
@@ -73,6 +70,6 @@ def autopilot_on_a_scripted_board(start_process, tmp_path, params: str):
     board_port, gcs_port = free_udp_ports(2)
     pfile = tmp_path / "hw.parm"
     pfile.write_text(params)
-    start_process(AUTOPILOT + ["--profile", "hardware", "--sim", f"udpout:127.0.0.1:{board_port}", "--gcs",
-                               f"udpin:127.0.0.1:{gcs_port}", "--params", str(pfile)], name="quad-autopilot-hw")
+    start_process(autopilot_command(board_port, gcs_port, "--profile", "hardware", "--params", str(pfile)),
+                  name="quad-autopilot-hw")
     return board_port, Station(f"udpout:127.0.0.1:{gcs_port}")

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from mavio.tlog import read_tlog
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import autopilot_command, console_command, free_udp_ports
 
 pytestmark = pytest.mark.integration
 
@@ -34,8 +34,7 @@ def recorded_tlog(tmp_path_factory):
     try:
         for name, cmd in (("quad-sitl", console_command("quad-sitl", "sitl.app")
                            + ["--autopilot", f"udpin:127.0.0.1:{sim_port}", "--control", f"udpin:127.0.0.1:{ctl_port}"]),
-                          ("quad-autopilot", console_command("quad-autopilot", "autopilot.app")
-                           + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}"])):
+                          ("quad-autopilot", autopilot_command(sim_port, gcs_port))):
             log = open(tmp / f"{name}.log", "wb")
             logs.append(log)
             procs.append(subprocess.Popen([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT,

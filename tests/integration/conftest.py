@@ -8,6 +8,8 @@
   ``.wait_for_output(text, timeout)``, ``.terminate_and_wait(timeout)`` and ``.popen``.
 * ``console_command(script, module)``: the installed console script (``.venv/bin/quad-sitl``)
   or, when it is missing, ``python -m module``.
+* ``autopilot_command(sim_port, gcs_port, *extra)``: quad-autopilot's command line on two
+  loopback ports (it sends to a simulator's udpin ``sim_port``, listens on ``gcs_port``).
 * ``wait_for_peer(link, timeout)``: read a udpin link until its peer has spoken (asserted).
 * ``cpu_used(pid, seconds)``: the CPU time a process spends over ``seconds`` of wall time (a
   process that should block, not spin).
@@ -28,7 +30,7 @@ import pytest
 
 from mavio.ports import free_udp_port, free_udp_ports   # re-exported: the tests and bench/ take them from here
 
-__all__ = ["free_udp_port", "free_udp_ports", "console_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
+__all__ = ["free_udp_port", "free_udp_ports", "console_command", "autopilot_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
 
 
 def console_command(script: str, module: str) -> list[str]:
@@ -37,6 +39,13 @@ def console_command(script: str, module: str) -> list[str]:
     if exe.exists():
         return [str(exe)]
     return [sys.executable, "-m", module]
+
+
+def autopilot_command(sim_port: int, gcs_port: int, *extra) -> list[str]:
+    """quad-autopilot sending to a simulator (or board) at udpin ``sim_port`` and listening for
+    ground stations on udpin ``gcs_port``, both on 127.0.0.1; ``extra`` arguments after."""
+    return console_command("quad-autopilot", "autopilot.app") + [
+        "--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}", *extra]
 
 
 def wait_for_peer(link, timeout: float, poll: float = 0.1) -> None:

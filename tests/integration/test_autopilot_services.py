@@ -11,7 +11,7 @@ import pytest
 
 from mavio.link import mavlink, open_link
 
-from .conftest import console_command, free_udp_ports, wait_for_peer
+from .conftest import autopilot_command, console_command, free_udp_ports, wait_for_peer
 from .flight_helpers import AP, STANDBY, Station
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
@@ -25,8 +25,7 @@ def autopilot(start_process, tmp_path):
     """An autopilot with a udpin GCS port and a udpin 'simulator' socket owned by the test."""
     sim_port, gcs_port = free_udp_ports(2)
     params = tmp_path / "ap.parm"
-    proc = start_process(AP_CMD + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                                   "--params", str(params)], name="quad-autopilot")
+    proc = start_process(autopilot_command(sim_port, gcs_port, "--params", str(params)), name="quad-autopilot")
     gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
     gcs.wait_for(lambda: gcs.msg(AP, "HEARTBEAT"), 15.0, "the autopilot's heartbeat")
     yield proc, gcs, sim_port, params
@@ -212,8 +211,7 @@ def test_taken_port_bad_args_and_corrupt_params_exit_2_with_one_line(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signals_end_it_within_two_seconds(start_process, sig):
     sim_port, gcs_port = free_udp_ports(2)
-    proc = start_process(AP_CMD + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}"],
-                         name="quad-autopilot")
+    proc = start_process(autopilot_command(sim_port, gcs_port), name="quad-autopilot")
     gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
     try:
         gcs.wait_for(lambda: gcs.msg(AP, "HEARTBEAT"), 15.0, "heartbeat")
@@ -229,8 +227,7 @@ def test_signals_end_it_within_two_seconds(start_process, sig):
 @pytest.mark.parametrize("profile", ["hardware", "sitl"])
 def test_hardware_profile_takes_highres_imu_and_sitl_ignores_it(start_process, profile):
     sim_port, gcs_port = free_udp_ports(2)
-    start_process(AP_CMD + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                            "--profile", profile], name="quad-autopilot")
+    start_process(autopilot_command(sim_port, gcs_port, "--profile", profile), name="quad-autopilot")
     board = open_link(f"udpin:127.0.0.1:{sim_port}", system=1, component=2, max_clients=1)
     try:
         wait_for_peer(board, 15.0)

@@ -8,19 +8,15 @@ import pytest
 
 from mavio.link import open_link
 
-from .conftest import console_command, cpu_used, free_udp_ports, wait_for_peer
+from .conftest import autopilot_command, cpu_used, free_udp_ports, wait_for_peer
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
-
-AP_CMD = console_command("quad-autopilot", "autopilot.app")
-
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs Linux /proc for CPU times")
 @pytest.mark.parametrize("spin_us", ["0", "500"], ids=["block", "spin"])
 def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin_us):
     sim_port, gcs_port = free_udp_ports(2)
-    proc = start_process(AP_CMD + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                                   "--spin-us", spin_us], name="quad-autopilot")
+    proc = start_process(autopilot_command(sim_port, gcs_port, "--spin-us", spin_us), name="quad-autopilot")
     sim = open_link(f"udpin:127.0.0.1:{sim_port}", system=200, component=1, max_clients=1)
     try:
         wait_for_peer(sim, 15.0)      # the autopilot speaks first

@@ -10,7 +10,7 @@ import pytest
 
 from mavio.link import mavlink, open_link
 
-from tests.integration.conftest import console_command, free_udp_ports, wait_for_peer
+from tests.integration.conftest import autopilot_command, free_udp_ports, wait_for_peer
 from tests.integration.flight_helpers import AP, Station
 
 from .fuzzer import Fuzzer
@@ -24,9 +24,7 @@ INF, NAN = math.inf, math.nan
 def lone(module_processes):
     sim_port, gcs_port = free_udp_ports(2)
     sim = open_link(f"udpin:127.0.0.1:{sim_port}", system=200, component=1, max_clients=1)
-    proc = module_processes(console_command("quad-autopilot", "autopilot.app")
-                            + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}"],
-                            name="quad-autopilot")
+    proc = module_processes(autopilot_command(sim_port, gcs_port), name="quad-autopilot")
     gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
     gcs.wait_for(lambda: gcs.msg(AP, "HEARTBEAT"), 20.0, "the autopilot's heartbeat")
     yield proc, gcs, sim

@@ -17,7 +17,7 @@ from autopilot.params import ParamFileError, ParamTable
 from mavio.link import mavlink, open_link
 from mavio.tlog import read_tlog
 
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import autopilot_command, console_command, free_udp_ports
 from tests.integration.flight_helpers import AP, Station
 
 from .fuzzer import Fuzzer, udp_ports_of
@@ -153,9 +153,7 @@ def test_parameter_save_killed_midway_leaves_the_old_or_the_new_file(start_proce
     sim_port, gcs_port = free_udp_ports(2)
     written = {1.0}                     # TKO_HEIGHT values the file may hold (the default first)
     for attempt in range(2):      # killed while saving; then loaded at start, and killed again
-        ap = start_process(console_command("quad-autopilot", "autopilot.app")
-                           + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}",
-                              "--params", str(params)], name="quad-autopilot")
+        ap = start_process(autopilot_command(sim_port, gcs_port, "--params", str(params)), name="quad-autopilot")
         gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
         try:
             gcs.wait_for(lambda: gcs.msg(AP, "HEARTBEAT"), 20.0, "the autopilot")
