@@ -22,7 +22,7 @@ from autopilot.vision import CameraIntrinsics, extract_target, landing_target_fi
 from autopilot.vision.camera_node import CameraNode, Frame
 from autopilot.vision.pinhole import down_in_body
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import autopilot_command, console_command, free_udp_ports, wait_for_peer
+from tests.integration.conftest import autopilot_command, console_command, free_udp_ports, sitl_command, wait_for_peer
 from sitl.camera import CameraRenderer
 from sitl.world import load_world
 from tests.integration.flight_helpers import AP, HOLD, SIM, TRACK, Station, circle_through_origin, upload_target_path
@@ -50,9 +50,7 @@ def _record(start_process, tmp_path):
     """Fly and record; returns (frames dir, {time_usec: LANDING_TARGET copy from the SITL})."""
     frames = tmp_path / "frames"
     sim_port, ctl_port, gcs_port = free_udp_ports(3)
-    sitl = start_process(console_command("quad-sitl", "sitl.app")
-                         + ["--autopilot", f"udpin:127.0.0.1:{sim_port}", "--control", f"udpin:127.0.0.1:{ctl_port}",
-                            "--save-frames", str(frames)], name="quad-sitl")
+    sitl = start_process(sitl_command(sim_port, ctl_port, "--save-frames", str(frames)), name="quad-sitl")
     start_process(autopilot_command(sim_port, gcs_port), name="quad-autopilot")
     gcs = Station(f"udpout:127.0.0.1:{gcs_port}")
     sim = Station(f"udpout:127.0.0.1:{ctl_port}")

@@ -27,7 +27,7 @@ from mavsdk_grpc.telemetry import FlightMode, LandedState
 
 from autopilot.params import ParamTable
 from mavio.link import mavlink
-from tests.integration.conftest import console_command, free_udp_ports
+from tests.integration.conftest import console_command, free_udp_ports, sitl_command
 from tests.integration.flight_helpers import AP, HOLD, SIM, TRACK, Station
 
 from .conftest import free_tcp_port
@@ -89,9 +89,7 @@ async def poll(predicate, what: str, timeout: float = STEP_TIMEOUT):
 def test_mavsdk_connects_reads_telemetry_and_flies(start_process):
     sim_port, ctl_port, api_port, gcs_port = free_udp_ports(4)
     grpc_port = free_tcp_port()
-    start_process(console_command("quad-sitl", "sitl.app")
-                  + ["--autopilot", f"udpin:127.0.0.1:{sim_port}", "--control", f"udpin:127.0.0.1:{ctl_port}"],
-                  name="quad-sitl")
+    start_process(sitl_command(sim_port, ctl_port), name="quad-sitl")
     start_process(console_command("quad-autopilot", "autopilot.app")
                   + ["--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{api_port}",
                      "--gcs", f"udpin:127.0.0.1:{gcs_port}"], name="quad-autopilot")

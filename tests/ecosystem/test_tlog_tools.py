@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from mavio.tlog import read_tlog
-from tests.integration.conftest import autopilot_command, console_command, free_udp_ports
+from tests.integration.conftest import autopilot_command, console_command, free_udp_ports, sitl_command
 
 pytestmark = pytest.mark.integration
 
@@ -32,8 +32,7 @@ def recorded_tlog(tmp_path_factory):
     procs = []
     logs = []
     try:
-        for name, cmd in (("quad-sitl", console_command("quad-sitl", "sitl.app")
-                           + ["--autopilot", f"udpin:127.0.0.1:{sim_port}", "--control", f"udpin:127.0.0.1:{ctl_port}"]),
+        for name, cmd in (("quad-sitl", sitl_command(sim_port, ctl_port)),
                           ("quad-autopilot", autopilot_command(sim_port, gcs_port))):
             log = open(tmp / f"{name}.log", "wb")
             logs.append(log)

@@ -9,7 +9,8 @@
 * ``console_command(script, module)``: the installed console script (``.venv/bin/quad-sitl``)
   or, when it is missing, ``python -m module``.
 * ``autopilot_command(sim_port, gcs_port, *extra)``: quad-autopilot's command line on two
-  loopback ports (it sends to a simulator's udpin ``sim_port``, listens on ``gcs_port``).
+  loopback ports (it sends to a simulator's udpin ``sim_port``, listens on ``gcs_port``);
+  ``sitl_command(ap_port, ctl_port, *extra)``: quad-sitl's, listening on both.
 * ``wait_for_peer(link, timeout)``: read a udpin link until its peer has spoken (asserted).
 * ``cpu_used(pid, seconds)``: the CPU time a process spends over ``seconds`` of wall time (a
   process that should block, not spin).
@@ -30,7 +31,7 @@ import pytest
 
 from mavio.ports import free_udp_port, free_udp_ports   # re-exported: the tests and bench/ take them from here
 
-__all__ = ["free_udp_port", "free_udp_ports", "console_command", "autopilot_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
+__all__ = ["free_udp_port", "free_udp_ports", "console_command", "autopilot_command", "sitl_command", "wait_for_peer", "cpu_seconds", "cpu_used", "Proc"]
 
 
 def console_command(script: str, module: str) -> list[str]:
@@ -46,6 +47,13 @@ def autopilot_command(sim_port: int, gcs_port: int, *extra) -> list[str]:
     ground stations on udpin ``gcs_port``, both on 127.0.0.1; ``extra`` arguments after."""
     return console_command("quad-autopilot", "autopilot.app") + [
         "--sim", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpin:127.0.0.1:{gcs_port}", *extra]
+
+
+def sitl_command(ap_port: int, ctl_port: int, *extra) -> list[str]:
+    """quad-sitl listening for its autopilot on udpin ``ap_port`` and for ground stations on udpin
+    ``ctl_port``, both on 127.0.0.1; ``extra`` arguments after."""
+    return console_command("quad-sitl", "sitl.app") + [
+        "--autopilot", f"udpin:127.0.0.1:{ap_port}", "--control", f"udpin:127.0.0.1:{ctl_port}", *extra]
 
 
 def wait_for_peer(link, timeout: float, poll: float = 0.1) -> None:

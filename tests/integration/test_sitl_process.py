@@ -12,7 +12,7 @@ import time
 import pytest
 
 from mavio.link import mavlink, open_link
-from tests.integration.conftest import console_command, cpu_used, free_udp_ports
+from tests.integration.conftest import console_command, cpu_used, free_udp_ports, sitl_command
 
 pytestmark = pytest.mark.integration
 
@@ -86,9 +86,7 @@ def is_sensor(m):
 
 def start_sitl(start_process, *extra, ports=None):
     ap_port, ctl_port = ports or free_udp_ports(2)
-    cmd = console_command("quad-sitl", "sitl.app") + [
-        "--autopilot", f"udpin:127.0.0.1:{ap_port}", "--control", f"udpin:127.0.0.1:{ctl_port}", *extra]
-    proc = start_process(cmd, name="quad-sitl")
+    proc = start_process(sitl_command(ap_port, ctl_port, *extra), name="quad-sitl")
     assert proc.wait_for_output("quad-sitl: ", 20.0), proc.output()
     assert proc.popen.poll() is None, proc.output()
     return proc, ap_port, ctl_port
@@ -354,8 +352,7 @@ def test_stopped_actuator_stream_is_announced_and_a_restarted_autopilot_takes_ov
 
 def test_second_instance_on_the_same_ports_refuses_and_sigterm_is_quick(start_process):
     proc, ap_port, ctl_port = start_sitl(start_process)
-    second = start_process(console_command("quad-sitl", "sitl.app") + [
-        "--autopilot", f"udpin:127.0.0.1:{ap_port}", "--control", f"udpin:127.0.0.1:{ctl_port}"], name="second")
+    second = start_process(sitl_command(ap_port, ctl_port), name="second")
     assert second.popen.wait(20.0) == 2
     err = second.stderr()
     assert "already in use" in err and str(ap_port) in err and "Traceback" not in err
@@ -401,9 +398,8 @@ def test_bad_vehicle_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
     ap_port, ctl_port = free_udp_ports(2)
-    res = subprocess.run(console_command("quad-sitl", "sitl.app") + [
-        "--vehicle", str(bad), "--autopilot", f"udpin:127.0.0.1:{ap_port}", "--control",
-        f"udpin:127.0.0.1:{ctl_port}"], capture_output=True, text=True, timeout=30)
+    res = subprocess.run(sitl_command(ap_port, ctl_port, "--vehicle", str(bad)), capture_output=True, text=True,
+                         timeout=30)
     assert res.returncode == 2
     assert "motor.tau" in res.stderr and str(bad) in res.stderr and "Traceback" not in res.stderr
 
