@@ -910,7 +910,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    params = ParamTable()
+    params = ParamTable(profile=args.profile)     # the profile's defaults (autopilot.params.PROFILE_DEFAULTS)
     if args.params and os.path.exists(args.params):
         try:
             params.load_file(args.params)

@@ -22,7 +22,7 @@ back over MAVLink equals the stored one.  ``--params FILE`` uses MAVProxy's form
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Iterable
 
 from autopilot.control.types import ControlParams
@@ -159,6 +159,17 @@ def _is_integer_default(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+# The defaults that differ by input profile. --profile hardware closes only the outer loops, through
+# a board's own attitude and rate loops (docs/hardware.md): the sitl profile's horizontal gains
+# (3 / 6, tuned by quad-gcs sweep in lockstep) limit-cycle there at +-20-30 deg of tilt (tracking
+# RMS 0.06-0.35 m on the board test's 0.5 m/s circle, 6 flights); the earlier 1.8 / 4 fly it at
+# 0.009-0.012 m (6 flights). A --params file or PARAM_SET still sets either.
+PROFILE_DEFAULTS: dict[str, dict[str, float]] = {
+    "sitl": {},
+    "hardware": {"MPC_XY_P": 1.8, "MPC_XY_VEL_P": 4.0},
+}
+
+
 def all_param_defs() -> tuple[ParamDef, ...]:
     """Every parameter, in a stable order: the autopilot's own, then control, then EKF."""
     defs: list[ParamDef] = list(OWN_PARAMS)
@@ -192,8 +203,15 @@ class ParamTable(table.ParamTable):
 
     FILE_HEADER = "# quad-autopilot parameters (NAME VALUE; MAVProxy's format)"
 
-    def __init__(self, defs: Iterable[ParamDef] | None = None):
-        super().__init__(defs if defs is not None else all_param_defs(), ALIASES)
+    def __init__(self, defs: Iterable[ParamDef] | None = None, *, profile: str = "sitl"):
+        if profile not in PROFILE_DEFAULTS:
+            raise ValueError(f"unknown profile {profile!r} (one of {', '.join(PROFILE_DEFAULTS)})")
+        defs = tuple(defs if defs is not None else all_param_defs())
+        own = PROFILE_DEFAULTS[profile]
+        if own:
+            defs = tuple(replace(d, default=own[d.name]) if d.name in own else d for d in defs)
+        self.profile = profile
+        super().__init__(defs, ALIASES)
 
     def check_consistent(self, changed: ParamDef) -> None:
         # cross-field rules of the owners' dataclasses (e.g. MPC_THR_MIN < MPC_THR_MAX)

@@ -6,8 +6,8 @@ import pytest
 
 from autopilot.control.types import ControlParams
 from autopilot.estimation.types import EkfParams
-from autopilot.params import (ALIASES, DERIVED_CONTROL, ParamError, ParamFileError, ParamTable, ekf_param_name,
-                              markdown_table, to_float32)
+from autopilot.params import (ALIASES, DERIVED_CONTROL, PROFILE_DEFAULTS, ParamError, ParamFileError, ParamTable,
+                              ekf_param_name, markdown_table, to_float32)
 from dataclasses import fields
 
 
@@ -197,3 +197,21 @@ def test_docs_parameter_table_is_generated_from_the_code():
     doc = (Path(__file__).resolve().parents[2] / "docs" / "autopilot.md").read_text()
     generated = doc.split(DOC_BEGIN, 1)[1].split(DOC_END, 1)[0].strip()
     assert generated == markdown_table().strip(), "run: python -m autopilot.params --doc docs/autopilot.md"
+
+
+def test_the_hardware_profile_starts_from_its_own_outer_gains_and_resets_to_them(tmp_path):
+    sitl, hw = ParamTable(), ParamTable(profile="hardware")
+    assert PROFILE_DEFAULTS["hardware"] == {"MPC_XY_P": 1.8, "MPC_XY_VEL_P": 4.0}
+    assert sitl["MPC_XY_P"] == 3.0 and sitl["MPC_XY_VEL_P"] == 6.0            # the sweep's lockstep tuning
+    assert hw["MPC_XY_P"] == to_float32(1.8) and hw["MPC_XY_VEL_P"] == 4.0
+    assert hw.control_params().MPC_XY_VEL_P == 4.0                           # what the cascade is built from
+    others = [d.name for d in sitl.defs if d.name not in PROFILE_DEFAULTS["hardware"]]
+    assert all(hw[n] == sitl[n] for n in others)
+    f = tmp_path / "hw.parm"
+    f.write_text("MPC_XY_P 2.5\n")
+    hw.load_file(str(f))                                                     # a file still sets it
+    assert hw["MPC_XY_P"] == 2.5
+    hw.reset_defaults()                                                      # PARAM reset: the profile's
+    assert hw["MPC_XY_P"] == to_float32(1.8)
+    with pytest.raises(ValueError, match="profile"):
+        ParamTable(profile="px4")
