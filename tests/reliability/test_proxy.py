@@ -149,7 +149,9 @@ def test_delay_and_jitter_bound_the_latency_and_keep_the_order(endpoints):
     slack = 0.010
     assert lat[0] >= delay - 0.0005
     assert delay + jitter / 2 - 0.002 <= median <= delay + jitter / 2 + slack   # uniform on [delay, delay + jitter]
-    assert lat[int(0.95 * len(lat))] <= delay + jitter + slack
+    # the 80th percentile, not the 95th: one host stall of ~60 ms delays the five or six datagrams
+    # it covers (p95 30-56 ms in 5-7 of 22 runs while benchmarks loaded the machine)
+    assert lat[int(0.8 * len(lat))] <= delay + 0.8 * jitter + slack
     assert lat[int(0.9 * len(lat))] - lat[int(0.1 * len(lat))] > 0.5 * jitter   # it does spread
     # dense traffic: jitter queues (first in, first out) but never reorders
     e2 = endpoints(up=Faults(jitter=0.02), seed=5)
