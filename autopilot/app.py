@@ -327,12 +327,7 @@ class Autopilot:
             else:
                 start = 0
         for msg in msgs[start:] if start else msgs:
-            try:
-                if type(msg) is Pending:
-                    msg = msg.message()
-                self._on_sim_message(msg, wall)
-            except Exception as exc:
-                self._internal_error("sensor path", msg, exc)
+            self._handle_sim_message(msg, wall)
             if self._early:              # the sample failed before reading them
                 self._read_early(wall)
 
@@ -345,14 +340,19 @@ class Autopilot:
         gate.last_t_usec, gate.flight_usec = self._early_clock
         try:
             for msg in early:
-                try:
-                    if type(msg) is Pending:
-                        msg = msg.message()
-                    self._on_sim_message(msg, wall)
-                except Exception as exc:
-                    self._internal_error("sensor path", msg, exc)
+                self._handle_sim_message(msg, wall)
         finally:
             gate.last_t_usec, gate.flight_usec = now
+
+    def _handle_sim_message(self, msg, wall: float) -> None:
+        """One simulator message (a checked ``Pending`` frame unpacked first); a failure is
+        counted and said once, never the end of the program."""
+        try:
+            if type(msg) is Pending:
+                msg = msg.message()
+            self._on_sim_message(msg, wall)
+        except Exception as exc:
+            self._internal_error("sensor path", msg, exc)
 
     def _on_sim_message(self, msg, wall: float) -> None:
         kind = msg.get_type()

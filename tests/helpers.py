@@ -49,3 +49,19 @@ class Wire:
 def arrived(msg, encoder):
     """``msg`` as it arrives: packed by ``encoder`` (its ids) and parsed back."""
     return mavlink.MAVLink(None).parse_buffer(msg.pack(encoder))[0]
+
+
+class SendSpy:
+    """Wraps an Autopilot's ``sim.send_actuators``: ``read(ap)`` is recorded, with the sample's
+    time_usec, each time a command goes out (the real send still runs)."""
+
+    def __init__(self, ap, read):
+        self.ap = ap
+        self.read = read
+        self.at_send = []
+        self._send = ap.sim.send_actuators
+        ap.sim.send_actuators = self
+
+    def __call__(self, time_usec, motors, armed):
+        self.at_send.append((time_usec, *self.read(self.ap)))
+        self._send(time_usec, motors, armed)

@@ -14,6 +14,7 @@ from autopilot.params import ParamTable
 from mavio.link import mavlink
 
 
+from tests.helpers import SendSpy
 from tests.integration.conftest import free_udp_ports as _free_ports  # loopback UDP ports free now
 
 
@@ -44,20 +45,11 @@ def _stream(n_samples, seed=1):
         yield msgs
 
 
-class _SendSpy:
-    """What the filter had fused when each command went out (the real send still runs)."""
-
-    def __init__(self, ap):
-        self.ap = ap
-        self.at_send = []
-        self._send = ap.sim.send_actuators
-        ap.sim.send_actuators = self
-
-    def __call__(self, time_usec, motors, armed):
-        c = self.ap.ekf.counters
-        self.at_send.append((time_usec, c.get("flow_accepted", 0) + c.get("flow_rejected", 0),
-                             c.get("range_accepted", 0) + c.get("range_rejected", 0), c.get("target_accepted", 0)))
-        self._send(time_usec, motors, armed)
+def _fused(ap):
+    """What the filter had fused when a command went out."""
+    c = ap.ekf.counters
+    return (c.get("flow_accepted", 0) + c.get("flow_rejected", 0),
+            c.get("range_accepted", 0) + c.get("range_rejected", 0), c.get("target_accepted", 0))
 
 
 def test_range_and_flow_after_the_send_the_camera_before_the_same_filter():
@@ -69,7 +61,7 @@ def test_range_and_flow_after_the_send_the_camera_before_the_same_filter():
         ap._split_sample = split           # False: the one-order form (a board's), the reference
         aps.append(ap)
     lockstep, one_order = aps
-    spies = [_SendSpy(ap) for ap in aps]
+    spies = [SendSpy(ap, _fused) for ap in aps]
     try:
         for k, msgs in enumerate(_stream(1500)):
             for ap in aps:

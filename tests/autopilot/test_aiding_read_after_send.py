@@ -15,6 +15,7 @@ from autopilot.params import ParamTable
 from mavio.fastparse import Pending
 from mavio.link import mavlink
 from tests.autopilot.test_aiding_after_send import _free_ports
+from tests.helpers import SendSpy
 
 G = 9.80665
 
@@ -55,19 +56,10 @@ def _datagrams(n_samples, seed=3):
         yield msgs
 
 
-class _GateSpy:
-    """The input gate's aiding counters when each command went out (the real send still runs)."""
-
-    def __init__(self, ap):
-        self.ap = ap
-        self.at_send = []
-        self._send = ap.sim.send_actuators
-        ap.sim.send_actuators = self
-
-    def __call__(self, time_usec, motors, armed):
-        c = self.ap.gate.counters
-        self.at_send.append((c["flow_accepted"], c["range_accepted"], c["target_accepted"], c["stale"]))
-        self._send(time_usec, motors, armed)
+def _gated(ap):
+    """The input gate's aiding counters when a command went out."""
+    c = ap.gate.counters
+    return c["flow_accepted"], c["range_accepted"], c["target_accepted"], c["stale"]
 
 
 def _state(ap):
@@ -89,7 +81,7 @@ def test_aiding_read_after_the_send_the_same_filter_and_gate():
         aps.append(Autopilot(ParamTable(), sim_url=f"udpout:127.0.0.1:{sim_port}",
                              gcs_urls=(f"udpin:127.0.0.1:{gcs_port}",), log=None))
     in_order, after_send = aps
-    spies = [_GateSpy(ap) for ap in aps]
+    spies = [SendSpy(ap, _gated) for ap in aps]
     sink = type("Sink", (), {"write": lambda self, b: None})()
     encoder = mavlink.MAVLink(sink, srcSystem=200, srcComponent=1)
     plain = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)      # pymavlink's own decode: the reference
@@ -116,7 +108,7 @@ def test_aiding_read_after_the_send_the_same_filter_and_gate():
         # at each send: the read-after-send one had gated none of that datagram's range or flow
         # (the camera's datagrams: everything before, as the reference)
         later = 0
-        for (fa, ra, ta, _), (fb, rb, tb, _) in zip(*(s.at_send for s in spies)):
+        for (_ta, fa, ra, ta, _), (_tb, fb, rb, tb, _) in zip(*(s.at_send for s in spies)):
             assert ta == tb and fb <= fa and rb <= ra
             later += (fa - fb) + (ra - rb) > 0
         assert later > 500
