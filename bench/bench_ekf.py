@@ -4,7 +4,6 @@ numpy F @ P @ F.T + Q of the same size in the same process.  Prints figures; ass
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np

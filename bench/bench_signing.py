@@ -24,7 +24,6 @@ from mavio.signing import enable_signing, new_key, write_key  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
 from tests.integration.conftest import free_udp_ports  # noqa: E402
-from tests.integration.flight_helpers import SIM  # noqa: E402
 from tests.reliability.stack import Stack  # noqa: E402
 
 

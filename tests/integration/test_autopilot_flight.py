@@ -63,7 +63,6 @@ def test_prearm_arm_takeoff_hold_track_land(rig_factory):
     assert rig.armed()
     # the unchanged failure was said once in the 4 s before convergence, not at every health update
     assert len([t for _, s, t in g.texts if s == AP and t.startswith("pre-arm: ")]) == 1
-    ext = g.msg(AP, "EXTENDED_SYS_STATE")
     rig.wait(lambda: g.msg(AP, "EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_IN_AIR, 3.0, "in air")
 
     # 3. hold 10 s within 5 cm over the static target, from the SITL truth

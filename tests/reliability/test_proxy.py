@@ -6,7 +6,6 @@ Statistical bounds are 4.5 binomial standard deviations (a false failure about o
 """
 import json
 import math
-import os
 import signal
 import socket
 import struct
@@ -16,7 +15,7 @@ import time
 
 import pytest
 
-from mavio.link import mavlink, open_link
+from mavio.link import open_link
 from mavio.proxy import FaultProxy, Faults, parse_faults
 
 from tests.integration.conftest import console_command, free_udp_ports

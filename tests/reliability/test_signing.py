@@ -1,8 +1,6 @@
 """MAVLink 2 signing: key files, signed mavio links (what is refused and counted), and a signed
 stack that flies in lockstep through a lossy, duplicating proxy while strangers try their luck."""
-import math
 import os
-import socket
 import stat
 import subprocess
 import time
@@ -11,7 +9,7 @@ import pytest
 
 from mavio.link import mavlink, open_link
 from mavio.proxy import Faults
-from mavio.signing import (SIGNING_EPOCH, KeyFileError, SigningKey, enable_signing, key_from_passphrase, load_key,
+from mavio.signing import (SIGNING_EPOCH, KeyFileError, enable_signing, key_from_passphrase, load_key,
                            new_key, rejections, signing_timestamp, write_key)
 
 from tests.integration.conftest import console_command, free_udp_ports
