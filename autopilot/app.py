@@ -321,9 +321,8 @@ class Autopilot:
             while start < n and type(msgs[start]) in _READ_AFTER_SEND:
                 start += 1
             if 0 < start < n and type(msgs[start]) is _HIL_SENSOR:
-                gate = self.gate
                 self._early = msgs[:start]
-                self._early_clock = (gate.last_t_usec, gate.flight_usec)
+                self._early_clock = self.gate.clock()
             else:
                 start = 0
         for msg in msgs[start:] if start else msgs:
@@ -335,14 +334,7 @@ class Autopilot:
         """The aiding frames that preceded the sample's HIL_SENSOR, gated as they would have
         been before it: the gate's clock (stale checks, the range's time) as it was then."""
         early, self._early = self._early, []
-        gate = self.gate
-        now = gate.last_t_usec, gate.flight_usec
-        gate.last_t_usec, gate.flight_usec = self._early_clock
-        try:
-            for msg in early:
-                self._handle_sim_message(msg, wall)
-        finally:
-            gate.last_t_usec, gate.flight_usec = now
+        self.gate.gate_as_of(self._early_clock, early, lambda msg: self._handle_sim_message(msg, wall))
 
     def _handle_sim_message(self, msg, wall: float) -> None:
         """One simulator message (a checked ``Pending`` frame unpacked first); a failure is

@@ -149,6 +149,22 @@ class InputGate:
     def flight_s(self) -> float:
         return self.flight_usec * 1e-6
 
+    def clock(self) -> tuple[int | None, int]:
+        """What the aiding checks read of the IMU stream: (last sample's time, flight clock)."""
+        return self.last_t_usec, self.flight_usec
+
+    def gate_as_of(self, clock: tuple[int | None, int], msgs, handle) -> None:
+        """``handle(msg)`` for each of ``msgs`` with the aiding checks (stale, the range's
+        flight time) as they were at ``clock`` (from ``clock()``): frames received before a
+        sample and read after it, judged as if read before; the clock is restored after."""
+        now = self.last_t_usec, self.flight_usec
+        self.last_t_usec, self.flight_usec = clock
+        try:
+            for msg in msgs:
+                handle(msg)
+        finally:
+            self.last_t_usec, self.flight_usec = now
+
     # --- IMU (and the lockstep handshake)
     def imu(self, t_usec: int, acc: tuple[float, float, float], gyro: tuple[float, float, float],
             mag: tuple[float, float, float] | None, fields_updated: int = IMU_BITS | MAG_BITS
