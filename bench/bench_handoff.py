@@ -97,7 +97,7 @@ def child(port_in: int, port_out: int, mode: str, work_us: float, rounds: int, c
         print("child spin " + ", ".join(f"{k} {v}" for k, v in waiter.spin.stats.items()), file=sys.stderr)
 
 
-from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
+from mavio.ports import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 def run(mode: str, work_us: float, rounds: int, placement: str) -> dict:

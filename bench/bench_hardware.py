@@ -40,7 +40,7 @@ AP, SIM, TARGET = 1, 200, 201
 HOLD, TRACK = 50593792, 134479872
 
 
-from tests.integration.conftest import free_udp_ports as free_ports  # noqa: E402  # loopback UDP ports free now
+from mavio.ports import free_udp_ports as free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 class Client:

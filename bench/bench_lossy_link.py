@@ -23,10 +23,8 @@ sys.path.insert(0, str(ROOT))
 from mavio.proxy import parse_faults  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
-from tests.integration.flight_helpers import (HOLD, LAND, SIM, STANDBY, TAKEOFF, TRACK,  # noqa: E402
-                                              circle_through_origin)
-
-MODE_NAMES = {STANDBY: "STANDBY", TAKEOFF: "TAKEOFF", HOLD: "HOLD", LAND: "LAND", TRACK: "TRACK"}
+from groundstation.client import mode_name  # noqa: E402
+from tests.integration.flight_helpers import SIM, TRACK, circle_through_origin  # noqa: E402
 from tests.reliability.stack import Stack, loss_between  # noqa: E402
 
 DEFAULT_CASES = ["clean::", "test (5% loss, 20 ms sensor jitter):loss=0.05:loss=0.05,jitter=0.02",
@@ -50,7 +48,7 @@ def fly(up, down, seconds: float) -> dict:
         lost = loss_between(before, after)
         return {"in_view": 100.0 * seen / max(1, frames), "rms_m": math.sqrt(sum(e * e for e in errors) / len(errors)),
                 "h_min": min(heights), "h_max": max(heights), "lost_up": 100 * lost["up"], "lost_down": 100 * lost["down"],
-                "mode": MODE_NAMES.get(s.mode(), str(s.mode()))}
+                "mode": str(s.mode()) if s.mode() is None else mode_name(s.mode())}
     finally:
         s.close()
         start.stop_all()

@@ -23,7 +23,7 @@ from mavio.link import open_link  # noqa: E402
 from mavio.signing import enable_signing, new_key, write_key  # noqa: E402
 
 from bench.bench_fuzz import Starter  # noqa: E402
-from tests.integration.conftest import free_udp_ports  # noqa: E402
+from mavio.ports import free_udp_ports  # noqa: E402  # loopback UDP ports free now
 from tests.reliability.stack import Stack  # noqa: E402
 
 

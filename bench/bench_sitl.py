@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-from tests.integration.conftest import free_udp_ports as free_ports  # noqa: E402  # loopback UDP ports free now
+from mavio.ports import free_udp_ports as free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 # --- helper processes ------------------------------------------------------------------------

@@ -46,7 +46,7 @@ BIN = Path(sys.executable).parent
 SUMMARY: dict[str, object] = {}
 
 
-from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
+from mavio.ports import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 def _program(name: str) -> list[str]:
@@ -118,9 +118,6 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
     m = re.search(r"\((\d+) frames, (\d+) not drawn\)", sl)
     if m:
         res.update(sitl_frames=int(m[1]), sitl_frames_skipped=int(m[2]))
-    m = re.search(r"per-sample compute \(receive to send\): p50 (\d+) us, p99 (\d+) us, max (\d+) us, mean (\d+) us", ap)
-    if m:
-        res["ap_mean_us"] = int(m[4])
     # CPU seconds of the two lockstep processes while streaming: simulated time over their sum is
     # what the pair reaches when nothing else wants the CPUs (the hand-offs' own CPU included,
     # not the time spent waiting for a busy CPU) -- the figure this shared machine cannot spoil

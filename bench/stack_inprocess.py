@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 NAN = math.nan
 
 
-from tests.integration.conftest import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
+from mavio.ports import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
 
 
 class InProcessStack:

@@ -327,26 +327,22 @@ class Link:
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on a later call
                 if dest is not None:
-                    if addr != dest:
-                        self.stats["rx_foreign"] += 1
-                        if pending(0):
-                            continue
-                        break
-                elif self.takeover_after is not None and addr not in self.clients and self._peer_live():
+                    foreign = addr != dest
+                else:
+                    foreign = self.takeover_after is not None and addr not in self.clients and self._peer_live()
+                if foreign:
                     self.stats["rx_foreign"] += 1
-                    if pending(0):
-                        continue
-                    break
-                # A UDP datagram carries whole frames: each is framed here on its own (nothing a
-                # previous truncated or hostile datagram left can swallow the frames of this one)
-                msgs = self._parse_datagram(data)
-                if msgs:
-                    self._last_sender = addr
-                    if dest is None:
-                        self._register(addr)
-                    for m in msgs:
-                        m._link_addr = addr  # which client sent it (for replies)
-                    out.extend(msgs)
+                else:
+                    # A UDP datagram carries whole frames: each is framed here on its own (nothing a
+                    # previous truncated or hostile datagram left can swallow the frames of this one)
+                    msgs = self._parse_datagram(data)
+                    if msgs:
+                        self._last_sender = addr
+                        if dest is None:
+                            self._register(addr)
+                        for m in msgs:
+                            m._link_addr = addr  # which client sent it (for replies)
+                        out.extend(msgs)
                 # Drained when nothing more is queued: a poll(0), not a second recvfrom that
                 # fails with BlockingIOError (the lockstep's one datagram a tick; bench/bench_rx.py)
                 if not pending(0):

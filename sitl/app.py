@@ -256,8 +256,7 @@ class Runner:
                     out = sim.render_frame()
                     ap.carry_frame(out.frame)
                     t_cam = perf_counter()
-                    self.cost_sample += t_cam - t2
-                    t1 += t_cam - t2             # the link's cost excludes the render
+                    t1 += t_cam - t2             # the render: out of the link's cost, into the sample's
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
                 t3 = perf_counter()

@@ -325,24 +325,24 @@ class CameraRenderer(FailureMixin):
         check_finite("CameraRenderer.render target_heading", target_heading)
         if self._green_bound() > min_greenness:
             return False
-        outline = _ARROW_KERNEL[0]
+        return not self._outline((pn, pe, pd), rotation_matrix(q), target_pos_ned, target_heading)[0]
+
+    def _outline(self, vpos, r, target_pos_ned, target_heading: float):
+        """The compiled arrow outline (sitl.arrow_kernel) of this pose into ``self._arrow_pts``:
+        (drawn, x0, y0, x1, y1) of its supersampled bounding box."""
         intr = self.intr
         tn, te, td = target_pos_ned
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation_matrix(q)
-        drawn = outline(_ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading),
-                        math.sin(target_heading), self.target_length, float(pn), float(pe), float(pd), r00, r01,
-                        r02, r10, r11, r12, r20, r21, r22, intr.f, intr.cx, intr.cy, intr.width, intr.height,
-                        _SUPERSAMPLE, self._arrow_pts)[0]
-        return not drawn
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+        return _ARROW_KERNEL[0](
+            _ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading), math.sin(target_heading),
+            self.target_length, float(vpos[0]), float(vpos[1]), float(vpos[2]), r00, r01, r02, r10, r11, r12,
+            r20, r21, r22, intr.f, intr.cx, intr.cy, intr.width, intr.height, _SUPERSAMPLE, self._arrow_pts)
 
-    def skip_frame(self, vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading: float, renders: int = 1) -> None:
-        """Account for ``renders`` calls of ``render`` of a pose that ``shows_no_target``
-        without drawing them: the same noise draws (the camera's stream stays the one of the
-        drawn frames) and, for a FREEZE that follows, the frame the last one would have left."""
-        index = None
-        for _ in range(renders):
-            if self._noise and self.noise_scale > 0.0:
-                index = int(self._rng.integers(len(self._noise)))
+    def skip_frame(self, vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading: float) -> None:
+        """Account for a ``render`` of a pose that ``shows_no_target`` without drawing it: the
+        same noise draw (the camera's stream stays the one of the drawn frames) and, for a FREEZE
+        that follows, the frame it would have left."""
+        index = int(self._rng.integers(len(self._noise))) if self._noise and self.noise_scale > 0.0 else None
         self._skipped = (vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading, index)
 
     def _green_bound(self) -> int:
@@ -479,16 +479,10 @@ class CameraRenderer(FailureMixin):
         """``_draw_arrow`` with its outline and its coverage and blend compiled
         (``sitl.arrow_kernel``): the same float64 outline, the same OpenCV fill, the same
         float32 blend, so the same pixels; ~25 us less Python and numpy a frame."""
-        outline, blend = _ARROW_KERNEL
-        intr = self.intr
+        blend = _ARROW_KERNEL[1]
         ss = _SUPERSAMPLE
-        tn, te, td = target_pos_ned
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
         pts = self._arrow_pts
-        drawn, x0, y0, x1, y1 = outline(
-            _ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading), math.sin(target_heading),
-            self.target_length, float(vpos[0]), float(vpos[1]), float(vpos[2]), r00, r01, r02, r10, r11, r12,
-            r20, r21, r22, intr.f, intr.cx, intr.cy, intr.width, intr.height, ss, pts)
+        drawn, x0, y0, x1, y1 = self._outline(vpos, r, target_pos_ned, target_heading)
         if not drawn:
             return None
         mask = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)

@@ -483,7 +483,7 @@ class Simulation:
             # is out of view (on the ground before take-off, after it has left the view). Asked
             # only without a tracking window: with one, the target was seen a frame ago, the
             # answer is nearly always no, and the test (~6 us) would tax every tracked frame.
-            cam.skip_frame(*pose, renders=1)
+            cam.skip_frame(*pose)
             self.frames_skipped += 1
             index = self.frame_index
             self.frame_index += 1
