@@ -392,7 +392,7 @@ class Autopilot:
         prev_t = gate.last_t_usec
         verdict, sample = gate.imu(t_usec, acc, gyro, mag, fields_updated)
         if self._early and (sample is None or verdict == Verdict.RESET or verdict == Verdict.GAP
-                            or self._pending_target or not self._split_sample):
+                            or self._pending_target):       # (_early is filled only when the sample splits)
             self._read_early(wall)      # not a deferred sample: what preceded it, first
         if self.sim.note_sample(wall):
             # the sitl profile's pending verdict: did sensor time pass unseen (a lost link, a new

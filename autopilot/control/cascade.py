@@ -245,13 +245,19 @@ class Cascade:
             self.rejected += 1
             status = self.status
             return self._last_motors, (status if status is not None else _CUT_STATUS).thrust_sp
+        p = self.params
+        motors = self._update_compiled(dt, q, roll, pitch, rates, vel, height, climb, target_size_px, sp,
+                                       self._grounded(sp), p)
+        return motors, self._thrust_sp
+
+    def _grounded(self, sp: ControlSetpoint) -> bool:
+        """The checks both entry points make of an admitted sample: a known horizontal mode,
+        and whether the collective sat at its floor on the last sample (on the ground: the
+        horizontal I holds)."""
         if sp.horizontal not in HORIZONTAL_MODES:
             raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
-        p = self.params
         last = self._thrust_sp
-        grounded = last is not None and last <= p.MPC_THR_MIN + 1e-9
-        motors = self._update_compiled(dt, q, roll, pitch, rates, vel, height, climb, target_size_px, sp, grounded, p)
-        return motors, self._thrust_sp
+        return last is not None and last <= self.params.MPC_THR_MIN + 1e-9
 
     def update(self, dt: float, inp: ControlInput, sp: ControlSetpoint) -> tuple[tuple[float, ...], ControlStatus]:
         """Motor commands (motor i+1 at index i, 0..1) and the intermediate setpoints.
@@ -267,12 +273,8 @@ class Cascade:
         if not _finite_input(dt, inp, sp):
             self.rejected += 1
             return self._last_motors, self.status if self.status is not None else _CUT_STATUS
-        if sp.horizontal not in HORIZONTAL_MODES:
-            raise ValueError(f"ControlSetpoint.horizontal must be one of {HORIZONTAL_MODES}, got {sp.horizontal!r}")
+        grounded = self._grounded(sp)
         p = self.params
-        # collective at its floor on the last sample (on the ground): the horizontal I holds
-        last = self._thrust_sp
-        grounded = last is not None and last <= p.MPC_THR_MIN + 1e-9
         if self._kernel is not None:
             motors = self._update_compiled(dt, inp.q, inp.roll, inp.pitch, inp.rates, inp.vel_ned, inp.height,
                                            inp.climb_rate, inp.target_size_px, sp, grounded, p)

@@ -288,10 +288,8 @@ class Ekf:
         # detection, so it is bounded meanwhile (it never feeds the vehicle's states: the
         # transition couples them one way); unbounded, it reached 1e4 m std in 8 minutes,
         # beside variances of 1e-7: roundoff against the small ones
-        if kf.P[I_R, I_R] > _TARGET_VAR_CAP * p.init_target_pos_std ** 2 \
-                and (self._t_target is None or (t_usec - self._t_target) * 1e-6 > p.target_reinit_s):
-            self._reset_block((I_R, I_R + 1, I_VT, I_VT + 1),
-                              (p.init_target_pos_std ** 2,) * 2 + (p.init_target_vel_std ** 2,) * 2)
+        if kf.P[I_R, I_R] > _TARGET_VAR_CAP * p.init_target_pos_std ** 2 and self._target_stale(t_usec):
+            self._reset_target_covariance()
 
     # ------------------------------------------------------------------ update machinery
     def _fuse(self, kind: str, z, hx, H, R, gate: float, ratio_key: str | None,
@@ -321,7 +319,7 @@ class Ekf:
                 ratio, s = kernels["fuse_scalar"](P, kf.x, h, float(R[0, 0]), y0, g2)
                 kf.y = np.array((y0,))
                 kf.S = np.array(((s,),))
-                return self._fused(kind, ratio_key, ratio, P)
+                return self._fused(kind, ratio_key, ratio)
             pht = P @ h
             s = float(h @ pht) + float(R[0, 0])
             kf.y = np.array((y0,))
@@ -337,7 +335,7 @@ class Ekf:
             if vector is not None:
                 # gate and (if accepted) apply in one compiled call, in place (fuse_kernel)
                 ratio, kf.S = vector(P, kf.x, H, R, y, g2)
-                return self._fused(kind, ratio_key, ratio, P)
+                return self._fused(kind, ratio_key, ratio)
             PHT = P @ H.T
             S = H @ PHT
             S += R
@@ -346,13 +344,8 @@ class Ekf:
             yl = y.tolist()
             for i in range(n):
                 ratio = max(ratio, yl[i] ** 2 / (g2 * float(S[i, i])))
-        if ratio_key is not None:
-            self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
-            self.counters[f"{kind}_rejected"] += 1
-            if self._reject_since[kind] is None:
-                self._reject_since[kind] = self._t_usec
-            return False
+            return self._fused(kind, ratio_key, ratio)
         x = kf.x
         if n == 1:
             x += pht * (y0 / s)
@@ -363,21 +356,16 @@ class Ekf:
             K = PHT @ np.linalg.inv(S)
             x += K @ y
             P = P - K @ PHT.T
-        self._reject_since[kind] = None
-        self.counters[f"{kind}_accepted"] += 1
-        # fold the attitude error into the quaternion (left-multiplied: NED axes) and zero it
-        dth = x[I_TH:I_TH + 3].tolist()
-        if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
-            self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
-            x[I_TH:I_TH + 3] = 0.0
         # symmetrised as before (the prediction's F P F^T leaves round-off asymmetry)
         P += P.T
         P *= 0.5
         kf.P = P
-        return True
+        return self._fused(kind, ratio_key, ratio)
 
-    def _fused(self, kind: str, ratio_key: str | None, ratio: float, P) -> bool:
-        """Bookkeeping of a scalar update the kernel gated (and applied, if accepted)."""
+    def _fused(self, kind: str, ratio_key: str | None, ratio: float) -> bool:
+        """The bookkeeping of an update gated (and applied to x and P, if accepted): the
+        ratio, the counters, the rejection timer, and the attitude error folded into the
+        quaternion (left-multiplied: NED axes) and zeroed."""
         if ratio_key is not None:
             self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
@@ -393,6 +381,15 @@ class Ekf:
             self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
             x[I_TH:I_TH + 3] = 0.0
         return True
+
+    def _target_stale(self, t_usec: int) -> bool:
+        """Never seen, or unseen past ``target_reinit_s``: re-initialised at the next detection."""
+        return self._t_target is None or (t_usec - self._t_target) * 1e-6 > self.params.target_reinit_s
+
+    def _reset_target_covariance(self) -> None:
+        p = self.params
+        self._reset_block((I_R, I_R + 1, I_VT, I_VT + 1),
+                          (p.init_target_pos_std ** 2,) * 2 + (p.init_target_vel_std ** 2,) * 2)
 
     def _rejected_for(self, kind: str) -> float:
         t0 = self._reject_since[kind]
@@ -580,7 +577,6 @@ class Ekf:
         return ok, meas, yaw
 
     def _init_target(self, r, los, depth) -> bool:
-        p = self.params
         h = -float(self._kf.x[I_P + 2])
         if depth is not None:
             tn, te, _ = m.rotate(r, los[0] * depth, los[1] * depth, depth)
@@ -592,8 +588,7 @@ class Ekf:
         kf = self._kf
         kf.x[I_R:I_R + 2] = rel
         kf.x[I_VT:I_VT + 2] = 0.0
-        self._reset_block((I_R, I_R + 1, I_VT, I_VT + 1),
-                          (p.init_target_pos_std ** 2,) * 2 + (p.init_target_vel_std ** 2,) * 2)
+        self._reset_target_covariance()
         self._target_init = True
         self.counters["target_reset"] += 1
         return True
@@ -639,7 +634,7 @@ class Ekf:
             depth = self.target_length_m / eps
         r = m.quat_to_dcm(self._q)
         los = (-u2, u1, 1.0)
-        stale = self._t_target is None or (self._t_usec - self._t_target) * 1e-6 > p.target_reinit_s
+        stale = self._target_stale(self._t_usec)
         if not self._target_init or stale:
             if not self._init_target(r, los, depth):
                 self.counters["target_invalid"] += 1

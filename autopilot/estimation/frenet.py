@@ -28,7 +28,8 @@ def _norm(a):
 
 
 def _matmul(a, b):
-    # unrolled (runs twice per control sample): the same sums, in the same order, as the loops
+    # unrolled: the same sums, in the same order, as the loops (frenet_frame; the control sample
+    # runs _path_reference, which needs none of it)
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
     (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
     return ((a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22),
@@ -43,7 +44,8 @@ def frenet_frame(vel_ned, acc_ned, v_min: float = 0.1, cross_min: float = 1e-3,
     Returns None below `v_min` (no tangent), a valid=False frame when |v x a| / |v| <
     `cross_min` (m/s^2 of normal acceleration: a straight line), otherwise the full frame.
     """
-    # unpacked and checked without generator expressions (they ran every control sample)
+    # unpacked and checked without generator expressions (as _path_reference, which the control
+    # sample runs, does: the two are held bit for bit by tests/autopilot/test_frenet_path.py)
     vx, vy, vz = vel_ned
     ax, ay, az = acc_ned
     vx, vy, vz, ax, ay, az = float(vx), float(vy), float(vz), float(ax), float(ay), float(az)
