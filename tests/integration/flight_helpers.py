@@ -7,6 +7,7 @@ Everything waits with a wall-clock timeout; the processes are started through th
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -36,8 +37,16 @@ class Station:
         self._next_hb = 0.0
         self._chunks: dict[tuple[int, int], int] = {}
         self.last_heartbeat_sent = 0.0
+        # one reader at a time: a test may pump a station from a thread (test_mavsdk's Watcher)
+        # while its main thread waits for a reply, and a Link, like a socket's poll object, has
+        # one reader (a concurrent poll() raised RuntimeError in a clean-clone run)
+        self._pump_lock = threading.Lock()
 
     def pump(self, duration: float = 0.0) -> None:
+        with self._pump_lock:
+            self._pump(duration)
+
+    def _pump(self, duration: float) -> None:
         end = time.monotonic() + duration
         while True:
             now = time.monotonic()
