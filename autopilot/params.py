@@ -105,6 +105,7 @@ OWN_PARAMS: tuple[ParamDef, ...] = (
     _own("CAM_HEIGHT", 240.0, 16.0, 4096.0, "camera image height [px]", True),
     _own("CAM_HFOV", math.radians(90.0), math.radians(10.0), math.radians(170.0), "camera horizontal field of view [rad]"),
     _own("TGT_LENGTH", 0.20, 0.01, 10.0, "target arrow length L (eq. 14) [m]"),
+    _own("PLND_LAG", 0.0, 0.0, 0.25, "camera latency: a LANDING_TARGET was captured this long before its stamp (sitl: its time_usec, the IMU's clock) or, unstamped or --profile hardware (the camera's own clock), before the sample it is fused at [s] (ArduPilot's PLND_LAG; at most EKF_TGT_DLY_MAX)"),
     # --- telemetry rates (flight clock) [Hz], 0 = off
     _own("SR_ATTITUDE", 50.0, 0.0, 250.0, "ATTITUDE rate [Hz]"),
     _own("SR_LOCAL_POS", 30.0, 0.0, 250.0, "LOCAL_POSITION_NED rate [Hz]"),
@@ -129,7 +130,7 @@ DERIVED_CONTROL: dict[str, str] = {"TRK_FOCAL_PX": "(CAM_WIDTH / 2) / tan(CAM_HF
 
 _WORD_ABBREV = {
     "accel": "ACC", "after": "", "aid": "AID", "align": "ALN", "angle": "ANG", "bias": "B",
-    "conv": "C", "declination": "DECL", "depth": "DPT", "fake": "FK", "flow": "FLW", "gate": "GT",
+    "conv": "C", "declination": "DECL", "delay": "DLY", "depth": "DPT", "fake": "FK", "flow": "FLW", "gate": "GT",
     "gravity": "GRAV", "gyro": "GYR", "health": "H", "heading": "HDG", "height": "HGT", "init": "I",
     "interval": "INT", "limit": "LIM", "mag": "MAG", "max": "MAX", "min": "MIN", "no": "NO",
     "noise": "N", "pos": "POS", "quality": "Q", "range": "RNG", "reinit": "REI", "reject": "REJ",

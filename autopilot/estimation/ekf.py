@@ -13,6 +13,7 @@ filterpy's own innovation `y` and its covariance `S`: a rejected update is undon
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -29,6 +30,8 @@ if TYPE_CHECKING:  # the vision module is optional at run time: only .f, .width,
 KINDS = ("range", "flow", "mag", "target", "target_heading", "fake_vel", "ground_height")
 # an unseen target's position variance is bounded at this many times its initial one (10 x std)
 _TARGET_VAR_CAP = 100.0
+# the attitude history is trimmed to target_delay_max_s once it holds this many samples (4 s at 250 Hz)
+_HISTORY_TRIM = 1024
 
 
 class _Filter(ExtendedKalmanFilter):
@@ -113,6 +116,11 @@ class Ekf:
         self._target_init = False
         self._t_target: int | None = None
         self._target_rel_heading: float | None = None
+        # the attitude after each propagated sample, by its time stamp: a camera measurement is
+        # fused with the attitude at its capture time (update_target's t_usec)
+        self._hist_t: list[int] = []
+        self._hist_q: list[tuple[float, float, float, float]] = []
+        self._hist_trim_at = _HISTORY_TRIM
         self._reject_since: dict[str, int | None] = {k: None for k in KINDS}
         self._ratios = {"vel_ratio": 0.0, "pos_horiz_ratio": 0.0, "pos_vert_ratio": 0.0,
                         "mag_ratio": 0.0, "hagl_ratio": 0.0, "tas_ratio": 0.0}
@@ -123,7 +131,8 @@ class Ekf:
             + [p.init_gyro_bias_std ** 2] * 3 + [p.init_accel_bias_std ** 2] \
             + [p.init_target_pos_std ** 2] * 2 + [p.init_target_vel_std ** 2] * 2
         kf.P = np.diag(diag)
-        counters = {"predict": 0, "nan_refused": 0, "dt_rejected": 0, "resets": 0}
+        counters = {"predict": 0, "nan_refused": 0, "dt_rejected": 0, "resets": 0,
+                    "target_late": 0, "target_future": 0}
         for k in KINDS:
             counters.update({f"{k}_accepted": 0, f"{k}_rejected": 0, f"{k}_invalid": 0, f"{k}_reset": 0})
         counters["resets"] = self.counters.get("resets", -1) + 1
@@ -133,6 +142,11 @@ class Ekf:
     @property
     def aligned(self) -> bool:
         return self._aligned
+
+    @property
+    def t_usec(self) -> int:
+        """The latest propagated sample's time (the IMU's clock): what a measurement's stamp is on."""
+        return self._t_usec
 
     @property
     def P(self) -> np.ndarray:
@@ -221,7 +235,8 @@ class Ekf:
             out = step(kf.x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, p.gravity)
             if not out[0]:
                 raise ValueError(f"quaternion {out[1:5]!r} has no direction")
-            self._q = out[1:5]
+            self._q = q = out[1:5]
+            self._remember(t_usec, q)
             self._rates = out[5:8]
             acc = out[8:11]
             self._acc_ned = acc
@@ -236,11 +251,41 @@ class Ekf:
             self._q, (x[I_V], x[I_V + 1], x[I_V + 2]), (x[I_P], x[I_P + 1], x[I_P + 2]),
             (x[I_R], x[I_R + 1]), (x[I_VT], x[I_VT + 1]), gyro_c, accel_c, dt, p.gravity)
         self._q = q
+        self._remember(t_usec, q)
         self._rates = gyro_c
         self._acc_ned = acc
         kf.x[I_V:I_R + 2] = (*vel, *pos, bgx, bgy, bgz, x[I_BAZ], *rel)
         self._cov_owed = (r, (acc[0], acc[1], acc[2] - p.gravity), dt, t_usec)
         return True
+
+    def _remember(self, t_usec: int, q) -> None:
+        """The attitude history: this sample's propagated attitude (stamps only increase:
+        predict_state integrates only dt > 0), trimmed to ``target_delay_max_s`` now and then."""
+        times = self._hist_t
+        times.append(t_usec)
+        self._hist_q.append(q)
+        if len(times) >= self._hist_trim_at:
+            k = bisect_left(times, t_usec - int(self.params.target_delay_max_s * 1e6) - 1)
+            del times[:k]
+            del self._hist_q[:k]
+            self._hist_trim_at = max(_HISTORY_TRIM, 2 * len(times))
+
+    def _attitude_at(self, t_usec: int):
+        """(attitude, its sample's time) of the propagated sample nearest ``t_usec``, or None
+        (counted) when the stamp is in the future, older than ``target_delay_max_s`` or older
+        than the history (before the alignment, after a reset)."""
+        now = self._t_usec
+        if t_usec > now:
+            self.counters["target_future"] += 1
+            return None
+        times = self._hist_t
+        if not times or now - t_usec > self.params.target_delay_max_s * 1e6 or t_usec < times[0]:
+            self.counters["target_late"] += 1
+            return None
+        i = bisect_left(times, t_usec)
+        if i == len(times) or (i > 0 and t_usec - times[i - 1] < times[i] - t_usec):
+            i -= 1
+        return self._hist_q[i], times[i]
 
     def predict_covariance(self) -> None:
         """The second half of `predict` (a no-op unless `predict_state` left it owed):
@@ -576,8 +621,12 @@ class Ekf:
                         residual=_wrapped_residual)
         return ok, meas, yaw
 
-    def _init_target(self, r, los, depth) -> bool:
-        h = -float(self._kf.x[I_P + 2])
+    def _init_target(self, r, los, depth, tau: float = 0.0) -> bool:
+        """The target states from the ray (r: the attitude at the capture, tau seconds ago)."""
+        x = self._kf.x
+        h = -float(x[I_P + 2])
+        if tau:
+            h += float(x[I_V + 2]) * tau           # the height at the capture
         if depth is not None:
             tn, te, _ = m.rotate(r, los[0] * depth, los[1] * depth, depth)
             rel = (tn, te)
@@ -585,6 +634,9 @@ class Ekf:
             rel = m.ground_intersection(r, los, h)
             if rel is None:
                 return False
+        if tau:
+            # seen tau ago; the target is taken at rest (v_t = 0): now rel - v_ne tau
+            rel = (rel[0] - float(x[I_V]) * tau, rel[1] - float(x[I_V + 1]) * tau)
         kf = self._kf
         kf.x[I_R:I_R + 2] = rel
         kf.x[I_VT:I_VT + 2] = 0.0
@@ -593,12 +645,21 @@ class Ekf:
         self.counters["target_reset"] += 1
         return True
 
-    def update_target(self, angle_x, angle_y, distance, heading_q=None, size_x=None, size_y=None) -> bool:
+    def update_target(self, angle_x, angle_y, distance, heading_q=None, size_x=None, size_y=None,
+                      t_usec: int | None = None) -> bool:
         """LANDING_TARGET from the camera (body FRD, not attitude-compensated).
 
         Fuses the exact line of sight (eq. 7, pinhole) and, when a distance is given (or the
         box size allows one), the depth along the optical axis (eq. 14 corrected); the arrow
         heading is exposed and, while the target moves, fused as its course.
+
+        ``t_usec``: the frame's capture time on the IMU samples' clock (None: now, the latest
+        sample). The measurement model is evaluated at that time: the attitude of the nearest
+        propagated sample (the history) and the relative position and height moved back by
+        the estimated motion since, rel - (v_t - v_ne) tau and p_d - v_d tau, with their
+        Jacobians on the velocities (docs/estimation.md). A stamp in the future or older than
+        ``target_delay_max_s`` (or than the history) is refused and counted (``target_future``,
+        ``target_late``).
         """
         if self._cov_owed is not None:
             self.predict_covariance()
@@ -620,6 +681,14 @@ class Ekf:
             if abs(u1) > fx or abs(u2) > fy:
                 self.counters["target_invalid"] += 1
                 return False
+        q = self._q
+        tau = 0.0
+        if t_usec is not None and t_usec != self._t_usec and self._aligned:
+            seen = self._attitude_at(int(t_usec))
+            if seen is None:
+                return False
+            q, t_seen = seen
+            tau = (self._t_usec - t_seen) * 1e-6
         if heading_q is not None:
             self._target_rel_heading = m.heading_from_quat_z(heading_q)
         if not self._aligned:
@@ -632,19 +701,22 @@ class Ekf:
             # a thin arrow spans its bounding box's diagonal: eps ~ that, Z = L / eps
             eps = math.hypot(2.0 * math.tan(0.5 * size_x), 2.0 * math.tan(0.5 * size_y))
             depth = self.target_length_m / eps
-        r = m.quat_to_dcm(self._q)
+        r = m.quat_to_dcm(q)
         los = (-u2, u1, 1.0)
         stale = self._target_stale(self._t_usec)
         if not self._target_init or stale:
-            if not self._init_target(r, los, depth):
+            if not self._init_target(r, los, depth, tau):
                 self.counters["target_invalid"] += 1
                 return False
         kf = self._kf
         x = kf.x
         n = 3 if depth is not None else 2
         H = self._H[n]
-        pred = m.line_of_sight_model(H, r, float(x[I_R]), float(x[I_R + 1]), float(x[I_P + 2]),
-                                     with_depth=depth is not None)
+        if tau:
+            pred = self._line_of_sight_at(H, r, tau, depth is not None)
+        else:
+            pred = m.line_of_sight_model(H, r, float(x[I_R]), float(x[I_R + 1]), float(x[I_P + 2]),
+                                         with_depth=depth is not None)
         if pred is None:
             self.counters["target_invalid"] += 1
             return False
@@ -662,13 +734,30 @@ class Ekf:
         if ok:
             self._t_target = self._t_usec
             if self._target_rel_heading is not None:
-                self._fuse_target_course(self._target_rel_heading)
+                self._fuse_target_course(self._target_rel_heading, q)
         elif self._rejected_for("target") > p.reset_after_reject_s:
             self._reject_since["target"] = None
-            self._init_target(r, los, depth)
+            self._init_target(r, los, depth, tau)
         return ok
 
-    def _fuse_target_course(self, rel_heading: float) -> None:
+    def _line_of_sight_at(self, H, r, tau: float, with_depth: bool):
+        """The line-of-sight model of a frame captured tau seconds ago (r: the attitude then):
+        the target's offset and the vehicle's height moved back by the estimated motion,
+        rel_c = rel - (v_t - v_ne) tau, p_d,c = p_d - v_d tau (the filter's constant-velocity
+        target; the vehicle's acceleration over tau, a tau^2 / 2, is neglected: 1 mm at 2 m/s^2
+        over 33 ms), and H's velocity columns by the chain rule on those two lines."""
+        x = self._kf.x.tolist()
+        vn, ve, vd = x[I_V], x[I_V + 1], x[I_V + 2]
+        pred = m.line_of_sight_model(H, r, x[I_R] - (x[I_VT] - vn) * tau, x[I_R + 1] - (x[I_VT + 1] - ve) * tau,
+                                     x[I_P + 2] - vd * tau, with_depth=with_depth)
+        if pred is not None:
+            d_rel = H[:, I_R:I_R + 2]
+            H[:, I_VT:I_VT + 2] = d_rel * -tau
+            H[:, I_V:I_V + 2] = d_rel * tau
+            H[:, I_V + 2] = H[:, I_P + 2] * -tau
+        return pred
+
+    def _fuse_target_course(self, rel_heading: float, q=None) -> None:
         """The arrow points along the target's direction of travel: its heading relative to
         the nose plus the yaw is the course of the target's velocity (a weak measurement)."""
         p = self.params
@@ -676,7 +765,7 @@ class Ekf:
         vtn, vte = float(x[I_VT]), float(x[I_VT + 1])
         if math.hypot(vtn, vte) < p.target_heading_min_speed:
             return
-        yaw = m.yaw_of_quat(self._q)
+        yaw = m.yaw_of_quat(self._q if q is None else q)   # q: the attitude at the frame's capture
         H = self._H[1]
         pred = m.target_course_model(H, vtn, vte, yaw)
         R = self._Rm[1]

@@ -70,6 +70,7 @@ class EkfParams:
     target_timeout_s: float = _p(0.5, 0.01, 10.0, "target is valid only if seen within this time [s]")
     target_std_limit: float = _p(0.3, 0.001, 10.0, "target is valid only if its position std is below this [m]")
     target_reinit_s: float = _p(2.0, 0.05, 60.0, "target unseen this long is re-initialised at its next detection [s]")
+    target_delay_max_s: float = _p(0.25, 0.0, 1.0, "a camera measurement captured longer ago than this is refused (the attitude history's span; PX4's EKF2_DELAY_MAX) [s]")
 
     # --- health and convergence ---
     health_tilt_std: float = _p(math.radians(5.0), 1e-4, 1.0, "healthy only if tilt std below this [rad]")

@@ -1,0 +1,132 @@
+"""The camera's latency and the autopilot's time alignment, in deterministic one-process flights.
+
+Each flight is ``bench/stack_inprocess.py``'s ``InProcessStack`` (the real Simulation and
+Autopilot over loopback UDP, taking turns in one thread: the same flight for the same seed),
+with every camera frame's LANDING_TARGET (stamped with its capture time, as the simulator
+stamps it) held back ``--delay-ticks`` IMU ticks before it is sent, as a camera with that
+latency would publish it. ``--modes``:
+
+* ``stamp``: the autopilot as it is: the measurement fused with the state at its capture time;
+* ``now``: the same flight with the stamp dropped (the LANDING_TARGET fused as if captured at
+  the sample it is fused at: what the autopilot did before the capture-time fusion).
+
+Printed per flight: the tracking RMS over TRACK (the horizontal distance vehicle - target at
+every tick, the ground station's definition on the simulator's truth), the share of TRACK's
+camera frames with a detection (in view), and the autopilot's camera counters. Figures only.
+
+    python bench/bench_camera_delay.py [--delay-ticks 0 1 8] [--modes stamp now] [--seconds 20] [--seed 1]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from stack_inprocess import InProcessStack  # noqa: E402
+
+
+class DelayedCameraStack(InProcessStack):
+    """InProcessStack whose frames' LANDING_TARGETs leave ``delay_ticks`` ticks after their capture."""
+
+    def __init__(self, delay_ticks: int, stamped: bool = True, **kw):
+        super().__init__(**kw)
+        self.delay_ticks = int(delay_ticks)
+        self._held: deque = deque()            # (tick to send at, frame)
+        self.track_err: list[float] = []
+        self.frames_track = 0
+        self.detected_track = 0
+        if not stamped:
+            self._drop_stamps()
+
+    def _drop_stamps(self) -> None:
+        """The autopilot reads LANDING_TARGET's time_usec as 0 (unstamped: fused as now)."""
+        ap = self.ap
+        original = ap._on_sim_message
+
+        class _Unstamped:
+            __slots__ = ("_msg",)
+
+            def __init__(self, msg):
+                self._msg = msg
+
+            def __getattr__(self, name):
+                return 0 if name == "time_usec" else getattr(self._msg, name)
+
+        def on_sim_message(msg, wall):
+            if msg.get_type() == "LANDING_TARGET":
+                msg = _Unstamped(msg)
+            original(msg, wall)
+
+        ap._on_sim_message = on_sim_message
+
+    def tick(self) -> None:
+        sim, link = self.sim, self.link
+        out = sim.sample()
+        if out.frame is not None and self.phase == "track":
+            self.frames_track += 1
+            self.detected_track += out.frame.landing_target is not None
+        if self.delay_ticks and out.frame is not None:
+            self._held.append((self.ticks + self.delay_ticks, out.frame))
+            out = dataclasses.replace(out, frame=None)
+        if self._held and self._held[0][0] <= self.ticks:
+            link.carry_frame(self._held.popleft()[1])      # its LANDING_TARGET goes before this HIL_SENSOR
+        link.send_tick(out)
+        self.ap.step(timeout=0.05)
+        for msg in link.link.recv():
+            if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == out.time_usec:
+                link.take_actuator(msg)
+        sim.advance(link.controls, link.armed)
+        self.ticks += 1
+        if self.phase == "track":
+            p = sim.dynamics.position
+            tgt = sim.target
+            self.track_err.append(math.hypot(p[0] - tgt.north, p[1] - tgt.east))
+        if self.ticks % 25 == 0:
+            self._script()
+
+
+def flight(delay_ticks: int, stamped: bool, seconds: float, seed: int) -> dict:
+    stack = DelayedCameraStack(delay_ticks, stamped, seed=seed)
+    try:
+        t0 = time.perf_counter()
+        stack.fly(seconds)
+        wall = time.perf_counter() - t0
+    finally:
+        stack.close()
+    err = stack.track_err
+    c = stack.ap.ekf.counters
+    return {"rms_m": math.sqrt(sum(e * e for e in err) / len(err)) if err else math.nan,
+            "in_view_pct": 100.0 * stack.detected_track / max(stack.frames_track, 1),
+            "accepted": c["target_accepted"], "rejected": c["target_rejected"], "late": c["target_late"],
+            "future": c["target_future"], "wall_s": wall}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--delay-ticks", type=int, nargs="+", default=[0, 1, 8])
+    ap.add_argument("--modes", nargs="+", choices=("stamp", "now"), default=["stamp", "now"])
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
+    ap.add_argument("--seed", type=int, nargs="+", default=[1])
+    args = ap.parse_args()
+    print(f"{'delay':>9} {'mode':>5} {'seed':>4} {'RMS m':>8} {'in view %':>9} {'accepted':>8} {'rejected':>8} "
+          f"{'late':>5} {'future':>6}")
+    for delay in args.delay_ticks:
+        for mode in args.modes:
+            if delay == 0 and mode == "now" and "stamp" in args.modes:
+                continue            # undelayed, the two are the same flight
+            for seed in args.seed:
+                r = flight(delay, mode == "stamp", args.seconds, seed)
+                print(f"{delay * 4:>6} ms {mode:>5} {seed:>4} {r['rms_m']:>8.4f} {r['in_view_pct']:>9.2f} "
+                      f"{r['accepted']:>8} {r['rejected']:>8} {r['late']:>5} {r['future']:>6}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
