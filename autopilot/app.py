@@ -34,7 +34,7 @@ from autopilot.services.ftp import nak_payload
 from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SIM_DEFERRED, SimLink
-from mavio.fastparse import Pending
+from mavio.fastparse import ImuFrame, Pending
 from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
@@ -79,6 +79,7 @@ _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
 _READ_AFTER_SEND = frozenset(SIM_DEFERRED) | {Pending}   # Pending: one of those, checked, not unpacked
+_SAMPLE_TYPES = (_HIL_SENSOR, ImuFrame)     # ImuFrame: a checked HIL_SENSOR's sample values (mavio.fastparse)
 
 
 class _Named:
@@ -320,7 +321,7 @@ class Autopilot:
             n = len(msgs)
             while start < n and type(msgs[start]) in _READ_AFTER_SEND:
                 start += 1
-            if 0 < start < n and type(msgs[start]) is _HIL_SENSOR:
+            if 0 < start < n and type(msgs[start]) in _SAMPLE_TYPES:
                 self._early = msgs[:start]
                 self._early_clock = self.gate.clock()
             else:
@@ -340,6 +341,11 @@ class Autopilot:
         """One simulator message (a checked ``Pending`` frame unpacked first); a failure is
         counted and said once, never the end of the program."""
         try:
+            if type(msg) is ImuFrame:
+                # the lockstep's HIL_SENSOR as the sim link decodes it: its values, no message object
+                if self.gate.wants("HIL_SENSOR"):
+                    self._on_imu(msg.time_usec, msg.accel, msg.gyro, msg.mag, msg.fields_updated, wall)
+                return
             if type(msg) is Pending:
                 msg = msg.message()
             self._on_sim_message(msg, wall)
@@ -373,11 +379,7 @@ class Autopilot:
             s = gate.target(msg.time_usec, msg.angle_x, msg.angle_y, msg.distance, msg.size_x, msg.size_y,
                             msg.q, msg.position_valid, msg.frame)
             if s is not None:
-                # its capture time on the IMU's clock: the simulator stamps a frame with it (lockstep
-                # or free-running, one clock); a camera node's clock is its own (no TIMESYNC): None,
-                # its arrival (the sample it is fused at), less PLND_LAG
-                stamp = msg.time_usec if self.profile == "sitl" and msg.time_usec else None
-                self._pending_target.append((stamp, s))
+                self._pending_target.append(s)
         elif kind == "BATTERY_STATUS":
             b = gate.battery(msg.voltages[0], msg.battery_remaining)
             if b is not None:
@@ -529,13 +531,9 @@ class Autopilot:
             self._pending_flow.clear()
             self._t_flow = t
         if self._pending_target:
-            lag_usec = int(round(self.params["PLND_LAG"] * 1e6))
-            for stamp, s in self._pending_target:
-                if stamp is None:
-                    stamp = ekf.t_usec if lag_usec else None      # None: now, the sample's time
-                t_capture = None if stamp is None else stamp - lag_usec
-                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y,
-                                     t_capture) and s.distance is not None:
+            for s in self._pending_target:
+                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y) \
+                        and s.distance is not None:
                     # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
                     tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
                     depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from mavio.link import mavlink
 
-__all__ = ["FrameDecoder", "FrameRejected", "Pending", "install"]
+__all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "install"]
 
 try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -51,11 +51,16 @@ class FrameDecoder:
     """``decode(mav, frame)``: one ``msg_class`` message from a MAVLink 2 frame received by
     the pymavlink ``MAVLink`` object ``mav`` (its signing state and counters)."""
 
-    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings", "_deferred")
+    __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings", "_deferred",
+                 "_record")
 
-    def __init__(self, msg_class, *, deferred: bool = False):
+    def __init__(self, msg_class, *, deferred: bool = False, record: bool = False):
         self.msg_class = msg_class
         self._deferred = deferred       # return a Pending frame: checked now, unpacked on .message()
+        # HIL_SENSOR only: return an ImuFrame (the sample's floats straight from the frame's bytes)
+        self._record = record
+        if record and msg_class is not mavlink.MAVLink_hil_sensor_message:
+            raise ValueError(f"an ImuFrame record is HIL_SENSOR's, not {msg_class.msgname}'s")
         self.msg_id = int(msg_class.id)
         self._extra = int(msg_class.crc_extra)
         self._unpacker = msg_class.unpacker
@@ -115,6 +120,12 @@ class FrameDecoder:
                     signing.reject_count += 1
             if not accept:
                 raise FrameRejected("Invalid signature")
+        if self._record:
+            # the payload's values without the message object (a zero-truncated payload padded first)
+            t = self._unpacker.unpack_from(frame, _HEADER_LEN) if mlen >= self._size else \
+                self._unpacker.unpack(bytes(frame[_HEADER_LEN:end]) + bytes(self._size - mlen))
+            return ImuFrame(t[0], t[1:4], t[4:7], t[7:10], t[14],
+                            (self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component)))
         if self._deferred:
             return Pending(self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component))
         return self._message(frame, end, crc, sig_ok, flags, mlen, src_system, src_component)
@@ -182,6 +193,41 @@ class Pending:
         return m
 
 
+class ImuFrame:
+    """A checked HIL_SENSOR frame (``install(..., records=...)``) as the IMU sample reads it:
+    ``time_usec``, ``accel`` (xacc, yacc, zacc), ``gyro`` (xgyro, ygyro, zgyro), ``mag`` (xmag,
+    ymag, zmag) and ``fields_updated``, unpacked from the frame's bytes by the message's own
+    ``struct`` (the same floats the message carries), without its object; ``message()`` builds
+    the message an eager decode gives (the same contents). Not a message: the lockstep's lone
+    sample reads it (``get_type()`` names it, for error reports)."""
+
+    __slots__ = ("time_usec", "accel", "gyro", "mag", "fields_updated", "_checked", "_link_addr")
+
+    def __init__(self, time_usec: int, accel: tuple, gyro: tuple, mag: tuple, fields_updated: int,
+                 checked: tuple):
+        self.time_usec = time_usec
+        self.accel = accel
+        self.gyro = gyro
+        self.mag = mag
+        self.fields_updated = fields_updated
+        self._checked = checked         # (decoder, the checked frame's fields): message() builds from it
+        self._link_addr = None
+
+    @staticmethod
+    def get_type() -> str:
+        return "HIL_SENSOR"
+
+    def get_msgbuf(self) -> bytearray:
+        return self._checked[1][0]      # the frame (a tlog records it)
+
+    def message(self):
+        decoder, checked = self._checked
+        m = decoder._message(*checked)
+        if self._link_addr is not None:
+            m._link_addr = self._link_addr
+        return m
+
+
 class _Dispatch:
     """``mav.decode`` replaced: the chosen ids through their decoder, the rest as before."""
 
@@ -200,15 +246,16 @@ class _Dispatch:
         return self.fallback(frame)
 
 
-def install(mav, *msg_classes, deferred=()) -> None:
+def install(mav, *msg_classes, deferred=(), records=()) -> None:
     """From now on decode the MAVLink 2 frames of ``msg_classes`` that ``mav`` (a pymavlink
     ``MAVLink``, e.g. ``link.mav``) receives with :class:`FrameDecoder`; a refused frame
     raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before).
     Those also in ``deferred`` come back as :class:`Pending` frames (checked, not unpacked:
-    the autopilot unpacks its aiding frames after the command went out)."""
+    the autopilot unpacks its aiding frames after the command went out); HIL_SENSOR in
+    ``records`` comes back as an :class:`ImuFrame` (checked, its sample's values unpacked)."""
     dispatch = mav.__dict__.get("decode")
     if not isinstance(dispatch, _Dispatch):
         dispatch = _Dispatch(mav, mav.decode)
         mav.decode = dispatch
     for cls in msg_classes:
-        dispatch.decoders[int(cls.id)] = FrameDecoder(cls, deferred=cls in deferred)
+        dispatch.decoders[int(cls.id)] = FrameDecoder(cls, deferred=cls in deferred, record=cls in records)

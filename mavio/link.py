@@ -209,7 +209,7 @@ class Link:
             self.tlog.write(buf)
         if self._sock is not None:
             if self._dest is not None:
-                self._sendto(buf, self._dest)
+                self._send_connected(buf)
             else:
                 for addr in self.live_clients():
                     self._sendto(buf, addr)
@@ -230,6 +230,20 @@ class Link:
                 self._port.write(buf)
             except Exception:
                 self.stats["tx_errors"] += 1
+
+    def _send_connected(self, buf: bytes) -> None:
+        """``_sendto(buf, self._dest)`` on the connected udpout socket: ``send``, without the
+        address to convert every frame (the lockstep's command, 0.2 us); the same errors."""
+        try:
+            self._sock.send(buf)
+        except ConnectionRefusedError:
+            # the peer's last "port unreachable" reported on this send, which then did not go out
+            try:
+                self._sock.send(buf)
+            except OSError:
+                self.stats["tx_errors"] += 1
+        except OSError:
+            self.stats["tx_errors"] += 1
 
     def _sendto(self, buf: bytes, addr) -> None:
         try:

@@ -7,11 +7,14 @@ announced as lost; the next sample announces resumption.
 """
 from __future__ import annotations
 
+import hashlib
+import struct
+
 from mavio import fastparse
 from mavio.fastpack import FramePacker
 from mavio.link import Link, mavlink, open_link
 
-__all__ = ["SimLink", "SIM_STREAM", "SIM_DEFERRED"]
+__all__ = ["SimLink", "SIM_STREAM", "SIM_DEFERRED", "ActuatorFramer"]
 
 _LOCKSTEP_FLAG = 1
 # what the simulator streams every tick (decoded directly: the same checks and messages)
@@ -23,6 +26,67 @@ SIM_STREAM = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_optical_fl
 # (mavio.fastparse.Pending; in lockstep only)
 SIM_DEFERRED = (mavlink.MAVLink_hil_optical_flow_message, mavlink.MAVLink_distance_sensor_message,
                 mavlink.MAVLink_battery_status_message)
+
+_ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
+_HEADER = struct.Struct("<BBBBBBBHB")
+_SIGN = struct.Struct("<BQ")       # link id, then the 6-byte timestamp (the Q's top 2 bytes overwritten)
+_HLEN = mavlink.HEADER_LEN_V2
+
+try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is in pyproject's dependencies
+    _mcrf4xx = None
+
+
+class ActuatorFramer:
+    """``pack(time_usec, flags, controls, mode)``: the HIL_ACTUATOR_CONTROLS frame that
+    ``mavio.fastpack.FramePacker`` (and pymavlink's ``hil_actuator_controls_send``) writes,
+    byte for byte, written into one reused buffer with ``struct.pack_into`` (header, payload,
+    CRC, signature in place; no frame grown by concatenation, no key + frame copy to hash) and
+    returned as ``bytes``. The encoder's sequence, counters and signing timestamp move on as
+    theirs do. Its payload ends with ``mode``: with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED always set
+    there are no trailing zeros to truncate; a zero ``mode`` goes to ``FramePacker``."""
+
+    __slots__ = ("mav", "_payload", "_size", "_extra", "_id_low", "_id_high", "_buf", "_view", "_fallback")
+
+    def __init__(self, mav):
+        self.mav = mav
+        self._payload = _ACTUATORS.unpacker
+        self._size = _ACTUATORS.unpacker.size
+        self._extra = bytes((int(_ACTUATORS.crc_extra),))
+        self._id_low = _ACTUATORS.id & 0xFFFF
+        self._id_high = _ACTUATORS.id >> 16
+        self._buf = bytearray(_HLEN + self._size + 2 + mavlink.MAVLINK_SIGNATURE_BLOCK_LEN)
+        self._view = memoryview(self._buf)
+        self._fallback = FramePacker(mav, _ACTUATORS)
+
+    def pack(self, time_usec: int, flags: int, controls, mode: int) -> bytes:
+        if not mode or _mcrf4xx is None:
+            return self._fallback.pack(time_usec, flags, *controls, mode)
+        mav = self.mav
+        buf, view, size = self._buf, self._view, self._size
+        signing = mav.signing
+        signed = signing.sign_outgoing
+        _HEADER.pack_into(buf, 0, 253, size, 1 if signed else 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                          self._id_low, self._id_high)
+        self._payload.pack_into(buf, _HLEN, time_usec, flags, *controls, mode)
+        end = _HLEN + size
+        crc = _mcrf4xx(self._extra, _mcrf4xx(view[1:end], 0xFFFF))
+        buf[end] = crc & 0xFF
+        buf[end + 1] = crc >> 8
+        end += 2
+        if signed:
+            _SIGN.pack_into(buf, end, signing.link_id, signing.timestamp)
+            end += 7
+            h = hashlib.sha256(signing.secret_key)
+            h.update(view[:end])
+            buf[end:end + 6] = h.digest()[:6]
+            end += 6
+            signing.timestamp += 1
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += end
+        return bytes(view[:end])
 
 
 class SimLink:
@@ -37,9 +101,11 @@ class SimLink:
         self._next_heartbeat = 0.0
         self._zero = [0.0] * 16
         self._controls = [0.0] * 16
-        self._packer = FramePacker(self.link.mav, mavlink.MAVLink_hil_actuator_controls_message)
-        # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse)
-        fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED if lockstep else ())
+        self._framer = ActuatorFramer(self.link.mav)
+        # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse);
+        # its HIL_SENSOR as the sample's values (fastparse.ImuFrame: no message object)
+        fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED if lockstep else (),
+                          records=(mavlink.MAVLink_hil_sensor_message,))
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -64,9 +130,9 @@ class SimLink:
             raise ValueError(f"HIL_ACTUATOR_CONTROLS carries 16 controls, not {n} motors")
         c[:n] = motors      # in place, one slice store (not a loop a sample); a mixer's n is fixed
         mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        # the frame hil_actuator_controls_send would write, packed directly (mavio.fastpack);
+        # the frame hil_actuator_controls_send would write, packed directly (ActuatorFramer);
         # wire order: time_usec, flags, controls[16], mode
-        self.link.write(self._packer.pack(time_usec, _LOCKSTEP_FLAG if self.lockstep else 0, *c, mode))
+        self.link.write(self._framer.pack(time_usec, _LOCKSTEP_FLAG if self.lockstep else 0, c, mode))
 
     def note_sample(self, wall: float) -> bool:
         """An IMU sample arrived; True if this ends a loss (resumed)."""
