@@ -379,7 +379,11 @@ class Autopilot:
             s = gate.target(msg.time_usec, msg.angle_x, msg.angle_y, msg.distance, msg.size_x, msg.size_y,
                             msg.q, msg.position_valid, msg.frame)
             if s is not None:
-                self._pending_target.append(s)
+                # its capture time on the IMU's clock: the simulator stamps a frame with it (lockstep
+                # or free-running, one clock); a camera node's clock is its own (no TIMESYNC): None,
+                # its arrival (the sample it is fused at), less PLND_LAG
+                stamp = msg.time_usec if self.profile == "sitl" and msg.time_usec else None
+                self._pending_target.append((stamp, s))
         elif kind == "BATTERY_STATUS":
             b = gate.battery(msg.voltages[0], msg.battery_remaining)
             if b is not None:
@@ -531,9 +535,13 @@ class Autopilot:
             self._pending_flow.clear()
             self._t_flow = t
         if self._pending_target:
-            for s in self._pending_target:
-                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y) \
-                        and s.distance is not None:
+            lag_usec = int(round(self.params["PLND_LAG"] * 1e6))
+            for stamp, s in self._pending_target:
+                if stamp is None:
+                    stamp = ekf.t_usec if lag_usec else None      # None: now, the sample's time
+                t_capture = None if stamp is None else stamp - lag_usec
+                if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y,
+                                     t_capture) and s.distance is not None:
                     # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
                     tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
                     depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)
