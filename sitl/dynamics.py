@@ -438,29 +438,8 @@ class Multirotor:
             raise ValueError(f"wind must be finite, got {wind_ned!r}")
         if not (voltage_ratio >= 0.0 and voltage_ratio < 10.0):
             raise ValueError(f"voltage_ratio must be in [0, 10), got {voltage_ratio!r}")
-        if self._kc is None:
-            import numpy as np
-
-            from sitl.dynamics_kernel import N_STATE, constants
-
-            self._kc = constants(self.cfg, self.gravity)
-            self._ks = np.zeros(N_STATE)
-            self._kw = np.zeros(n)
-            self._kcmd = np.zeros(n)
-            self._kscale = np.zeros(n)
-            self._kstate = None            # the state tuple the kernel's array holds
-            self._kw_list = None           # the rotor-speed list the kernel's array holds
-            self._kentry = None
-        st, w, cmd, sc = self._ks, self._kw, self._kcmd, self._kscale
-        # The kernel's arrays still hold what the last call left unless something else moved
-        # the state since (set_state, step, a test): then they are refilled. Comparing the
-        # tuples costs less than refilling (the same float objects compare by identity).
-        state = (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy,
-                 self._qz, self._p, self._q, self._r, 1.0 if self._landed else 0.0)
-        if state != self._kstate:
-            st[0:14] = state
-        if self._w is not self._kw_list:
-            w[:] = self._w
+        st, w = self.kernel_arrays()
+        cmd, sc = self._kcmd, self._kscale
         cmd[:] = commands
         sc[:] = thrust_scale
         entry = self._kentry
@@ -475,16 +454,55 @@ class Multirotor:
         else:
             entry(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
                   float(voltage_ratio))
+        self.kernel_unpack()
+
+    def kernel_arrays(self):
+        """The compiled kernel's state and rotor-speed arrays (``sitl.dynamics_kernel``), holding
+        this vehicle's state now: they keep what the last kernel call left unless something else
+        moved the state since (set_state, step, a test), then they are refilled. Comparing the
+        tuples costs less than refilling (the same float objects compare by identity). The
+        specific force (14-16) is current too (``sitl.tick_kernel.sense`` reads it). A caller
+        that runs the kernel on them (``advance``, ``sitl.tick``) calls ``kernel_unpack`` after."""
+        if self._kc is None:
+            import numpy as np
+
+            from sitl.dynamics_kernel import N_STATE, constants
+
+            n = self._n
+            self._kc = constants(self.cfg, self.gravity)
+            self._ks = np.zeros(N_STATE)
+            self._kw = np.zeros(n)
+            self._kcmd = np.zeros(n)
+            self._kscale = np.zeros(n)
+            self._kstate = None            # the state tuple the kernel's array holds
+            self._kw_list = None           # the rotor-speed list the kernel's array holds
+            self._ksf = None               # the specific-force tuple the kernel's array holds
+            self._kentry = None
+        st, w = self._ks, self._kw
+        state = (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy,
+                 self._qz, self._p, self._q, self._r, 1.0 if self._landed else 0.0)
+        if state != self._kstate:
+            st[0:14] = state
+        if self._w is not self._kw_list:
+            w[:] = self._w
+        if self._sf is not self._ksf:
+            st[14:17] = self._sf
+            self._ksf = self._sf
+        return st, w
+
+    def kernel_unpack(self) -> None:
+        """The state a kernel call left in ``kernel_arrays()``, back into this object."""
+        st = self._ks
         out = st.tolist()
         (self._pn, self._pe, self._pd, self._vn, self._ve, self._vd, self._qw, self._qx, self._qy, self._qz,
          self._p, self._q, self._r, landed, sfx, sfy, sfz, an, ae, ad, thrust, tx, ty, tz) = out
         self._kstate = tuple(out[:14])
         self._landed = landed > 0.5
-        self._sf = (sfx, sfy, sfz)
+        self._sf = self._ksf = (sfx, sfy, sfz)
         self._acc = (an, ae, ad)
         self._thrust = thrust
         self._torque = (tx, ty, tz)
-        self._w = self._kw_list = w.tolist()
+        self._w = self._kw_list = self._kw.tolist()
 
     def _rk4(self, h, loads0, loads1, loads2, wn, we, wd) -> None:
         f = self._derivative

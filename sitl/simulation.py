@@ -251,6 +251,10 @@ class Simulation:
         self._prepared_us = -1           # prepare(): the time_usec its wind was drawn for
         self._prepared_wind = self._wind_now
         self._zero = (0.0,) * len(vehicle.airframe.rotors)
+        # the compiled tick (sitl.tick), made by warm() when numba is there; False before warm()
+        # keeps the Python models (the reference the tests hold it to)
+        self.compiled_tick = True
+        self._compiled = None
 
         self.params = params if params is not None else SimParams(
             {"SIM_TGT_SPEED": tgt.speed_mps, "SIM_FLOOR_TEX": 1.0 if world.floor_textured else 0.0})
@@ -332,6 +336,14 @@ class Simulation:
             warm = np.zeros((self.intrinsics.height, self.intrinsics.width, 3), np.uint8)
             warm[100:110, 100:140] = (40, 200, 40)
             extractor.extract_target(warm, intr=self.intrinsics, down_body=(0.0, 0.0, 1.0))
+            # and the tick itself: physics, battery, IMU and magnetometer in two compiled calls
+            # (sitl.tick_kernel; the Python models with numba off or compiled_tick False)
+            if self.compiled_tick:
+                from sitl import tick_kernel
+                from sitl.tick import CompiledTick
+
+                if tick_kernel.enable():
+                    self._compiled = CompiledTick(self, tick_kernel.KERNELS)
             self._warm = True
 
     @property
@@ -342,6 +354,21 @@ class Simulation:
         """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
         if self._frame_due:
             self.render_frame()              # a deferred frame is of the state at t: before it moves
+        if self._prepared_us == self.time_usec:
+            wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
+        else:
+            wind = self._next_wind()
+        self._prepared_us = -1
+        self._wind_now = wind
+        tick = self._compiled
+        if tick is None or not tick.advance(self, commands, armed, wind):
+            self._advance_models(commands, armed, wind)
+        self.target.step(self.imu_dt)
+        self.time_usec += self.imu_period_us
+
+    def _advance_models(self, commands: Sequence[float], armed: bool, wind) -> None:
+        """The physics and the battery of one IMU period through the Python models (the
+        reference of ``sitl.tick``'s compiled period, and the path when it declines)."""
         dyn = self.dynamics
         n = len(self._zero)
         if armed:
@@ -350,20 +377,12 @@ class Simulation:
             cmds = [c if 0.0 <= c <= 1.0 else (0.0 if not c > 0.0 else 1.0) for c in commands[:n]]
         else:
             cmds = self._zero
-        if self._prepared_us == self.time_usec:
-            wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
-        else:
-            wind = self._next_wind()
-        self._prepared_us = -1
-        self._wind_now = wind
         battery = self.battery
         ratio = battery.voltage / self.vehicle.airframe.voltage_ref
         scale = self.thrust_scale
         dt = self.physics_dt
         dyn.advance(self.substeps, dt, cmds, wind, scale, ratio)
         battery.step(self.imu_dt, dyn.total_current(battery.voltage, scale))
-        self.target.step(self.imu_dt)
-        self.time_usec += self.imu_period_us
 
     def _next_wind(self) -> tuple[float, float, float]:
         """The wind of the coming IMU period: the turbulence advanced at the current airspeed."""
@@ -421,6 +440,24 @@ class Simulation:
         truth = self._truth(t) if self._truth_stream.due(t) else None
 
         fields = FIELDS_TEMPERATURE
+        tick = self._compiled
+        sensed = tick.sense(self) if tick is not None else None
+        if sensed is not None:
+            # the IMU and the magnetometer in one compiled call (sitl.tick: no failure injected)
+            ax, ay, az, gx, gy, gz, mx, my, mz, temp = sensed
+            fields |= FIELDS_IMU | FIELDS_MAG
+        else:
+            ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields = self._sense_models(dyn, q, fields)
+        if t < RESET_PERIOD_US:
+            fields |= FIELDS_RESET
+        hil = HilSensorOut(t, ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields)
+        out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
+        self._last = out
+        return out
+
+    def _sense_models(self, dyn, q, fields: int):
+        """The IMU and magnetometer readings through the Python models (the reference of
+        ``sitl.tick``'s compiled sample, and the path with a failure or fault bias injected)."""
         imu = self.imu.sample(self.imu_dt, dyn.specific_force, dyn.rates)
         if imu is not None:
             ax, ay, az, gx, gy, gz, temp = imu.ax, imu.ay, imu.az, imu.gx, imu.gy, imu.gz, imu.temperature
@@ -434,12 +471,7 @@ class Simulation:
             fields |= FIELDS_MAG
         else:
             mx = my = mz = 0.0
-        if t < RESET_PERIOD_US:
-            fields |= FIELDS_RESET
-        hil = HilSensorOut(t, ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields)
-        out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
-        self._last = out
-        return out
+        return ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields
 
     @property
     def frame_pending(self) -> bool:

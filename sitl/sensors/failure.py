@@ -103,10 +103,12 @@ class NormalStream:
 
     Drawing a batch and handing out floats costs about 0.05 us a draw instead of the
     microsecond of overhead of one `rng.normal()` call, and it is still fully reproducible
-    (the same generator state gives the same sequence).
+    (the same generator state gives the same sequence). The batch is kept as a list (the
+    Python models' reads) and as the numpy array it came from (the compiled tick's reads,
+    `sitl.tick_kernel`): `reserve(count)` makes the next `count` draws one run of it.
     """
 
-    __slots__ = ("_rng", "_buf", "_i", "_batch")
+    __slots__ = ("_rng", "_buf", "_arr", "_i", "_batch")
 
     def __init__(self, rng: np.random.Generator, batch: int = 4096):
         if not isinstance(rng, np.random.Generator):
@@ -114,12 +116,22 @@ class NormalStream:
         self._rng = rng
         self._batch = batch
         self._buf: list[float] = []
+        self._arr = np.zeros(0)
+        self._i = 0
+
+    def _refill(self) -> None:
+        """The next batch, after the draws not yet taken (the sequence is the generator's)."""
+        fresh = self._rng.standard_normal(self._batch)
+        if self._i < len(self._buf):
+            fresh = np.concatenate((self._arr[self._i:], fresh))
+        self._arr = fresh
+        self._buf = fresh.tolist()
         self._i = 0
 
     def next(self) -> float:
         i = self._i
         if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(self._batch).tolist()
+            self._refill()
             i = 0
         self._i = i + 1
         return self._buf[i]
@@ -133,6 +145,16 @@ class NormalStream:
             return self._buf[i:j]
         nxt = self.next
         return [nxt() for _ in range(count)]
+
+    def reserve(self, count: int):
+        """``(array, i)``: the next ``count`` draws are ``array[i:i + count]``; the reader then
+        calls ``skip(count)``. Exactly the draws ``take(count)`` would return."""
+        if self._i + count > len(self._buf):
+            self._refill()
+        return self._arr, self._i
+
+    def skip(self, count: int) -> None:
+        self._i += count
 
 
 def check_finite(name: str, *values: float) -> None:

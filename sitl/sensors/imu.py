@@ -139,20 +139,51 @@ class Imu(FailureMixin):
         self._std = (c.accel_std,) * 3 + (c.gyro_std,) * 3
         self._walk_density = (c.accel_bias_walk,) * 3 + (c.gyro_bias_walk,) * 3
         self._range = (c.accel_range,) * 3 + (c.gyro_range,) * 3
+        # the compiled tick (sitl.tick) keeps this state in an array while it samples; True:
+        # the array holds the latest (``_sync`` brings it back before any Python reads it)
+        self.kernel_state = None
+        self.in_kernel = False
+
+    def _sync(self) -> None:
+        """The compiled tick's state (``sitl.tick_kernel``'s I array) back into this object, with
+        its last reading as the one a FREEZE repeats."""
+        self.in_kernel = False
+        v = self.kernel_state.tolist()
+        self._t, self._temp = v[0], v[1]
+        self._walk = v[2:8]
+        # NaN: no reading yet (kernel_load found none and no compiled sample was taken)
+        self._inject._last = None if v[8] != v[8] else ImuSample(v[8], v[9], v[10], v[11], v[12], v[13], v[1])
+
+    def kernel_load(self):
+        """The compiled tick's I array holding this object's state, which it owns from now on."""
+        if not self.in_kernel:
+            last = self._inject._last
+            if last is None:
+                last = ImuSample(*(math.nan,) * 6, self._temp)
+            self.kernel_state[:] = (self._t, self._temp, *self._walk, last.ax, last.ay, last.az, last.gx, last.gy,
+                                    last.gz)
+            self.in_kernel = True
+        return self.kernel_state
 
     @property
     def temperature(self) -> float:
         """Die temperature of the latest sample [degC]."""
+        if self.in_kernel:
+            self._sync()
         return self._temp
 
     def bias(self) -> tuple[float, ...]:
         """The true current bias ax..gz (for tests and ground-truth logs)."""
+        if self.in_kernel:
+            self._sync()
         dT = self._temp - self.cfg.temperature_ref_c
         return tuple(self._bias0[i] + self._tempco[i] * dT + self._walk[i] for i in range(6))
 
     def sample(self, dt: float, specific_force_b, rates_b, temperature_c: float | None = None) -> ImuSample | None:
         """Advance the bias state by dt [s] and return a reading of the true specific force
         [m/s^2] and body rates [rad/s] (body FRD), or None while the IMU is stopped."""
+        if self.in_kernel:
+            self._sync()
         fx, fy, fz = specific_force_b
         p, q, r = rates_b
         if not math.isfinite(dt + fx + fy + fz + p + q + r):   # the usual case costs one test

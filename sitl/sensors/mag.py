@@ -48,8 +48,27 @@ class Magnetometer(FailureMixin):
         self.disturbance_ned = (0.0, 0.0, 0.0)
         self.disturbance_body = (0.0, 0.0, 0.0)
         self._inject = FailureInjector(tuple_add, (0.0, 0.0, 0.0))
+        # the compiled tick (sitl.tick) writes its readings into an array of 3; True: the
+        # array holds the latest, which a FREEZE after it repeats (``_sync``)
+        self.kernel_state = None
+        self.in_kernel = False
+
+    def _sync(self) -> None:
+        self.in_kernel = False
+        v = self.kernel_state.tolist()
+        self._inject._last = None if v[0] != v[0] else (v[0], v[1], v[2])
+
+    def kernel_load(self):
+        """The compiled tick's array of the last reading (NaN: none yet), owned by it from now on."""
+        if not self.in_kernel:
+            last = self._inject._last
+            self.kernel_state[:] = last if last is not None else (math.nan,) * 3
+            self.in_kernel = True
+        return self.kernel_state
 
     def sample(self, quaternion, field_ned=DEFAULT_FIELD_NED) -> tuple[float, float, float] | None:
+        if self.in_kernel:
+            self._sync()
         q = check_quaternion(quaternion)
         bn, be, bd = field_ned
         if not math.isfinite(bn + be + bd):
