@@ -115,16 +115,6 @@ def in_process_costs(seconds: float) -> None:
 
     vehicle, world = load_vehicle(), load_world()
     sim = Simulation(vehicle, world, 1)
-    camera_time = [0.0]
-    render = sim._camera_frame
-
-    def timed_camera(t, q):
-        t0 = time.perf_counter()
-        out = render(t, q)
-        camera_time[0] += time.perf_counter() - t0
-        return out
-
-    sim._camera_frame = timed_camera
     ap_port, ctl_port = free_ports(2)
     ap = AutopilotLink(f"udpin:127.0.0.1:{ap_port}")
     ctl = ControlLink(f"udpin:127.0.0.1:{ctl_port}", sim.params, lambda plan: None, world.origin)
@@ -157,7 +147,7 @@ def in_process_costs(seconds: float) -> None:
             peer_ap.recv()
             peer_gcs.recv()
     sim_s = ticks / 250.0
-    t_cam = camera_time[0]
+    t_cam = sim.camera_s           # the frames' render and search (Simulation's own timer)
     t_sens = t_sample - t_cam
     total = t_phys + t_sample + t_link
     print(f"in-process, {sim_s:g} s simulated ({sim.substeps} physics steps per IMU tick, "

@@ -23,9 +23,16 @@ station, the other flight of a sweep) or burns a core for nothing.
   back-off lasts ``backoff`` waits, doubling (up to ``max_backoff``) each time it is
   entered again without a good window in between; then it probes spinning again.
 
+``wait(timeout, work=fn)`` first uses the wait for ``fn``: one step of work the caller would
+otherwise do later (``fn()`` returns True while more is left; quad-sitl renders its camera
+frame this way, docs/sitl.md), a poll of the sockets before each step, so the data is noticed
+at most one step late. Then, the work done, it spins and blocks as above; the hand-off time
+it learns still counts from the call, so the budget does not depend on the work.
+
 Waits and outcomes are counted in ``stats`` (``hit``: data during the spin; ``miss``: the
 budget ran out, then blocked; ``block``: no spin tried; ``contended``: a spin abandoned
-because the CPU was taken; ``timeout``: nothing within ``timeout``).
+because the CPU was taken; ``timeout``: nothing within ``timeout``; ``work``: data found
+between two steps of work; ``steps``: the steps of work run).
 """
 from __future__ import annotations
 
@@ -63,7 +70,8 @@ class SpinWait:
         self.max_backoff = int(max_backoff)
         self.budget_s = self.max_spin_s          # before anything is learnt: the whole budget
         self.ready: list[int] = []               # the sockets found readable by the last wait
-        self.stats = {"hit": 0, "miss": 0, "block": 0, "contended": 0, "timeout": 0, "backoffs": 0}
+        self.stats = {"hit": 0, "miss": 0, "block": 0, "contended": 0, "timeout": 0, "backoffs": 0, "work": 0,
+                      "steps": 0}
         self._poll = select.poll()
         for fd in self.fds:
             self._poll.register(fd, select.POLLIN)
@@ -81,14 +89,32 @@ class SpinWait:
         """True if the next wait will spin (not backed off, a budget > 0)."""
         return self._backoff_left == 0 and self.budget_s > 0.0
 
-    def wait(self, timeout: float) -> bool:
+    def wait(self, timeout: float, work=None) -> bool:
         """Wait up to ``timeout`` s until one of the sockets is readable; True if one is.
-        ``ready`` then lists the readable ones (the caller needs no second select)."""
+        ``ready`` then lists the readable ones (the caller needs no second select).
+        ``work``: a step of work to run while nothing is readable, until it returns False
+        (module docstring); it runs whatever the budget or a back-off (it is no spin)."""
         clock = self._clock
         t0 = clock()
         if timeout <= 0.0:
             self.ready = [fd for fd, _ in self._poll.poll(0)]
             return bool(self.ready)
+        if work is not None:
+            poll = self._poll.poll
+            steps = 0
+            while True:
+                events = poll(0)
+                if events:
+                    self.ready = [fd for fd, _ in events]
+                    self.stats["work"] += 1
+                    self.stats["steps"] += steps
+                    # a hand-off time like any other (not a spin: no hit or miss to count)
+                    self._learn(clock() - t0, spun=False, missed=False)
+                    return True
+                steps += 1
+                if not work():
+                    break
+            self.stats["steps"] += steps
         budget = min(self.budget_s, timeout)
         spun = False
         if self._backoff_left > 0:

@@ -44,7 +44,8 @@ AUTOPILOT_LINK_ID, CONTROL_LINK_ID = 1, 2   # MAVLink 2 signing link ids of the 
 # measurement behind it); the environment variable overrides it (benchmarks, quad-gcs run's children)
 DEFAULT_SPIN_US = 500.0
 SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
-DEFER_CAMERA_ENV = "QUADTRACK_SITL_DEFER_CAMERA"   # "1": --defer-camera (benchmarks, quad-gcs run's children)
+CAMERA_LATENCY_ENV = "QUADTRACK_SITL_CAMERA_LATENCY_MS"   # --camera-latency-ms (benchmarks, quad-gcs run's children)
+CAMERA_SYNC_ENV = "QUADTRACK_SITL_CAMERA_SYNC"   # "1": --camera-sync
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -102,20 +103,23 @@ class Runner:
     """The main loop: one simulation, its autopilot link and its control link."""
 
     def __init__(self, sim: Simulation, ap: AutopilotLink, ctl: ControlLink, *, speed: float | None = None,
-                 saver: FrameSaver | None = None, spin_s: float = 0.0, defer_camera: bool = False,
+                 saver: FrameSaver | None = None, spin_s: float = 0.0, camera_sync: bool = False,
                  clock=time.monotonic):
         self.sim = sim
         self.ap = ap
         self.ctl = ctl
         self.speed = speed                # None: lockstep
-        # --defer-camera (lockstep only): the camera frame is rendered once the tick's HIL_SENSOR
-        # is out (while the autopilot computes), its LANDING_TARGET sent with the next tick
-        # (docs/sitl.md "The camera frame after the sample")
-        sim.defer_camera = speed is None and defer_camera
         self.saver = saver
         self.spin_s = spin_s
         # --spin-us: the spin budget's cap; the waiter learns the budget from the hand-off times
         self.spinner = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=spin_s) if spin_s > 0.0 else None
+        # lockstep: a captured camera frame (with a camera latency) is rendered and searched in
+        # stages while the loop waits for the echo (Simulation.camera_work, between polls of the
+        # sockets: docs/sitl.md "The camera's latency"); where the loop would not spin (--spin-us 0,
+        # the wait after a resend) a waiter that never spins does it. --camera-sync: none of it,
+        # every frame finished at its publish tick (the same flight: a comparison)
+        self.camera_idle = not camera_sync
+        self._work_waiter = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=0.0)
         self.clock = clock
         self.stop = False
         p = sim.params
@@ -240,23 +244,12 @@ class Runner:
                 if self._t_wake is not None:     # the critical path: echo read -> this sample out
                     ns = int((t2 - self._t_wake) * 1e9)
                     self.critical_path.add(ns)
-                    if out.frame is not None or sim.frame_pending:
+                    if out.frame is not None:    # the ticks that publish a frame
                         self.critical_path_frames.add(ns)
                     self._t_wake = None
                 ls.sent(out.time_usec, clock())
                 # Everything below is for the ground stations and the books: the autopilot is
                 # computing meanwhile (on the other CPU), so it costs the loop nothing there.
-                if sim.frame_pending:
-                    # --defer-camera: the camera frame of this tick (the state has not moved yet),
-                    # rendered while the autopilot computes; its LANDING_TARGET (stamped t, the
-                    # capture) goes with the next tick's datagram, so the autopilot fuses it one
-                    # sample (4 ms) later. With the attitude of that later sample the line of sight
-                    # is misregistered (RMS 0.038 -> 0.077 m measured): off unless the autopilot
-                    # fuses it with the attitude at its stamp (docs/sitl.md)
-                    out = sim.render_frame()
-                    ap.carry_frame(out.frame)
-                    t_cam = perf_counter()
-                    t1 += t_cam - t2             # the render: out of the link's cost, into the sample's
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(out)
                 t3 = perf_counter()
@@ -270,10 +263,15 @@ class Runner:
             # Wait for the echo: right after a new sample an adaptive spin (--spin-us, mavio.spin:
             # it saves the VM's sleep and cross-CPU wake-up when the autopilot answers fast, and
             # backs off to blocking when it does not pay), else block in select.
+            # A captured camera frame's stages run first, between polls (the echo is noticed
+            # at most one stage late).
             now = clock()
             wait = ls.time_to_resend(now)
             if wait > 0.0:
-                if fresh and self.spinner is not None:
+                if self.camera_idle and sim.camera_work_pending:
+                    waiter = self.spinner if fresh and self.spinner is not None else self._work_waiter
+                    waiter.wait(min(wait, IDLE_WAIT_S), sim.camera_work)
+                elif fresh and self.spinner is not None:
                     self.spinner.wait(min(wait, IDLE_WAIT_S))
                 else:
                     self._wait(wait)
@@ -306,9 +304,11 @@ class Runner:
             return "no simulated time"
         cam = self.sim.camera_s
         ms = 1e3 / sim_s
-        return (f"physics {self.cost_physics * ms:.1f} ms, sensors {(self.cost_sample - cam) * ms:.1f} ms, "
-                f"camera {cam * ms:.1f} ms ({self.sim.frame_index} frames, {self.sim.frames_skipped} not drawn), link {self.cost_link * ms:.1f} ms "
-                f"per simulated s")
+        idle = self.sim.camera_idle_s
+        return (f"physics {self.cost_physics * ms:.1f} ms, sensors {(self.cost_sample - cam + idle) * ms:.1f} ms, "
+                f"camera {cam * ms:.1f} ms (of it {idle * ms:.1f} ms in {self.sim.camera_idle_stages} stages while "
+                f"waiting; {self.sim.frame_index} frames, {self.sim.frames_skipped} not drawn), "
+                f"link {self.cost_link * ms:.1f} ms per simulated s")
 
     def _run_free(self) -> None:
         sim, ap, clock = self.sim, self.ap, self.clock
@@ -405,12 +405,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
                          "to the hand-off times and backs off when spinning does not pay (mavio.spin; default "
                          f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV})")
-    ap.add_argument("--defer-camera", action="store_true",
-                    default=os.environ.get(DEFER_CAMERA_ENV, "") == "1",
-                    help="lockstep: render a camera frame after its tick's HIL_SENSOR is out, while the autopilot "
-                         "computes, and send its LANDING_TARGET (stamped with the capture time) before the next "
-                         "HIL_SENSOR; for an autopilot that fuses a LANDING_TARGET with the attitude of its time "
-                         f"stamp (docs/sitl.md; default off, or ${DEFER_CAMERA_ENV}=1)")
+    ap.add_argument("--camera-latency-ms", type=_latency, metavar="MS", default=os.environ.get(CAMERA_LATENCY_ENV),
+                    help="the camera's latency, capture to LANDING_TARGET (stamped with the capture time): sets "
+                         "SIM_CAM_LAT_MS at start (default: the vehicle file's [camera] latency_ms, or "
+                         f"${CAMERA_LATENCY_ENV}); lockstep renders the frame meanwhile, while waiting for the echo")
+    ap.add_argument("--camera-sync", action="store_true", default=os.environ.get(CAMERA_SYNC_ENV, "") == "1",
+                    help="lockstep: no camera work while waiting for the echo, each frame finished at its publish "
+                         f"tick (the same flight; for comparison; or ${CAMERA_SYNC_ENV}=1)")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
@@ -425,6 +426,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="--board: send each frame's LANDING_TARGET there as the camera node (system 1, "
                          "component 100) would, e.g. udpout:127.0.0.1:14580")
     return ap
+
+
+def _latency(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--camera-latency-ms needs milliseconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 200.0):
+        raise argparse.ArgumentTypeError(f"--camera-latency-ms must be in [0, 200], got {text!r}")
+    return v
 
 
 def _heading(text: str) -> float:
@@ -456,6 +467,8 @@ def main(argv: list[str] | None = None) -> int:
         seed = args.seed if args.seed is not None else 0
         params = SimParams({"SIM_SEED": seed, "SIM_TGT_SPEED": world.target.speed_mps,
                             "SIM_FLOOR_TEX": 1.0 if world.floor_textured else 0.0})
+        if args.camera_latency_ms is not None:
+            params.set("SIM_CAM_LAT_MS", args.camera_latency_ms)
         sim = Simulation(vehicle, world, seed, params)
     except ConfigError as exc:
         _log(str(exc))
@@ -524,7 +537,7 @@ def main(argv: list[str] | None = None) -> int:
     if saver is not None:
         sim.full_frames = True      # saved frames are whole (otherwise only the tracking window is drawn)
     runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6,
-                    defer_camera=args.defer_camera)
+                    camera_sync=args.camera_sync)
 
     def on_signal(signum, frame):
         runner.stop = True

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from autopilot.vision.extractor import run_stages
 from autopilot.vision.features import ARROW_POLYGON
 from autopilot.vision.pinhole import CameraIntrinsics, ground_to_image_homography, rotation_matrix
 from sitl.sensors.failure import Failure, FailureMixin, FailureInjector, check_finite, check_quaternion, validate_ranges
@@ -54,6 +55,8 @@ class CameraConfig:
     floor_period_m: float = _f(3.0, 0.5, 50.0, "the floor texture repeats every this many metres")
     texture_px_per_m: float = _f(200.0, 20.0, 1000.0, "floor texture resolution [texels/m]")
     seed: int = _f(7, 0, 2**31 - 1, "seed of the floor texture")
+    latency_ms: float = _f(0.0, 0.0, 200.0, "capture to detection: a frame's LANDING_TARGET (stamped with the "
+                                            "capture time) is published this much later [ms]; SIM_CAM_LAT_MS")
 
     def __post_init__(self):
         validate_ranges(self)
@@ -201,7 +204,22 @@ class CameraRenderer(FailureMixin):
 
     def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
                roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None) -> np.ndarray | None:
-        """One frame (H, W, 3) uint8 BGR; None while the camera is stopped.
+        """One frame (H, W, 3) uint8 BGR; None while the camera is stopped: ``render_stages``
+        run through at once."""
+        return run_stages(self.render_stages(vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading,
+                                             roi=roi, _noise_index=_noise_index))
+
+    def render_stages(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
+                      roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None):
+        """``render`` in stages: a generator that yields (nothing) between the frame's parts (the
+        homography, the warp, the horizon and the arrow, the noise; each a few tens of
+        microseconds) and returns the frame (``StopIteration.value``; ``run_stages``). quad-sitl
+        runs one stage at a time while it waits for the autopilot's echo (docs/sitl.md "The
+        camera's latency"); the stages touch the renderer's state (its noise stream, its window
+        buffer) in the order ``render`` does, so a frame rendered in stages is the same frame,
+        provided nothing else renders in between.
+
+        One frame (H, W, 3) uint8 BGR; None while the camera is stopped.
 
         ``roi`` = (x0, y0, x1, y1): render only that rectangle of the frame (floor, horizon,
         arrow, noise), the rest black. The pixels are the full frame's, except that the
@@ -246,6 +264,7 @@ class CameraRenderer(FailureMixin):
         # nearest texel: the floor is 1-2 texels per pixel at flight height and carries no
         # green, so bilinear filtering bought looks only, at twice the cost of the whole frame
         border = self._border_mode(h_idx)
+        yield
         if roi is None:
             frame = cv2.warpPerspective(self.texture, h_idx, (W, H), flags=cv2.INTER_NEAREST, borderMode=border)
         else:
@@ -257,6 +276,7 @@ class CameraRenderer(FailureMixin):
             frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, shift @ h_idx, (x1 - x0, y1 - y0),
                                                       flags=cv2.INTER_NEAREST, borderMode=border)
             dirty = roi
+        yield
         if self._paint_above_horizon(frame, q, pd) and roi is not None:
             dirty = (0, 0, W, H)
         if target_pos_ned is not None:
@@ -267,6 +287,7 @@ class CameraRenderer(FailureMixin):
                 dirty = (min(dirty[0], box[0]), min(dirty[1], box[1]), max(dirty[2], box[2]), max(dirty[3], box[3]))
         if roi is not None:
             self._dirty = dirty
+        yield
         if self._noise and self.noise_scale > 0.0:
             index = int(self._rng.integers(len(self._noise))) if _noise_index is None else _noise_index
             pos, neg = self._noise[index]

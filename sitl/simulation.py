@@ -8,7 +8,9 @@ One IMU period at simulated time t (``time_usec``):
    state at t: optical flow, rangefinder, camera frame (rendered, the onboard extractor run
    on it, turned into LANDING_TARGET fields), battery, truth, and the HIL_SENSOR of t (the
    app sends them in that order, HIL_SENSOR last). ``sample()`` is idempotent for a given t
-   (a lockstep resend does not draw new noise).
+   (a lockstep resend does not draw new noise). With a camera latency the frame of t is a
+   frame captured earlier (its ``time_usec``, its pose), rendered in between by
+   ``camera_work()`` or at the latest here.
 2. ``advance(commands, armed)`` integrates ``physics_hz / imu_hz`` physics steps with the
    motor commands (zero unless ``armed``), the wind sampled once per IMU period (Dryden
    turbulence has no content near 125 Hz, so holding it over 4 ms is exact enough), the
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass
 from time import perf_counter
 from typing import Any, Sequence
@@ -48,7 +51,7 @@ from sitl.target import GroundTarget
 from sitl.wind import WindModel
 from sitl.world import WorldConfig
 
-__all__ = ["Simulation", "TickOutput", "HilSensorOut", "FlowOut", "RangeOut", "BatteryOut", "FrameOut",
+__all__ = ["Simulation", "TickOutput", "HilSensorOut", "FlowOut", "RangeOut", "BatteryOut", "FrameOut", "CameraCapture",
            "TruthOut", "ned_to_geodetic", "FIELDS_IMU", "FIELDS_MAG", "FIELDS_TEMPERATURE", "FIELDS_RESET",
            "RESET_PERIOD_US"]
 
@@ -60,6 +63,9 @@ FIELDS_RESET = 1 << 31       # bit 31: the simulation (re)started: re-initialise
 RESET_PERIOD_US = 100_000    # the reset bit is set on the samples of the first 0.1 s
 
 _EARTH_RADIUS = 6378137.0    # WGS-84 equatorial radius [m]
+# the SIM_* parameters a camera frame is rendered with (apply_param finishes the frames in
+# flight before one of them changes)
+_CAMERA_SETTINGS = frozenset(("SIM_NOISE_SCALE", "SIM_CAM_FAIL", "SIM_FAIL_BIAS", "SIM_FLOOR_TEX"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +116,30 @@ class FrameOut:
     landing_target: dict | None         # LANDING_TARGET fields (landing_target_send kwargs, no time)
     position: tuple[float, float, float]          # vehicle NED at capture [m]
     quaternion: tuple[float, float, float, float]  # vehicle attitude at capture
+
+
+@dataclass(frozen=True, slots=True)
+class CameraCapture:
+    """What a camera frame sees, taken at its capture tick: the frame is rendered from this
+    (later, with a camera latency), never from the live state."""
+    time_usec: int
+    position: tuple[float, float, float]            # vehicle NED [m]
+    quaternion: tuple[float, float, float, float]   # vehicle attitude (body -> NED)
+    target_position: tuple[float, float, float]     # NED of the arrow's area centroid [m]
+    target_heading: float                           # rad from north toward east
+
+
+class _CameraJob:
+    """A captured frame on its way to publication: its stages (a generator, started when the
+    first one runs), then the finished frame."""
+    __slots__ = ("capture", "publish_us", "stages", "done", "frame")
+
+    def __init__(self, capture: CameraCapture, publish_us: int):
+        self.capture = capture
+        self.publish_us = publish_us      # the first tick at or after this publishes it
+        self.stages = None
+        self.done = False
+        self.frame: FrameOut | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,11 +251,16 @@ class Simulation:
         self._tracker = TargetTracker()
         # True: every frame rendered whole (--save-frames); False: the tracking window only
         self.full_frames = False
-        # True (quad-sitl in lockstep): a due camera frame is not rendered in sample() but by
-        # render_frame(), which the app calls once the tick's HIL_SENSOR is out, so the render
-        # overlaps the autopilot's turn instead of delaying the sample (docs/sitl.md)
-        self.defer_camera = False
-        self._frame_due = False
+        # The camera's latency (the vehicle file's [camera] latency_ms, or SIM_CAM_LAT_MS): a
+        # frame captured at tick t is published (its LANDING_TARGET stamped t) at the first tick
+        # at or after t + latency; in between it is rendered and searched in stages, by
+        # camera_work() in quad-sitl's idle time, and what is left at the publish tick there
+        # (docs/sitl.md "The camera's latency"). 0: rendered and published at its capture tick.
+        self._camera_cfg = cam_cfg
+        self.camera_latency_us = int(round(cam_cfg.latency_ms * 1000.0))
+        self._camera_jobs: deque[_CameraJob] = deque()   # captured, not yet published, oldest first
+        self.camera_idle_stages = 0  # stages run by camera_work() (idle time), and their seconds
+        self.camera_idle_s = 0.0
         self.target_length = world.target_length
         tgt = world.target
         self.target = GroundTarget(tgt.north_m, tgt.east_m, math.radians(tgt.heading_deg), tgt.speed_mps)
@@ -266,10 +301,19 @@ class Simulation:
     def apply_param(self, name: str, value: float) -> None:
         """Make a ``SIM_*`` value effective now."""
         p = self.params
+        if name in _CAMERA_SETTINGS:
+            # frames captured before the change are finished now, with the settings of their
+            # capture (the same frames whenever their stages would have run: the flight does not
+            # depend on the wall clock)
+            self.finish_camera_work()
         if name in ("SIM_WIND_N", "SIM_WIND_E", "SIM_WIND_D"):
             self.wind.set_steady(p["SIM_WIND_N"], p["SIM_WIND_E"], p["SIM_WIND_D"])
         elif name == "SIM_GUST":
             self.wind.set_gust(value)
+        elif name == "SIM_CAM_LAT_MS":
+            # a negative value: the vehicle file's; frames in flight keep their publish ticks
+            ms = self._camera_cfg.latency_ms if value < 0.0 else value
+            self.camera_latency_us = int(round(ms * 1000.0))
         elif name == "SIM_NOISE_SCALE":
             for s in (self.imu, self.mag, self.rangefinder, self.flow, self.camera):
                 s.noise_scale = value
@@ -352,8 +396,6 @@ class Simulation:
 
     def advance(self, commands: Sequence[float], armed: bool) -> None:
         """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
-        if self._frame_due:
-            self.render_frame()              # a deferred frame is of the state at t: before it moves
         if self._prepared_us == self.time_usec:
             wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
         else:
@@ -429,13 +471,17 @@ class Simulation:
             if fs is not None:
                 flow_out = FlowOut(t, fs)
         frame_out = None
+        jobs = self._camera_jobs
         if self._camera_stream.due(t):
-            if self.defer_camera:
-                self._frame_due = True       # render_frame(), after the sample is out
-            else:
-                t_cam = perf_counter()
-                frame_out = self._camera_frame(t, q)
-                self.camera_s += perf_counter() - t_cam
+            # the capture: the pose the frame sees, now; its pixels and features may come later
+            tgt = self.target
+            publish = t + self.camera_latency_us
+            if jobs:
+                publish = max(publish, jobs[-1].publish_us + self.imu_period_us)   # one a tick, in order
+            jobs.append(_CameraJob(CameraCapture(t, dyn.position, q, (tgt.north, tgt.east, 0.0), tgt.heading),
+                                   publish))
+        if jobs and jobs[0].publish_us <= t:
+            frame_out = self._publish_frame()
         bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
         truth = self._truth(t) if self._truth_stream.due(t) else None
 
@@ -473,34 +519,72 @@ class Simulation:
             mx = my = mz = 0.0
         return ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields
 
+    # ------------------------------------------------------------------ the camera's frames
     @property
-    def frame_pending(self) -> bool:
-        """True if this tick's camera frame is due and not yet rendered (``defer_camera``)."""
-        return self._frame_due
+    def camera_work_pending(self) -> bool:
+        """True while a captured frame is not yet rendered and searched (``camera_work``)."""
+        jobs = self._camera_jobs
+        return bool(jobs) and not jobs[-1].done       # frames finish in order: the newest is last
 
-    def render_frame(self) -> TickOutput | None:
-        """Render the current tick's deferred camera frame (``defer_camera``) from the state at
-        t, as ``sample()`` would have; returns the tick's output with the frame in it (what
-        ``sample()`` returns from now on, a resend included). The same frame, features and
-        noise draws as an undeferred one (the camera has its own noise stream): only its
-        LANDING_TARGET leaves later. Without a pending frame: the sample as it was."""
-        last = self._last
-        if not self._frame_due:
-            return last
-        self._frame_due = False
-        t_cam = perf_counter()
-        frame = self._camera_frame(self.time_usec, self.dynamics.quaternion)
-        self.camera_s += perf_counter() - t_cam
-        if frame is None or last is None:
-            return last
-        out = dataclasses.replace(last, frame=frame)
-        self._last = out
-        return out
+    def camera_work(self) -> bool:
+        """Run one stage (a few tens of microseconds: the warp, the arrow, the noise, the
+        greenness, the contours, the moments...) of the oldest captured frame not yet finished;
+        True while work remains. quad-sitl calls it between polls of its socket while it waits
+        for the autopilot's echo, so the frame's work leaves the lockstep's critical path; what
+        is not done by the frame's publish tick is finished there (``sample``). The stages read
+        only the capture and the camera's own sequential state (its noise stream, the tracker),
+        so when they run changes nothing in the frame."""
+        for job in self._camera_jobs:
+            if not job.done:
+                break
+        else:
+            return False
+        t0 = perf_counter()
+        self._run_stage(job)
+        dt = perf_counter() - t0
+        self.camera_s += dt
+        self.camera_idle_s += dt
+        self.camera_idle_stages += 1
+        return not self._camera_jobs[-1].done
 
-    def _camera_frame(self, t: int, q) -> FrameOut | None:
-        tgt = self.target
+    def finish_camera_work(self) -> None:
+        """Render and search every captured frame now (they are still published at their ticks)."""
+        for job in self._camera_jobs:
+            if not job.done:
+                t0 = perf_counter()
+                while not job.done:
+                    self._run_stage(job)
+                self.camera_s += perf_counter() - t0
+
+    def _run_stage(self, job: _CameraJob) -> None:
+        if job.stages is None:
+            job.stages = self._camera_frame_stages(job.capture)
+        try:
+            next(job.stages)
+        except StopIteration as finished:
+            job.frame = finished.value
+            job.done = True
+            job.stages = None
+
+    def _publish_frame(self) -> FrameOut | None:
+        """The oldest captured frame, finished now if its stages are not all done (in order:
+        older frames first); None when the camera gave no frame (stopped)."""
+        jobs = self._camera_jobs
+        job = jobs[0]
+        if not job.done:
+            t0 = perf_counter()
+            while not job.done:
+                self._run_stage(job)
+            self.camera_s += perf_counter() - t0
+        jobs.popleft()
+        return job.frame
+
+    def _camera_frame_stages(self, cap: CameraCapture):
+        """The frame of ``cap``, rendered and searched, as a generator of stages (returns the
+        FrameOut, or None when the camera is stopped)."""
         cam, tracker = self.camera, self._tracker
-        pose = (self.dynamics.position, q, (tgt.north, tgt.east, 0.0), tgt.heading)
+        t, q = cap.time_usec, cap.quaternion
+        pose = (cap.position, q, cap.target_position, cap.target_heading)
         # The extractor takes its moments on the floor plane given the floor's normal in the
         # body frame (removes the perspective bias of tilted views). A real camera node gets it
         # from its attitude estimate; here the true attitude stands in (a 2 degree error would
@@ -519,19 +603,19 @@ class Simulation:
             self.frames_skipped += 1
             index = self.frame_index
             self.frame_index += 1
-            return FrameOut(t, index, None, None, None, self.dynamics.position, q)
+            return FrameOut(t, index, None, None, None, cap.position, q)
         if window is not None:
             # only the extractor's tracking window is rendered (the features are those of the
             # whole frame: the window search reads nothing else); a miss renders everything
-            image = cam.render(*pose, roi=window)
+            image = yield from cam.render_stages(*pose, roi=window)
             if image is None:
                 return None  # camera stopped: no frame at all
-            features = tracker.search_window(image, intr=self.intrinsics, down_body=down)
+            features = yield from tracker.search_window_stages(image, intr=self.intrinsics, down_body=down)
         if features is None:
-            image = cam.render(*pose)
+            image = yield from cam.render_stages(*pose)
             if image is None:
                 return None
-            features = tracker.full_search(image, intr=self.intrinsics, down_body=down)
+            features = yield from tracker.full_search_stages(image, intr=self.intrinsics, down_body=down)
         if features is not None and self.camera_bias_on and self.camera_bias_px != 0.0:
             b = self.camera_bias_px
             features = dataclasses.replace(features, u=features.u + b, v=features.v + b,
@@ -539,7 +623,7 @@ class Simulation:
         lt = landing_target_fields(features, self.intrinsics, self.target_length) if features is not None else None
         index = self.frame_index
         self.frame_index += 1
-        return FrameOut(t, index, image, features, lt, self.dynamics.position, q)
+        return FrameOut(t, index, image, features, lt, cap.position, q)
 
     def _truth(self, t: int) -> TruthOut:
         dyn = self.dynamics

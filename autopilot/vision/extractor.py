@@ -88,17 +88,40 @@ def extract_target(image_bgr: np.ndarray, cfg: ExtractorConfig = DEFAULT_EXTRACT
     about 1.5 px for a 0.2 m arrow at 1 m and 20 degrees of roll and pitch).  Without it
     the floor is assumed parallel to the image plane (exact when level).
     """
+    _check_image(image_bgr, intr, down_body)
+    return _extract(image_bgr, None, cfg, intr, down_body)[0]
+
+
+def _check_image(image_bgr, intr, down_body) -> None:
     if down_body is not None and intr is None:
         raise ValueError("extract_target: down_body needs the camera intrinsics (intr=...)")
     if not isinstance(image_bgr, np.ndarray) or image_bgr.ndim != 3 or image_bgr.shape[2] != 3 \
             or image_bgr.dtype != np.uint8:
         raise ValueError("extract_target needs an (H, W, 3) uint8 BGR image, got "
                          f"{getattr(image_bgr, 'shape', None)} {getattr(image_bgr, 'dtype', type(image_bgr).__name__)}")
-    return _extract(image_bgr, None, cfg, intr, down_body)[0]
+
+
+def run_stages(stages):
+    """Run a staged computation (a generator such as ``TargetTracker.search_window_stages``)
+    to its end; its return value."""
+    try:
+        while True:
+            next(stages)
+    except StopIteration as done:
+        return done.value
 
 
 def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_body):
-    """Steps 1-6 on the image or on ``window`` = (x0, y0, x1, y1) of it.
+    """``_extract_stages`` run through at once."""
+    return run_stages(_extract_stages(image_bgr, window, cfg, intr, down_body))
+
+
+def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_body):
+    """Steps 1-6 on the image or on ``window`` = (x0, y0, x1, y1) of it, as a generator that
+    yields between its parts (the greenness; the threshold and contours; the weights and
+    moments) so a caller can do them one at a time in idle moments (quad-sitl, while it waits
+    for the autopilot); it reads nothing but its arguments, so the result is the same
+    however the parts are spread out.
 
     Returns (features | None, complete): ``complete`` is False when the largest blob of the
     window touches one of its inner edges (it may go on outside; only a full search can tell).
@@ -113,10 +136,12 @@ def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_bod
         wx0, wy0, wx1, wy1 = window
         view = image_bgr[wy0:wy1, wx0:wx1]
     g = greenness(view)
+    yield
     _, mask = cv2.threshold(g, cfg.min_greenness, 255, cv2.THRESH_BINARY)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return None, True
+    yield
     # the usual case is one blob: no area to compare (contourArea's call costs ~10 us cold)
     best = contours[0] if len(contours) == 1 else max(contours, key=cv2.contourArea)
     x, y, w, h = cv2.boundingRect(best)        # window coordinates
@@ -194,11 +219,17 @@ class TargetTracker:
         """The target found complete inside the window (the window follows it), or None: no
         window, or a miss (then only ``full_search`` can tell; the window is kept for it).
         Reads nothing of the image outside the window."""
+        return run_stages(self.search_window_stages(image_bgr, intr=intr, down_body=down_body))
+
+    def search_window_stages(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
+                             down_body=None):
+        """``search_window`` as a generator of stages (``_extract_stages``); returns its result.
+        The tracker's state moves at the last stage, so searches must not interleave."""
         H, W = image_bgr.shape[:2]
         if self.window is None or self.window[2] > W or self.window[3] > H:
             return None
         self.window_searches += 1
-        feat, complete = _extract(image_bgr, self.window, self.cfg, intr, down_body)
+        feat, complete = yield from _extract_stages(image_bgr, self.window, self.cfg, intr, down_body)
         if feat is None or not complete:
             return None
         self._follow(feat, W, H)
@@ -207,8 +238,14 @@ class TargetTracker:
     def full_search(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
                     down_body=None) -> TargetFeatures | None:
         """``extract_target`` on the whole image; the window moves to what it found (or goes)."""
+        return run_stages(self.full_search_stages(image_bgr, intr=intr, down_body=down_body))
+
+    def full_search_stages(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
+                           down_body=None):
+        """``full_search`` as a generator of stages; returns its result."""
         self.full_searches += 1
-        feat = extract_target(image_bgr, self.cfg, intr=intr, down_body=down_body)
+        _check_image(image_bgr, intr, down_body)
+        feat = (yield from _extract_stages(image_bgr, None, self.cfg, intr, down_body))[0]
         if feat is None:
             self.window = None
         else:

@@ -168,3 +168,39 @@ def test_one_taken_cpu_in_a_window_is_no_load(pair):
         _drain(rx)
     assert w.stats["contended"] == 1 and w.stats["hit"] == 7
     assert w.stats["backoffs"] == 0 and w.spinning    # one taken CPU in a window is no loaded machine
+
+
+def test_work_runs_between_polls_until_done_then_the_wait_goes_on(pair):
+    rx, tx = pair
+    steps = []
+
+    def work():                     # three steps of work, nothing arrives meanwhile
+        steps.append(1)
+        return len(steps) < 3
+
+    w = SpinWait([rx.fileno()], max_spin_s=0.0)       # never spins: blocks after the work
+    threading.Timer(0.05, lambda: tx.send(b"echo")).start()
+    t0 = time.monotonic()
+    assert w.wait(2.0, work) is True
+    assert len(steps) == 3 and time.monotonic() - t0 >= 0.04
+    assert w.stats["steps"] == 3 and w.stats["work"] == 0 and w.stats["block"] == 1
+
+
+def test_data_stops_the_work_at_the_next_poll(pair):
+    rx, tx = pair
+    steps = []
+
+    def work():                     # the echo arrives during the second step
+        steps.append(1)
+        if len(steps) == 2:
+            tx.send(b"echo")
+        return True                 # more left: only the data ends the work
+
+    w = SpinWait([rx.fileno()], max_spin_s=0.001)
+    assert w.wait(1.0, work) is True
+    assert len(steps) == 2 and w.ready == [rx.fileno()]
+    assert w.stats["work"] == 1 and w.stats["steps"] == 2 and w.stats["hit"] == w.stats["miss"] == 0
+    _drain(rx)
+    # with the data already there, no work at all
+    tx.send(b"echo")
+    assert w.wait(1.0, work) is True and len(steps) == 2
