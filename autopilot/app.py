@@ -955,6 +955,12 @@ def main(argv=None) -> int:
         ap.close()
         print("quad-autopilot: rejected input: " + ", ".join(f"{k} {v}" for k, v in ap.rejected_input().items()),
               file=sys.stderr, flush=True)
+        c, ekf = ap.ekf.counters, ap.ekf
+        n = c["target_delayed"]
+        print(f"quad-autopilot: camera: {c['target_accepted']} measurements fused, {n} at an earlier capture time "
+              f"(delay mean {ekf.target_delay_sum_s / max(n, 1) * 1e3:.1f} ms, max {ekf.target_delay_max_s * 1e3:.1f} ms); "
+              f"refused: {c['target_late']} older than EKF_TGT_DLY_MAX, {c['target_future']} stamped in the future",
+              file=sys.stderr)
         import resource
 
         rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux

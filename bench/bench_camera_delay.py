@@ -2,9 +2,8 @@
 
 Each flight is ``bench/stack_inprocess.py``'s ``InProcessStack`` (the real Simulation and
 Autopilot over loopback UDP, taking turns in one thread: the same flight for the same seed),
-with every camera frame's LANDING_TARGET (stamped with its capture time, as the simulator
-stamps it) held back ``--delay-ticks`` IMU ticks before it is sent, as a camera with that
-latency would publish it. ``--modes``:
+with the simulated camera's latency (``SIM_CAM_LAT_MS``: a frame captured at tick t is published,
+its LANDING_TARGET stamped t, at the first tick at or after t + latency). ``--modes``:
 
 * ``stamp``: the autopilot as it is: the measurement fused with the state at its capture time;
 * ``now``: the same flight with the stamp dropped (the LANDING_TARGET fused as if captured at
@@ -14,16 +13,14 @@ Printed per flight: the tracking RMS over TRACK (the horizontal distance vehicle
 every tick, the ground station's definition on the simulator's truth), the share of TRACK's
 camera frames with a detection (in view), and the autopilot's camera counters. Figures only.
 
-    python bench/bench_camera_delay.py [--delay-ticks 0 1 8] [--modes stamp now] [--seconds 20] [--seed 1]
+    python bench/bench_camera_delay.py [--latency-ms 0 4 32] [--modes stamp now] [--seconds 20] [--seed 1]
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,12 +31,11 @@ from stack_inprocess import InProcessStack  # noqa: E402
 
 
 class DelayedCameraStack(InProcessStack):
-    """InProcessStack whose frames' LANDING_TARGETs leave ``delay_ticks`` ticks after their capture."""
+    """InProcessStack with a camera latency, recording the tracking error and the frames seen."""
 
-    def __init__(self, delay_ticks: int, stamped: bool = True, **kw):
+    def __init__(self, latency_ms: float, stamped: bool = True, **kw):
         super().__init__(**kw)
-        self.delay_ticks = int(delay_ticks)
-        self._held: deque = deque()            # (tick to send at, frame)
+        self.sim.params.set("SIM_CAM_LAT_MS", float(latency_ms))
         self.track_err: list[float] = []
         self.frames_track = 0
         self.detected_track = 0
@@ -73,11 +69,6 @@ class DelayedCameraStack(InProcessStack):
         if out.frame is not None and self.phase == "track":
             self.frames_track += 1
             self.detected_track += out.frame.landing_target is not None
-        if self.delay_ticks and out.frame is not None:
-            self._held.append((self.ticks + self.delay_ticks, out.frame))
-            out = dataclasses.replace(out, frame=None)
-        if self._held and self._held[0][0] <= self.ticks:
-            link.carry_frame(self._held.popleft()[1])      # its LANDING_TARGET goes before this HIL_SENSOR
         link.send_tick(out)
         self.ap.step(timeout=0.05)
         for msg in link.link.recv():
@@ -93,8 +84,8 @@ class DelayedCameraStack(InProcessStack):
             self._script()
 
 
-def flight(delay_ticks: int, stamped: bool, seconds: float, seed: int) -> dict:
-    stack = DelayedCameraStack(delay_ticks, stamped, seed=seed)
+def flight(latency_ms: float, stamped: bool, seconds: float, seed: int) -> dict:
+    stack = DelayedCameraStack(latency_ms, stamped, seed=seed)
     try:
         t0 = time.perf_counter()
         stack.fly(seconds)
@@ -111,20 +102,20 @@ def flight(delay_ticks: int, stamped: bool, seconds: float, seed: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--delay-ticks", type=int, nargs="+", default=[0, 1, 8])
+    ap.add_argument("--latency-ms", type=float, nargs="+", default=[0.0, 4.0, 32.0])
     ap.add_argument("--modes", nargs="+", choices=("stamp", "now"), default=["stamp", "now"])
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
     ap.add_argument("--seed", type=int, nargs="+", default=[1])
     args = ap.parse_args()
     print(f"{'delay':>9} {'mode':>5} {'seed':>4} {'RMS m':>8} {'in view %':>9} {'accepted':>8} {'rejected':>8} "
           f"{'late':>5} {'future':>6}")
-    for delay in args.delay_ticks:
+    for latency in args.latency_ms:
         for mode in args.modes:
-            if delay == 0 and mode == "now" and "stamp" in args.modes:
+            if latency == 0 and mode == "now" and "stamp" in args.modes:
                 continue            # undelayed, the two are the same flight
             for seed in args.seed:
-                r = flight(delay, mode == "stamp", args.seconds, seed)
-                print(f"{delay * 4:>6} ms {mode:>5} {seed:>4} {r['rms_m']:>8.4f} {r['in_view_pct']:>9.2f} "
+                r = flight(latency, mode == "stamp", args.seconds, seed)
+                print(f"{latency:>6g} ms {mode:>5} {seed:>4} {r['rms_m']:>8.4f} {r['in_view_pct']:>9.2f} "
                       f"{r['accepted']:>8} {r['rejected']:>8} {r['late']:>5} {r['future']:>6}", flush=True)
 
 

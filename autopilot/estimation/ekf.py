@@ -132,7 +132,9 @@ class Ekf:
             + [p.init_target_pos_std ** 2] * 2 + [p.init_target_vel_std ** 2] * 2
         kf.P = np.diag(diag)
         counters = {"predict": 0, "nan_refused": 0, "dt_rejected": 0, "resets": 0,
-                    "target_late": 0, "target_future": 0}
+                    "target_late": 0, "target_future": 0, "target_delayed": 0}
+        self.target_delay_sum_s = 0.0   # over the accepted camera measurements fused at an earlier
+        self.target_delay_max_s = 0.0   # capture time (target_delayed): their delays (diagnostics)
         for k in KINDS:
             counters.update({f"{k}_accepted": 0, f"{k}_rejected": 0, f"{k}_invalid": 0, f"{k}_reset": 0})
         counters["resets"] = self.counters.get("resets", -1) + 1
@@ -733,6 +735,10 @@ class Ekf:
             self._ratios["pos_vert_ratio"] = float(y[2]) ** 2 / (p.target_gate ** 2 * float(S[2, 2]))
         if ok:
             self._t_target = self._t_usec
+            if tau:
+                self.counters["target_delayed"] += 1
+                self.target_delay_sum_s += tau
+                self.target_delay_max_s = max(self.target_delay_max_s, tau)
             if self._target_rel_heading is not None:
                 self._fuse_target_course(self._target_rel_heading, q)
         elif self._rejected_for("target") > p.reset_after_reject_s:
