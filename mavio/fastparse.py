@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from mavio.link import mavlink
 
-__all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "install"]
+__all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "install", "decoder_of"]
 
 try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -130,6 +130,19 @@ class FrameDecoder:
             return Pending(self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component))
         return self._message(frame, end, crc, sig_ok, flags, mlen, src_system, src_component)
 
+    def lone(self, mav, data: bytes):
+        """``decode(mav, data)`` when the datagram ``data`` is exactly one MAVLink 2 frame of
+        this type (flags known, its length its header's): the lockstep's lone sample, without
+        the datagram's framing loop, the dispatch or the frame's copy (``mavio.link``'s
+        ``Link.lone_decoder``); None when it is anything else (the link frames it as before).
+        The same checks, counters and refusals (:class:`FrameRejected`) as ``decode``."""
+        n = len(data)
+        if n < _HEADER_LEN + 2 or data[0] != _V2 or data[2] & ~_SIGNED \
+                or data[1] != n - (_HEADER_LEN + 2 + (_SIG_LEN if data[2] & _SIGNED else 0)) \
+                or (data[7] | (data[8] << 8) | (data[9] << 16)) != self.msg_id:
+            return None
+        return self.decode(mav, data)
+
     def _message(self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component):
         """The checked frame's payload unpacked into its message object."""
         msg_id = self.msg_id
@@ -222,6 +235,8 @@ class ImuFrame:
 
     def message(self):
         decoder, checked = self._checked
+        if type(checked[0]) is bytes:        # a datagram decoded whole (lone): the frame as decode() keeps it
+            checked = (bytearray(checked[0]), *checked[1:])
         m = decoder._message(*checked)
         if self._link_addr is not None:
             m._link_addr = self._link_addr
@@ -244,6 +259,12 @@ class _Dispatch:
             if dec is not None:
                 return dec.decode(self.mav, frame)
         return self.fallback(frame)
+
+
+def decoder_of(mav, msg_class) -> FrameDecoder | None:
+    """The decoder ``install`` put in front of ``mav.decode`` for ``msg_class`` (None: none)."""
+    dispatch = mav.__dict__.get("decode")
+    return dispatch.decoders.get(int(msg_class.id)) if isinstance(dispatch, _Dispatch) else None
 
 
 def install(mav, *msg_classes, deferred=(), records=()) -> None:

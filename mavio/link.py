@@ -131,6 +131,9 @@ class Link:
         self._serial_backoff = _SERIAL_RETRY_S
         if self.endpoint.kind == "serial":
             self.stats.update(lost=0, reopened=0)
+        # lone_decoder(mav, datagram): the message of a datagram that is one frame of the type it
+        # decodes, None for any other datagram (framed as usual); mavio.fastparse.FrameDecoder.lone
+        self.lone_decoder = None
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self._open()
@@ -349,7 +352,9 @@ class Link:
                 else:
                     # A UDP datagram carries whole frames: each is framed here on its own (nothing a
                     # previous truncated or hostile datagram left can swallow the frames of this one)
-                    msgs = self._parse_datagram(data)
+                    msgs = self._parse_lone(data) if self.lone_decoder is not None else None
+                    if msgs is None:
+                        msgs = self._parse_datagram(data)
                     if msgs:
                         self._last_sender = addr
                         if dest is None:
@@ -464,6 +469,30 @@ class Link:
             mav.total_packets_received += len(out)
             stats["rx_frames"] += len(out)
         return out
+
+    def _parse_lone(self, data: bytes) -> list | None:
+        """``_parse_datagram(data)`` for a datagram of one frame that ``lone_decoder`` takes (the
+        lockstep's lone HIL_SENSOR: no framing loop, no copy), with its counts; None otherwise."""
+        if self.tlog is not None:
+            return None                      # a tlog records each frame: the framing loop does it
+        mav = self.mav
+        try:
+            m = self.lone_decoder(mav, data)
+        except Exception:                    # MAVError: CRC, signature, payload
+            m = False
+        if m is None:
+            return None
+        stats = self.stats
+        n = len(data)
+        stats["rx_bytes"] += n
+        mav.total_bytes_received += n
+        if m is False:
+            stats["rx_bad"] += 1
+            mav.total_receive_errors += 1
+            return []
+        mav.total_packets_received += 1
+        stats["rx_frames"] += 1
+        return [m]
 
     def _parse(self, data: bytes) -> list:
         self.stats["rx_bytes"] += len(data)

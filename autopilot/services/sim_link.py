@@ -106,6 +106,8 @@ class SimLink:
         # its HIL_SENSOR as the sample's values (fastparse.ImuFrame: no message object)
         fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED if lockstep else (),
                           records=(mavlink.MAVLink_hil_sensor_message,))
+        # a datagram of the HIL_SENSOR alone (3 of 4 samples) decoded whole, without the framing loop
+        self.link.lone_decoder = fastparse.decoder_of(self.link.mav, mavlink.MAVLink_hil_sensor_message).lone
 
     def fileno(self) -> int:
         return self.link.fileno()

@@ -124,3 +124,101 @@ def test_actuator_framer_writes_pymavlinks_frames(signed):
     rx = _receiver(KEY if signed else None)
     m = rx.decode(bytearray(fast.file.frames[-1]))
     assert m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == 299 * 4000
+
+
+def _datagrams(rng, key):
+    """Lone HIL_SENSOR frames (some corrupted, some signed with another key), two frames in one
+    datagram, other messages, junk and truncated datagrams."""
+    enc, sink = _encoder(key)
+    other, other_sink = _encoder(OTHER_KEY if key is not None else None)
+    frames = _hil_frames(enc, sink, rng, 300)
+    enc.heartbeat_send(2, 12, 0, 0, 0)
+    enc.distance_sensor_send(1000, 5, 400, 100, 0, 0, 25, 0)
+    other.hil_sensor_send(4000, *[0.5] * 13, 0x1FF, 0)
+    out = []
+    for i, f in enumerate(frames):
+        kind = i % 6
+        if kind == 1:
+            b = bytearray(f)
+            b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
+            f = bytes(b)
+        elif kind == 2:
+            f = f + frames[i - 1]
+        elif kind == 3:
+            f = sink.frames[-1] + f            # a range frame before the sample (a datagram of two)
+        elif kind == 4:
+            f = f[:-1] if i % 12 == 4 else b"\x00" + f
+        out.append(f)
+    out += [sink.frames[-2], other_sink.frames[0], frames[0], frames[5]]    # a replay, another key
+    return out
+
+
+def _snapshot(link):
+    mav = link.mav
+    return (dict(link.stats), mav.total_bytes_received, mav.total_packets_received, mav.total_receive_errors,
+            _counters(mav))
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_a_lone_datagram_is_taken_as_the_framing_loop_takes_it(key):
+    from autopilot.services.sim_link import SIM_STREAM
+    from mavio.fastparse import decoder_of, install
+    from mavio.link import Link
+
+    links = []
+    for lone in (False, True):
+        link = Link.__new__(Link)             # the receive side only (no socket): its parsing and counts
+        link.stats = {"rx_frames": 0, "rx_bad": 0, "tx_frames": 0, "rx_bytes": 0, "tx_errors": 0, "rx_foreign": 0}
+        link.tlog = None
+        link.mav = _receiver(key)
+        install(link.mav, *SIM_STREAM, records=(_HIL,))
+        link.lone_decoder = decoder_of(link.mav, _HIL).lone if lone else None
+        links.append(link)
+    generic, fast = links
+    rng = random.Random(5)
+    lone_taken = 0
+    for data in _datagrams(rng, key):
+        a = generic._parse_datagram(data)
+        b = fast._parse_lone(data)
+        if b is None:
+            b = fast._parse_datagram(data)
+        else:
+            lone_taken += 1
+        assert [m.get_type() for m in a] == [m.get_type() for m in b]
+        for x, y in zip(a, b):
+            if type(x) is ImuFrame:
+                assert (x.time_usec, x.fields_updated, bytes(x.get_msgbuf())) == \
+                    (y.time_usec, y.fields_updated, bytes(y.get_msgbuf()))
+                assert all(_same_nan(u, v) for u, v in zip(x.accel + x.gyro + x.mag, y.accel + y.gyro + y.mag))
+                assert type(y.message().get_msgbuf()) is bytearray
+        assert _snapshot(generic) == _snapshot(fast)
+    assert lone_taken > 150 and generic.stats["rx_bad"] > 50
+
+
+def test_sim_link_hands_over_a_lone_sample_over_udp():
+    from autopilot.services.sim_link import SimLink
+    from mavio.link import open_link
+
+    sitl = open_link("udpin:127.0.0.1:0", system=200, component=1)
+    port = sitl._sock.getsockname()[1]
+    ap = SimLink(f"udpout:127.0.0.1:{port}")
+    try:
+        enable_signing(sitl, KEY, 1)
+        enable_signing(ap.link, KEY, 2)
+        ap.send_actuators(0, (0.0,) * 4, False)           # the autopilot speaks first
+        deadline = time.monotonic() + 2.0
+        while not sitl.recv(timeout=0.05) and time.monotonic() < deadline:
+            pass
+        sitl.mav.hil_sensor_send(8000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 0, 0, 0, 0, 0x1FF, 0)
+        got = []
+        while not got and time.monotonic() < deadline:
+            if ap.link.wait(0.05):
+                got = ap.recv()
+        assert len(got) == 1 and type(got[0]) is ImuFrame
+        s = got[0]
+        assert s.time_usec == 8000 and s.fields_updated == 0x1FF and s._link_addr == ap.link._dest
+        assert s.accel == (pytest.approx(0.1), pytest.approx(0.2), pytest.approx(-9.8))
+        assert s.message().get_signed() and ap.link.stats["rx_frames"] == 1
+    finally:
+        ap.close()
+        sitl.close()
