@@ -35,6 +35,8 @@ from autopilot.estimation.types import NavEstimate
 __all__ = ["NavigatorConfig", "Navigator", "control_input", "camera_lead"]
 
 _CUT = ControlSetpoint("level", thrust_cut=True)
+_NO_LEAD = (0.0, 0.0, 1.0)      # camera_lead's answer for a gain <= 0
+_ZERO2 = (0.0, 0.0)             # ControlSetpoint's default acc_ff_ne
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,15 +168,17 @@ class Navigator:
                     yaw_sp = ref.yaw
                     att_ff = (ref.roll, ref.pitch)
                     self._hold_yaw = ref.yaw
+                    # the lead is off by default (TRK_LEAD_GAIN 0: camera_lead returns no offset)
                     dn, de, scale = camera_lead(ref.accel_ne, ref.curvature, cfg.track_height, cfg.gravity,
-                                                cfg.lead_gain, cfg.lead_tilt)
+                                                cfg.lead_gain, cfg.lead_tilt) if cfg.lead_gain > 0.0 else _NO_LEAD
                     if scale != 1.0 or dn or de:
                         err = (rel[0] + dn, rel[1] + de)
                         vff = (tv[0] * scale, tv[1] * scale)
                         att_ff = tilt_for_acceleration(ref.accel_ne[0] * scale, ref.accel_ne[1] * scale, 0.0,
                                                        ref.yaw, cfg.gravity, cfg.tilt_max)
-            return ControlSetpoint("track", pos_err_ne=err, vel_ff_ne=vff,
-                                   height_sp=cfg.track_height, yaw_sp=yaw_sp, attitude_ff=att_ff)
+            # positional (horizontal, pos_err_ne, vel_ff_ne, acc_ff_ne, height_sp, descend_rate, yaw_sp,
+            # attitude_ff): the same setpoint, without keyword matching every TRACK sample
+            return ControlSetpoint("track", err, vff, _ZERO2, cfg.track_height, None, yaw_sp, att_ff)
 
         # TAKEOFF, HOLD, LAND: a hold point, over the target when it is in view and slow
         pos_err = (self._hold_ne[0] - pn, self._hold_ne[1] - pe)

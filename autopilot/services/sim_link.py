@@ -23,9 +23,10 @@ SIM_STREAM = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_optical_fl
               mavlink.MAVLink_battery_status_message)
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (Autopilot._on_sim_messages): checked at once, in the datagram's order, unpacked when read
-# (mavio.fastparse.Pending; in lockstep only)
+# (mavio.fastparse.Pending; in lockstep only); LANDING_TARGET only when the app fuses the
+# camera after the send too (Autopilot._camera_after_send), else it is read before the sample
 SIM_DEFERRED = (mavlink.MAVLink_hil_optical_flow_message, mavlink.MAVLink_distance_sensor_message,
-                mavlink.MAVLink_battery_status_message)
+                mavlink.MAVLink_battery_status_message, mavlink.MAVLink_landing_target_message)
 
 _ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
 _HEADER = struct.Struct("<BBBBBBBHB")
@@ -43,9 +44,11 @@ class ActuatorFramer:
     ``mavio.fastpack.FramePacker`` (and pymavlink's ``hil_actuator_controls_send``) writes,
     byte for byte, written into one reused buffer with ``struct.pack_into`` (header, payload,
     CRC, signature in place; no frame grown by concatenation, no key + frame copy to hash) and
-    returned as ``bytes``. The encoder's sequence, counters and signing timestamp move on as
-    theirs do. Its payload ends with ``mode``: with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED always set
-    there are no trailing zeros to truncate; a zero ``mode`` goes to ``FramePacker``."""
+    returned as ``bytes``. The encoder's sequence and counters move on as theirs do, and the
+    signing timestamp to the frame's + 1 (read once: pymavlink's ``+= 1`` reads a wall-clock
+    timestamp a second time; with a clock that does not move, the same). Its payload ends
+    with ``mode``: with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED always set there are no trailing
+    zeros to truncate; a zero ``mode`` goes to ``FramePacker``."""
 
     __slots__ = ("mav", "_payload", "_size", "_extra", "_id_low", "_id_high", "_buf", "_view", "_fallback")
 
@@ -76,13 +79,14 @@ class ActuatorFramer:
         buf[end + 1] = crc >> 8
         end += 2
         if signed:
-            _SIGN.pack_into(buf, end, signing.link_id, signing.timestamp)
+            stamp = signing.timestamp   # read once (mavio.signing's is the wall clock's): max(last + 1, now)
+            _SIGN.pack_into(buf, end, signing.link_id, stamp)
             end += 7
             h = hashlib.sha256(signing.secret_key)
             h.update(view[:end])
             buf[end:end + 6] = h.digest()[:6]
             end += 6
-            signing.timestamp += 1
+            signing.timestamp = stamp + 1
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += end
