@@ -18,7 +18,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from time import perf_counter
+from time import perf_counter, perf_counter_ns
 
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
@@ -120,6 +120,8 @@ class Runner:
         # every frame finished at its publish tick (the same flight: a comparison)
         self.camera_idle = not camera_sync
         self._work_waiter = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=0.0)
+        # the stages' lengths: an echo that arrives during one is noticed when it ends
+        self.camera_stages = LatencyHistogram()
         self.clock = clock
         self.stop = False
         p = sim.params
@@ -270,7 +272,7 @@ class Runner:
             if wait > 0.0:
                 if self.camera_idle and sim.camera_work_pending:
                     waiter = self.spinner if fresh and self.spinner is not None else self._work_waiter
-                    waiter.wait(min(wait, IDLE_WAIT_S), sim.camera_work)
+                    waiter.wait(min(wait, IDLE_WAIT_S), self._camera_stage)
                 elif fresh and self.spinner is not None:
                     self.spinner.wait(min(wait, IDLE_WAIT_S))
                 else:
@@ -292,6 +294,13 @@ class Runner:
                 ap.send_hil_sensor(sim.sample())
                 ls.resent(now)
 
+    def _camera_stage(self) -> bool:
+        """One stage of the camera's work (Simulation.camera_work), timed; True while more is left."""
+        t0 = perf_counter_ns()
+        more = self.sim.camera_work()
+        self.camera_stages.add(perf_counter_ns() - t0)
+        return more
+
     def _advance(self) -> None:
         t0 = perf_counter()
         self.sim.advance(self.ap.controls, self.ap.armed)
@@ -304,11 +313,20 @@ class Runner:
             return "no simulated time"
         cam = self.sim.camera_s
         ms = 1e3 / sim_s
+        # the camera time spent in the waits (camera_work) was never in the sample's
         idle = self.sim.camera_idle_s
         return (f"physics {self.cost_physics * ms:.1f} ms, sensors {(self.cost_sample - cam + idle) * ms:.1f} ms, "
-                f"camera {cam * ms:.1f} ms (of it {idle * ms:.1f} ms in {self.sim.camera_idle_stages} stages while "
-                f"waiting; {self.sim.frame_index} frames, {self.sim.frames_skipped} not drawn), "
-                f"link {self.cost_link * ms:.1f} ms per simulated s")
+                f"camera {cam * ms:.1f} ms ({self.sim.frame_index} frames, {self.sim.frames_skipped} not drawn), link {self.cost_link * ms:.1f} ms "
+                f"per simulated s")
+
+    def camera_summary(self) -> str:
+        """Where the camera's work was done (docs/sitl.md "The camera's latency")."""
+        sim = self.sim
+        sim_s = max(sim.time_s, 1e-9)
+        return (f"latency {sim.camera_latency_us / 1000.0:g} ms; {sim.camera_idle_s * 1e3 / sim_s:.1f} of "
+                f"{sim.camera_s * 1e3 / sim_s:.1f} ms per simulated s done while waiting for the echo, in "
+                f"{sim.camera_idle_stages} stages" + (" (--camera-sync: none)" if not self.camera_idle else
+                                                      f" ({self.camera_stages.summary()})"))
 
     def _run_free(self) -> None:
         sim, ap, clock = self.sim, self.ap, self.clock
@@ -578,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
         if runner.critical_path.count:
             _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
             _log(f"critical path of the ticks with a camera frame: {runner.critical_path_frames.summary()}")
+        _log(f"camera: {runner.camera_summary()}")
         sp = runner.spinner
         if sp is not None:
             _log(f"lockstep wait: spin cap {args.spin_us:g} us, learnt budget {sp.budget_s * 1e6:.0f} us; "

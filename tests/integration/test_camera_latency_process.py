@@ -66,5 +66,5 @@ def test_idle_stages_give_the_stream_of_a_synchronous_camera(start_process):
     assert len(targets) >= 20
     for t_tick, lt in targets:
         assert t_tick == lt[0] + 12000      # capture + 12 ms: on the 4 ms grid the first tick at or after
-    stages = [int(re.search(r"in (\d+) stages while waiting", log).group(1)) for log in (log_idle, log_sync)]
+    stages = [int(re.search(r"while waiting for the echo, in (\d+) stages", log).group(1)) for log in (log_idle, log_sync)]
     assert stages[0] > 100 and stages[1] == 0, (log_idle, log_sync)
