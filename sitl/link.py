@@ -104,9 +104,6 @@ class AutopilotLink:
         self._flow = FramePacker(self.mav, mavlink.MAVLink_hil_optical_flow_message)
         self._range = FramePacker(self.mav, mavlink.MAVLink_distance_sensor_message)
         self._landing_target = FramePacker(self.mav, mavlink.MAVLink_landing_target_message)
-        # lockstep: a frame rendered after its tick's HIL_SENSOR went out (Simulation.defer_camera);
-        # its LANDING_TARGET leaves in the next tick's datagram, before that HIL_SENSOR
-        self._carried: FrameOut | None = None
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -114,11 +111,6 @@ class AutopilotLink:
     @property
     def connected(self) -> bool:
         return self.heard and bool(self.link.clients)
-
-    def carry_frame(self, frame: FrameOut | None) -> None:
-        """A frame of the tick just sent: its LANDING_TARGET (if any) goes with the next tick."""
-        if frame is not None and frame.landing_target is not None:
-            self._carried = frame
 
     def send_tick(self, out: TickOutput) -> None:
         """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order), in one datagram."""
@@ -154,10 +146,8 @@ class AutopilotLink:
                                    current, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
                                    mavlink.MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                                    quality))
-        carried = self._carried
-        if carried is not None:
-            self._carried = None
-            self._write_landing_target(write, carried)
+        # a frame published at this tick (captured at or before it: the camera's latency,
+        # Simulation), stamped with its capture
         if out.frame is not None and out.frame.landing_target is not None:
             self._write_landing_target(write, out.frame)
         if out.battery is not None:
