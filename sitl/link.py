@@ -89,8 +89,13 @@ class AutopilotLink:
         self.link: Link = open_link(url, system=SIM_SYSTEM, component=1, max_clients=1, tlog=tlog,
                                     takeover_after=TAKEOVER_S)
         self.mav = self.link.mav
-        # the lockstep echo decoded directly (the same checks, counters and message; mavio.fastparse)
-        fastparse.install(self.mav, mavlink.MAVLink_hil_actuator_controls_message)
+        # the lockstep echo decoded directly (the same checks and counters; mavio.fastparse): its
+        # values straight from the frame's bytes (an ActuatorFrame: time_usec, controls, mode,
+        # flags; no message object), and a datagram of the echo alone (nearly every one) without
+        # the link's framing loop
+        echo = mavlink.MAVLink_hil_actuator_controls_message
+        fastparse.install(self.mav, echo, records=(echo,))
+        self.link.lone_decoder = fastparse.decoder_of(self.mav, echo).lone
         self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
         self.peer = None                   # its address
         # latest command (free-running mode and the record of what was applied)
@@ -173,7 +178,7 @@ class AutopilotLink:
                                                   h.fields_updated, 0))
 
     def take_actuator(self, msg) -> None:
-        """Record a HIL_ACTUATOR_CONTROLS as the latest command."""
+        """Record a HIL_ACTUATOR_CONTROLS (its message or its ActuatorFrame) as the latest command."""
         self.controls = tuple(msg.controls)
         self.armed = bool(msg.mode & _ARMED)
 

@@ -1,0 +1,122 @@
+"""The simulator's lockstep echo: HIL_ACTUATOR_CONTROLS decoded into
+``mavio.fastparse.ActuatorFrame`` (its values straight from the frame's bytes, no message
+object) against pymavlink's ``MAVLink.decode``: the same values, refusals and counters on
+random, zero-truncated, corrupted, unsigned, wrongly signed and replayed frames; and quad-sitl's
+``AutopilotLink`` taking the echo over UDP, alone in its datagram or behind a HEARTBEAT."""
+
+import random
+import time
+
+import pytest
+
+from mavio.fastparse import ActuatorFrame, FrameDecoder, FrameRejected
+from mavio.link import mavlink
+
+from tests.mavio.test_fastparse import KEY, OTHER_KEY, _counters, _encoder, _outcome, _receiver, _same
+
+_ECHO = mavlink.MAVLink_hil_actuator_controls_message
+
+
+def _echo_frames(mav, sink, rng, n):
+    for k in range(n):
+        # zero controls and a zero mode / flags: the trailing zeros are truncated on the wire
+        controls = [rng.choice((0.0, rng.uniform(0, 1), 1.0, -0.5, float("nan"))) for _ in range(4)] + \
+            [rng.choice((0.0, 0.0, rng.uniform(-1, 1))) for _ in range(12)]
+        mav.hil_actuator_controls_send(rng.randrange(2**63), controls, rng.choice((0, 1, 129, rng.randrange(256))),
+                                       rng.choice((0, 1, rng.randrange(2**64))))
+    return sink.frames
+
+
+def _same_nan(a, b):
+    return a == b or (a != a and b != b)
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_actuator_frame_holds_what_the_message_holds(key):
+    rng = random.Random(17)
+    enc, sink = _encoder(key)
+    frames = _echo_frames(enc, sink, rng, 300)
+    rec = FrameDecoder(_ECHO, record=True)
+    ref, fast = _receiver(key), _receiver(key)
+    refused = taken = 0
+    for frame in frames:
+        variants = [frame]
+        for _ in range(3):               # one flipped byte anywhere (header, payload, CRC, signature)
+            b = bytearray(frame)
+            b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
+            variants.append(bytes(b))
+        for v in variants:
+            if v[1] + 12 + (13 if v[2] & 1 else 0) != len(v) or v[2] & ~1 or \
+                    (v[7] | v[8] << 8 | v[9] << 16) != _ECHO.id:
+                continue                 # framing the link does before either decoder is asked
+            a = _outcome(ref, None, v)
+            b = _outcome(fast, rec, v)
+            assert _counters(ref) == _counters(fast)
+            if a is None:
+                refused += 1
+                assert b is None
+                continue
+            taken += 1
+            assert type(b) is ActuatorFrame and b.get_type() == "HIL_ACTUATOR_CONTROLS"
+            assert (b.time_usec, b.mode, b.flags) == (a.time_usec, a.mode, a.flags)
+            assert type(b.controls) is tuple and len(b.controls) == 16
+            assert all(_same_nan(x, y) for x, y in zip(b.controls, a.controls, strict=True))
+            assert bytes(b.get_msgbuf()) == bytes(a.get_msgbuf())
+            b._link_addr = ("127.0.0.1", 1)
+            m = b.message()
+            assert m._link_addr == ("127.0.0.1", 1)
+            if all(x == x for x in a.controls):
+                _same(a, m)
+    assert refused > 100 and taken > 250
+
+
+def test_actuator_frame_refusals():
+    rec = FrameDecoder(_ECHO, record=True)
+    plain, plain_sink = _encoder(None)
+    other, other_sink = _encoder(OTHER_KEY)
+    good, good_sink = _encoder(KEY)
+    for mav in (plain, other, good):
+        mav.hil_actuator_controls_send(4000, [0.5] * 16, 129, 1)
+    mav = _receiver(KEY)
+    for frame in (plain_sink.frames[0], other_sink.frames[0], good_sink.frames[0], good_sink.frames[0]):
+        assert _outcome(mav, rec, frame) is None or frame is good_sink.frames[0]
+    assert mav.signing.rejected == {"unsigned": 1, "bad_signature": 1, "replayed": 1}
+    with pytest.raises(FrameRejected):
+        rec.decode(_receiver(None), bytearray(plain_sink.frames[0][:-1]))        # short
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_autopilot_link_takes_the_echo_alone_or_behind_a_heartbeat(signed):
+    from mavio.link import open_link
+    from mavio.ports import free_udp_ports
+    from mavio.signing import enable_signing
+    from sitl.link import AutopilotLink
+
+    port, = free_udp_ports(1)
+    sitl = AutopilotLink(f"udpin:127.0.0.1:{port}")
+    ap = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
+    try:
+        if signed:
+            enable_signing(sitl.link, KEY, 1)
+            enable_signing(ap, KEY, 2)
+        mav = ap.mav
+        got = []
+        controls = [0.25, 0.5, 0.75, 1.0] + [0.0] * 12
+        mav.hil_actuator_controls_send(4000, controls, 129, 1)                   # alone
+        hb = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4).pack(mav)
+        echo = mav.hil_actuator_controls_encode(8000, controls[::-1], 0, 1).pack(mav)
+        ap.write(hb + echo)                                                      # behind a heartbeat
+        deadline = time.monotonic() + 2.0
+        while len(got) < 3 and time.monotonic() < deadline:
+            got += sitl.link.recv(timeout=0.05)
+        assert [m.get_type() for m in got] == ["HIL_ACTUATOR_CONTROLS", "HEARTBEAT", "HIL_ACTUATOR_CONTROLS"]
+        first, last = got[0], got[2]
+        assert type(first) is ActuatorFrame and first._link_addr is not None
+        sitl.take_actuator(first)
+        assert (sitl.controls, sitl.armed) == (tuple(controls), True)
+        sitl.take_actuator(last)
+        assert (last.time_usec, sitl.controls, sitl.armed) == (8000, tuple(controls[::-1]), False)
+        assert sitl.link.stats["rx_bad"] == 0 and sitl.link.stats["rx_frames"] == 3
+    finally:
+        sitl.link.close()
+        ap.close()
