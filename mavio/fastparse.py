@@ -43,10 +43,11 @@ class FrameRejected(mavlink.MAVError):
     """A frame this decoder refuses (framing, CRC, signature): the caller drops and counts it."""
 
 
-def _crc(buf: bytes, extra: int) -> int:
+def _crc(buf, extra: bytes) -> int:
+    """X.25 over ``buf`` and then the message's CRC extra (``extra``, its one byte): one call."""
     if _mcrf4xx is not None:
-        return _mcrf4xx(bytes((extra,)), _mcrf4xx(buf, 0xFFFF))
-    return mavlink.x25crc(bytes(buf) + bytes((extra,))).crc
+        return _mcrf4xx(buf + extra, 0xFFFF)
+    return mavlink.x25crc(bytes(buf) + extra).crc
 
 
 class FrameDecoder:
@@ -65,7 +66,7 @@ class FrameDecoder:
             raise ValueError(f"a record is HIL_SENSOR's (ImuFrame) or HIL_ACTUATOR_CONTROLS' (ActuatorFrame), "
                              f"not {msg_class.msgname}'s")
         self.msg_id = int(msg_class.id)
-        self._extra = int(msg_class.crc_extra)
+        self._extra = bytes((int(msg_class.crc_extra),))     # the CRC extra, the byte _crc appends
         self._unpacker = msg_class.unpacker
         self._size = msg_class.unpacker.size
         orders, lengths = msg_class.orders, msg_class.lengths
@@ -92,7 +93,7 @@ class FrameDecoder:
             raise FrameRejected(f"invalid MAVLink message length {n - (_HEADER_LEN + 2 + sig_len)}, header says {mlen}")
         end = n - 2 - sig_len
         crc = frame[end] | (frame[end + 1] << 8)
-        if crc != _crc(bytes(frame[1:end]), self._extra) and not mavlink.MAVLINK_IGNORE_CRC:
+        if crc != _crc(frame[1:end], self._extra) and not mavlink.MAVLINK_IGNORE_CRC:
             raise FrameRejected(f"invalid MAVLink CRC in msgID {msg_id}")
         src_system, src_component = frame[5], frame[6]
         signing = mav.signing

@@ -199,9 +199,8 @@ class Signing(mavlink.MAVLinkSigning):
 def _check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
     """Replaces ``MAVLink.check_signature`` (see the module doc for why)."""
     s = mav.signing
-    h = hashlib.sha256(s.secret_key)
-    h.update(msgbuf[:-6])
-    if h.digest()[:6] != bytes(msgbuf[-6:]):
+    # one hash call over key + frame (a frame of bytes or bytearray: both compare by content)
+    if hashlib.sha256(s.secret_key + msgbuf[:-6]).digest()[:6] != msgbuf[-6:]:
         return _refused(s, "bad_signature")
     tlow, thigh = mav.mav_sign_unpacker.unpack(msgbuf[-12:-6])
     stamp = tlow + (thigh << 32)
