@@ -198,6 +198,58 @@ def _split_by_kind(ap) -> dict[str, list[int]]:
     return samples
 
 
+_PARTS = (("sim", "recv", "receive + decode"), ("gate", "imu", "input gate"),
+          ("ekf", "predict_state", "predict_state"), ("ekf", "flight_estimate", "flight_estimate"),
+          ("commander", "update", "commander"), ("navigator", "setpoint", "navigator"),
+          ("cascade", "command", "cascade"), ("sim", "send_actuators", "send"))
+
+
+def _split_by_part(ap) -> dict[str, list[int]]:
+    """Wraps the lone sample's parts (each call timed in thread CPU, ~0.3-0.5 us of timer a part
+    included): each sample whose datagram was the HIL_SENSOR alone files its parts' times and
+    its receive-to-send. Scratch-grade: the wrappers cost what they measure, so read the split."""
+    tt = time.thread_time_ns
+    parts: dict[str, list[int]] = {label: [] for _, _, label in _PARTS}
+    parts["receive-to-send"] = []
+    current: dict[str, int] = {}
+    lone = [False]
+
+    def timed(obj, name, label):
+        f = getattr(obj, name)
+
+        def call(*a, **k):
+            t0 = tt()
+            r = f(*a, **k)
+            current[label] = current.get(label, 0) + tt() - t0
+            if label == "receive + decode":
+                lone[0] = len(r) == 1 and r[0].get_type() == "HIL_SENSOR"
+            return r
+        setattr(obj, name, call)
+
+    for owner, name, label in _PARTS:
+        timed(ap if owner == "ap" else getattr(ap, owner), name, label)
+
+    class Parted:
+        """The autopilot's receive-to-send record; a lone sample's parts filed with it."""
+
+        def __init__(self, record):
+            self.record = record
+
+        def add(self, ns):
+            if lone[0]:
+                for label, v in current.items():
+                    parts[label].append(v)
+                parts["receive-to-send"].append(ns)
+            current.clear()
+            self.record.add(ns)
+
+        def __getattr__(self, name):
+            return getattr(self.record, name)
+
+    ap.compute_cpu = Parted(ap.compute_cpu)
+    return parts
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
@@ -207,9 +259,12 @@ def main() -> None:
                     help="write MB of memory before each autopilot turn (the caches another process leaves)")
     ap.add_argument("--by-kind", action="store_true",
                     help="the autopilot's receive-to-send split by what its datagram carried (wraps two calls)")
+    ap.add_argument("--parts", action="store_true",
+                    help="the lone HIL_SENSOR sample's receive-to-send split by part (wraps eight calls)")
     args = ap.parse_args()
     stack = InProcessStack(signed=args.signed, evict_mb=args.evict_mb)
     by_kind = _split_by_kind(stack.ap) if args.by_kind else None
+    by_part = _split_by_part(stack.ap) if args.parts else None
     try:
         if args.profile:
             import cProfile
@@ -242,6 +297,13 @@ def main() -> None:
             if v:
                 print(f"  receive-to-send (CPU), datagrams with {kind}: {len(v) / stack.ticks * 100:.1f} % of the "
                       f"samples, p50 {v[len(v) // 2] / 1e3:.1f} us, mean {sum(v) / len(v) / 1e3:.1f} us")
+        if by_part:
+            print("  the lone HIL_SENSOR sample by part (CPU, timers included; the cascade runs when flying):")
+        for label, v in (by_part or {}).items():
+            v.sort()
+            if v:
+                print(f"    {label:18s} p50 {v[len(v) // 2] / 1e3:5.1f} us, mean {sum(v) / len(v) / 1e3:5.1f} us "
+                      f"({len(v)} samples)")
     finally:
         stack.close()
 
