@@ -138,6 +138,9 @@ class Autopilot:
         # lockstep (the sitl profile): what the command does not need runs after it is sent;
         # a board (hardware) reads the estimate while sending its setpoint, so it keeps one order
         self._split_sample = profile == "sitl"
+        # lockstep: a camera measurement fused after the send too (at its capture time, so the
+        # filter is the same; the command sees it one sample later); False: before the command
+        self._camera_after_send = False
         # lockstep: the range, flow and battery frames before this datagram's HIL_SENSOR, read
         # after its send, with the input gate's clock as it was before the sample
         self._early: list = []
@@ -313,16 +316,26 @@ class Autopilot:
         filter operations in the same order (tests/autopilot/test_aiding_read_after_send.py).
         The sim link hands them over as checked frames (mavio.fastparse.Pending: CRC and
         signature verified in the datagram's order), unpacked when read here.
-        A camera frame among them keeps the datagram's order (its measurement goes before the
-        command). What that sample's command does not see: that datagram's range reading and
-        ages and battery (the commander's and navigator's inputs, one sample, 4 ms, later)."""
+        A camera frame among them is gated now, before the sample (its line of sight is fused
+        before the command), unless its measurement is fused after the send too
+        (``_camera_after_send``): the gate's verdict on each frame depends on the clock alone, so
+        the same verdicts. What that sample's command does not see: that datagram's range reading
+        and ages and battery (the commander's and navigator's inputs, one sample, 4 ms, later),
+        and its camera measurement when fused after the send."""
         start = 0
         if self._split_sample and len(msgs) > 1:
             n = len(msgs)
             while start < n and type(msgs[start]) in _READ_AFTER_SEND:
                 start += 1
             if 0 < start < n and type(msgs[start]) in _SAMPLE_TYPES:
-                self._early = msgs[:start]
+                early = msgs[:start]
+                if not self._camera_after_send:
+                    for msg in early:
+                        if msg.get_type() == "LANDING_TARGET":
+                            self._handle_sim_message(msg, wall)      # the camera's, before the sample
+                    if self._pending_target:
+                        early = [msg for msg in early if msg.get_type() != "LANDING_TARGET"]
+                self._early = early
                 self._early_clock = self.gate.clock()
             else:
                 start = 0
@@ -401,8 +414,7 @@ class Autopilot:
         gate = self.gate
         prev_t = gate.last_t_usec
         verdict, sample = gate.imu(t_usec, acc, gyro, mag, fields_updated)
-        if self._early and (sample is None or verdict == Verdict.RESET or verdict == Verdict.GAP
-                            or self._pending_target):       # (_early is filled only when the sample splits)
+        if self._early and (sample is None or verdict == Verdict.RESET or verdict == Verdict.GAP):       # (_early is filled only when the sample splits)
             self._read_early(wall)      # not a deferred sample: what preceded it, first
         if self.sim.note_sample(wall):
             # the sitl profile's pending verdict: did sensor time pass unseen (a lost link, a new
@@ -453,24 +465,29 @@ class Autopilot:
         # lockstep: the command goes out from the propagated state; the covariance step, the
         # magnetometer's heading and the range and flow measurements that arrived since the last
         # sample are fused after the send, the filter's same operations in the same order, while
-        # the simulator computes (docs/performance.md). A camera measurement is fused before the
-        # command, with all the rest first (its 4 ms later effect cost ~5 % of the tracking RMS).
-        deferred = split and not self._pending_target
-        if deferred:
-            ekf.predict_state(t_usec, sample.gyro, sample.accel)
-            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
-            if self._pending_flow:
-                self._t_flow = t            # flow received (its age for the failsafe), fused after the send
-        else:
+        # the simulator computes (docs/performance.md). A camera measurement's line of sight is
+        # fused before the command (its 4 ms later effect costs ~4 % of the tracking RMS), with
+        # the covariance step first and the rest after the send; the filter's order is
+        # predict, camera, magnetometer, range, flow, the camera's course, in both forms
+        camera_first = split and self._pending_target and not self._camera_after_send
+        if not split:
             ekf.predict(t_usec, sample.gyro, sample.accel)
+            if self._pending_target:
+                self._fuse_camera(t)
             if sample.mag is not None:
                 ekf.update_mag(sample.mag)
             self._fuse_aiding(t)
-            if split:
-                est = ekf.flight_estimate()
+            est = ekf.output()
+            self.estimate = est
+        else:
+            if camera_first:
+                ekf.predict(t_usec, sample.gyro, sample.accel)
+                self._fuse_camera(t)        # its course, the magnetometer, range and flow: after the send
             else:
-                est = ekf.output()
-                self.estimate = est
+                ekf.predict_state(t_usec, sample.gyro, sample.accel)
+            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
+            if self._pending_flow:
+                self._t_flow = t            # flow received (its age for the failsafe), fused after the send
 
         com = self.commander
         nav = self.navigator
@@ -511,19 +528,21 @@ class Autopilot:
         self._last_gyro_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
         self._last_accel_norm = math.sqrt(ax * ax + ay * ay + az * az)
         if split:
-            if deferred:
-                if self._early:
-                    self._read_early(wall)  # this datagram's range and flow: gated now, fused below
-                ekf.predict_covariance()
-                if sample.mag is not None:
-                    ekf.update_mag(sample.mag)
-                self._fuse_aiding(t)
+            if self._early:
+                self._read_early(wall)      # this datagram's range and flow (and camera): gated now, fused below
+            ekf.predict_covariance()        # (paid already on a camera sample)
+            if self._pending_target:
+                self._fuse_camera(t)        # _camera_after_send
+            if sample.mag is not None:
+                ekf.update_mag(sample.mag)
+            self._fuse_aiding(t)
             self._estimate_due = True          # built when read (telemetry, checks), not per sample
             self.after_send_cpu.add(time.thread_time_ns() - t_sent_cpu)
 
     def _fuse_aiding(self, t: float) -> None:
-        """The aiding measurements that arrived since the last IMU sample, in the filter's order:
-        range, flow, camera (after predict and the magnetometer)."""
+        """The range and flow measurements that arrived since the last IMU sample, in the
+        filter's order (after predict, the camera's line of sight and the magnetometer), then the
+        camera's course (owed by _fuse_camera)."""
         ekf = self.ekf
         if self._pending_range is not None:
             ekf.update_range(self._pending_range)
@@ -534,6 +553,12 @@ class Autopilot:
                                 s.integration_time_s, s.quality, s.distance)
             self._pending_flow.clear()
             self._t_flow = t
+        ekf.fuse_target_course()
+
+    def _fuse_camera(self, t: float) -> None:
+        """The camera's measurements that arrived since the last IMU sample (their line of
+        sight; the arrow's course is owed to _fuse_aiding), at their capture time."""
+        ekf = self.ekf
         if self._pending_target:
             lag_usec = int(round(self.params["PLND_LAG"] * 1e6))
             for stamp, s in self._pending_target:
@@ -541,7 +566,7 @@ class Autopilot:
                     stamp = ekf.t_usec if lag_usec else None      # None: now, the sample's time
                 t_capture = None if stamp is None else stamp - lag_usec
                 if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y,
-                                     t_capture) and s.distance is not None:
+                                     t_capture, True) and s.distance is not None:
                     # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
                     tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
                     depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)
