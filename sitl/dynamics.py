@@ -276,6 +276,7 @@ class Multirotor:
         self._healthy = (1.0,) * n
         self._decay_dt = -1.0          # dt of the cached motor-lag decay factors
         self._kc = None                # constants and buffers of the compiled kernel (advance)
+        self._kfresh = False           # True: the kernel's arrays hold the state (kernel_unpack since)
         self._decay_half = self._decay_full = 0.0
         self.reset()
 
@@ -329,6 +330,7 @@ class Multirotor:
         ``voltage_ratio`` is the battery
         voltage over ``cfg.voltage_ref`` and scales the achievable rotor speed.
         """
+        self._kfresh = False               # the state moves here, not in the kernel's arrays
         if not (dt > 0.0 and dt < 1.0):
             raise ValueError(f"dt must be in (0, 1) s, got {dt!r}")
         n = self._n
@@ -463,6 +465,8 @@ class Multirotor:
         tuples costs less than refilling (the same float objects compare by identity). The
         specific force (14-16) is current too (``sitl.tick_kernel.sense`` reads it). A caller
         that runs the kernel on them (``advance``, ``sitl.tick``) calls ``kernel_unpack`` after."""
+        if self._kfresh:
+            return self._ks, self._kw      # nothing moved the state since the last kernel call
         if self._kc is None:
             import numpy as np
 
@@ -503,6 +507,7 @@ class Multirotor:
         self._thrust = thrust
         self._torque = (tx, ty, tz)
         self._w = self._kw_list = self._kw.tolist()
+        self._kfresh = True
 
     def _rk4(self, h, loads0, loads1, loads2, wn, we, wd) -> None:
         f = self._derivative
@@ -569,6 +574,7 @@ class Multirotor:
 
     def _update_outputs(self, thrust, tx, ty, tz, wsum, wn, we, wd) -> None:
         """Specific force and NED acceleration at the end of a step."""
+        self._kfresh = False               # set_state and step end here: the kernel's arrays are stale
         self._torque = (tx, ty, tz)
         self._thrust = thrust
         g = self.gravity

@@ -119,6 +119,10 @@ class AutopilotLink:
 
     def send_tick(self, out: TickOutput) -> None:
         """The messages due at this tick, HIL_SENSOR last (docs/mavlink.md order), in one datagram."""
+        if out.flow is None and out.distance is None and out.frame is None and out.battery is None:
+            # the HIL_SENSOR alone (most ticks): its frame straight out, without the batch
+            self.link.write(self._hil_frame(out.hil_sensor))
+            return
         mav = self.mav
         batch = self._batch
         mav.file = batch
@@ -171,11 +175,12 @@ class AutopilotLink:
                                         lt["position_valid"]))
 
     def send_hil_sensor(self, out: TickOutput) -> None:
-        h = out.hil_sensor
+        self.mav.file.write(self._hil_frame(out.hil_sensor))
+
+    def _hil_frame(self, h) -> bytes:
         # the frame hil_sensor_send would write, packed directly (mavio.fastpack: 250 a second)
-        self.mav.file.write(self._hil_sensor.pack(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro,
-                                                  h.xmag, h.ymag, h.zmag, 0.0, 0.0, 0.0, h.temperature,
-                                                  h.fields_updated, 0))
+        return self._hil_sensor.pack(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro, h.xmag, h.ymag,
+                                     h.zmag, 0.0, 0.0, 0.0, h.temperature, h.fields_updated, 0)
 
     def take_actuator(self, msg) -> None:
         """Record a HIL_ACTUATOR_CONTROLS (its message or its ActuatorFrame) as the latest command."""

@@ -120,3 +120,61 @@ def test_autopilot_link_takes_the_echo_alone_or_behind_a_heartbeat(signed):
     finally:
         sitl.link.close()
         ap.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_autopilot_link_sends_a_lone_sample_as_pymavlinks_frame(signed):
+    """A tick with the HIL_SENSOR alone leaves as that one frame (not through the batch), and the
+    sequence and counters move on as pymavlink's own send moves them; a tick with more is one
+    datagram, HIL_SENSOR last."""
+    import socket
+    import types
+
+    from mavio.ports import free_udp_ports
+    from mavio.signing import enable_signing
+    from sitl.link import AutopilotLink
+    from sitl.simulation import HilSensorOut, RangeOut, TickOutput
+
+    class Sink:
+        def __init__(self):
+            self.frames = []
+
+        def write(self, b):
+            self.frames.append(bytes(b))
+
+    port, = free_udp_ports(1)
+    sitl = AutopilotLink(f"udpin:127.0.0.1:{port}")
+    ref = mavlink.MAVLink(Sink(), srcSystem=200, srcComponent=1)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.settimeout(2.0)
+    try:
+        if signed:
+            for mav in (sitl.link, types.SimpleNamespace(mav=ref)):
+                enable_signing(mav, KEY, 1, clock=lambda: 1.8e9)
+        peer.connect(("127.0.0.1", port))
+        enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        if signed:
+            enable_signing(types.SimpleNamespace(mav=enc), KEY, 2, clock=lambda: 1.8e9)
+        peer.send(enc.heartbeat_encode(2, 12, 0, 0, 4).pack(enc))
+        deadline = time.monotonic() + 2.0
+        while not sitl.link.clients and time.monotonic() < deadline:
+            sitl.link.recv(timeout=0.05)
+        rng = random.Random(2)
+        for k in range(20):
+            h = HilSensorOut(k * 4000, *(rng.uniform(-10, 10) for _ in range(9)), 30.0, 0x11FF if k else 0x800011FF)
+            distance = RangeOut(k * 4000, 1.0, 0.02, 4.0, 0.01) if k % 5 == 0 else None
+            sitl.send_tick(TickOutput(k * 4000, None, distance, None, None, None, h))
+            if distance is not None:
+                ref.distance_sensor_send(k * 4, 2, 400, 100, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                         mavlink.MAV_SENSOR_ROTATION_PITCH_270, 1, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0), 100)
+            ref.hil_sensor_send(h.time_usec, h.xacc, h.yacc, h.zacc, h.xgyro, h.ygyro, h.zgyro, h.xmag, h.ymag,
+                                h.zmag, 0.0, 0.0, 0.0, h.temperature, h.fields_updated, 0)
+            got = peer.recv(4096)
+            want = b"".join(ref.file.frames)
+            ref.file.frames.clear()
+            assert got == want, k
+        assert (sitl.mav.seq, sitl.mav.total_packets_sent, sitl.mav.total_bytes_sent) == \
+            (ref.seq, ref.total_packets_sent, ref.total_bytes_sent)
+    finally:
+        sitl.link.close()
+        peer.close()
