@@ -94,20 +94,20 @@ class OpticalFlow(FailureMixin):
                *, lit: bool = True, distance: float | None = None) -> FlowSample | None:
         """One integration interval of dt [s] ending now.  `distance` is the rangefinder
         reading copied into the message (None: unknown, sent as -1)."""
-        check_finite("OpticalFlow.sample dt", dt)
-        if dt <= 0.0:
-            raise ValueError(f"OpticalFlow.sample dt must be > 0, got {dt!r}")
         vn, ve, vd = velocity_ned
         p, q, r = rates_b
-        check_finite("OpticalFlow.sample velocity_ned", vn, ve, vd)
-        check_finite("OpticalFlow.sample rates_b", p, q, r)
-        check_finite("OpticalFlow.sample height_agl", height_agl)
+        if not math.isfinite(dt + vn + ve + vd + p + q + r + height_agl) or dt <= 0.0:   # the usual case: one test
+            check_finite("OpticalFlow.sample dt", dt)
+            if dt <= 0.0:
+                raise ValueError(f"OpticalFlow.sample dt must be > 0, got {dt!r}")
+            check_finite("OpticalFlow.sample velocity_ned", vn, ve, vd)
+            check_finite("OpticalFlow.sample rates_b", p, q, r)
+            check_finite("OpticalFlow.sample height_agl", height_agl)
         quat = check_quaternion(quaternion)
         c = self.cfg
         s_flow = c.noise_std * self.noise_scale
         s_gyro = c.gyro_noise_std * self.noise_scale
-        nxt = self._n.next
-        n_fx, n_fy, n_gx, n_gy, n_gz = nxt(), nxt(), nxt(), nxt(), nxt()
+        n_fx, n_fy, n_gx, n_gy, n_gz = self._n.take(5)
         ct = cos_tilt(quat)
         fx = fy = 0.0
         quality = 0
