@@ -714,32 +714,37 @@ class Ekf:
             eps = math.hypot(2.0 * math.tan(0.5 * size_x), 2.0 * math.tan(0.5 * size_y))
             depth = self.target_length_m / eps
         r = m.quat_to_dcm(q)
-        los = (-u2, u1, 1.0)
+        los_dir = (-u2, u1, 1.0)
         stale = self._target_stale(self._t_usec)
         if not self._target_init or stale:
-            if not self._init_target(r, los, depth, tau):
+            if not self._init_target(r, los_dir, depth, tau):
                 self.counters["target_invalid"] += 1
                 return False
         kf = self._kf
         x = kf.x
         n = 3 if depth is not None else 2
         H = self._H[n]
-        if tau:
-            pred = self._line_of_sight_at(H, r, tau, depth is not None)
+        kernels = ekf_kernels.KERNELS
+        los = kernels.get("los") if kernels is not None else None
+        if los is not None:
+            # the model, its H and the fusion in one compiled call (ekf_kernels.los), the
+            # bookkeeping (the attitude fold among it) in _fused, as _fuse would
+            R = self._Rm[n]
+            y = np.empty(n)
+            depth_var = (p.target_depth_rel_noise * depth) ** 2 if depth is not None else 0.0
+            front, ratio, S = los(kf.P, x, H, R, y, q[0], q[1], q[2], q[3], tau, u1, u2,
+                                  depth if depth is not None else 0.0, p.target_angle_noise ** 2, depth_var,
+                                  p.target_gate * p.target_gate)
+            if not front:
+                self.counters["target_invalid"] += 1
+                return False
+            kf.y = y
+            kf.S = S
+            ok = self._fused("target", "pos_horiz_ratio", ratio)
         else:
-            pred = m.line_of_sight_model(H, r, float(x[I_R]), float(x[I_R + 1]), float(x[I_P + 2]),
-                                         with_depth=depth is not None)
-        if pred is None:
-            self.counters["target_invalid"] += 1
-            return False
-        R = self._Rm[n]
-        R.fill(0.0)
-        R[0, 0] = R[1, 1] = p.target_angle_noise ** 2
-        z = (u1, u2)
-        if depth is not None:
-            R[2, 2] = (p.target_depth_rel_noise * depth) ** 2
-            z = (u1, u2, depth)
-        ok = self._fuse("target", z, pred, H, R, p.target_gate, "pos_horiz_ratio")
+            ok = self._fuse_line_of_sight(H, r, tau, u1, u2, depth, n)
+            if ok is None:
+                return False
         if depth is not None and ok:
             y, S = kf.y, kf.S
             self._ratios["pos_vert_ratio"] = float(y[2]) ** 2 / (p.target_gate ** 2 * float(S[2, 2]))
@@ -756,8 +761,31 @@ class Ekf:
                     self._fuse_target_course(self._target_rel_heading, q)
         elif self._rejected_for("target") > p.reset_after_reject_s:
             self._reject_since["target"] = None
-            self._init_target(r, los, depth, tau)
+            self._init_target(r, los_dir, depth, tau)
         return ok
+
+    def _fuse_line_of_sight(self, H, r, tau: float, u1: float, u2: float, depth, n: int):
+        """update_target's model and fusion in the numpy form (the reference of ekf_kernels.los):
+        True / False (accepted / rejected by the gate), None when the target is not in front."""
+        p = self.params
+        kf = self._kf
+        x = kf.x
+        if tau:
+            pred = self._line_of_sight_at(H, r, tau, depth is not None)
+        else:
+            pred = m.line_of_sight_model(H, r, float(x[I_R]), float(x[I_R + 1]), float(x[I_P + 2]),
+                                         with_depth=depth is not None)
+        if pred is None:
+            self.counters["target_invalid"] += 1
+            return None
+        R = self._Rm[n]
+        R.fill(0.0)
+        R[0, 0] = R[1, 1] = p.target_angle_noise ** 2
+        z = (u1, u2)
+        if depth is not None:
+            R[2, 2] = (p.target_depth_rel_noise * depth) ** 2
+            z = (u1, u2, depth)
+        return self._fuse("target", z, pred, H, R, p.target_gate, "pos_horiz_ratio")
 
     def _line_of_sight_at(self, H, r, tau: float, with_depth: bool):
         """The line-of-sight model of a frame captured tau seconds ago (r: the attitude then):

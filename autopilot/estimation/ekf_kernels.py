@@ -16,6 +16,11 @@ array, so the algebra itself was a small part of the time):
   (bias correction and ``ekf_model.integrate_nominal``: R(q), the strapdown step, the
   quaternion's exponential map and normalisation), x updated in place; returns the new
   attitude, the corrected rates, the NED acceleration and R(q) for the covariance step.
+* ``los(P, x, H, R, y, q, tau, u1, u2, depth, ang_var, depth_var, g2)``: the camera's line of
+  sight (and depth) of ``Ekf.update_target`` after its checks, at the capture time: R(q), the
+  model and H of ``ekf_model.line_of_sight_model`` (and ``Ekf._line_of_sight_at``'s velocity
+  columns), the innovation and ``fuse_kernel.fuse_vector``, statement for statement; the
+  attitude fold and the bookkeeping stay in ``Ekf._fused``.
 * ``mag(P, x, h, q, m, declination, noise2, g2)``: the whole magnetic-heading update of
   ``Ekf.update_mag`` after its checks (Euler angles of the attitude, the tilt-compensated
   heading, the tilt-inflated noise, ``fuse_scalar``, the attitude error folded into the
@@ -38,6 +43,7 @@ import numpy as np
 from mavio.jit import KernelSet
 
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
+from .fuse_kernel import fuse_vector
 
 __all__ = ["KERNELS", "enable", "warm"]
 
@@ -283,6 +289,91 @@ def health(P, qw, qx, qy, qz, aligned, tilt_max, vel_max, height_max):
     return roll, pitch, yaw, std_tilt, std_yaw, std_vel, std_h, std_t, std_bg, healthy
 
 
+def _los_row(H, m, cy, cz, b0, b1, b2, c0, c1, c2, thb0, thb1, thb2, thc0, thc1, thc2):
+    """ekf_model._set_los_row of line_of_sight_model's row: cy d/d(b column) + cz d/d(c column),
+    the cz term skipped when cz == 0 as the Python form skips it (the same values bit for bit)."""
+    if cz != 0.0:
+        H[m, I_R + 0] = 0.0 + cy * b0 + cz * c0
+        H[m, I_R + 1] = 0.0 + cy * b1 + cz * c1
+        H[m, I_P + 2] = 0.0 + cy * -b2 + cz * -c2
+        H[m, I_TH + 0] = 0.0 + cy * thb0 + cz * thc0
+        H[m, I_TH + 1] = 0.0 + cy * thb1 + cz * thc1
+        H[m, I_TH + 2] = 0.0 + cy * thb2 + cz * thc2
+    else:
+        H[m, I_R + 0] = 0.0 + cy * b0
+        H[m, I_R + 1] = 0.0 + cy * b1
+        H[m, I_P + 2] = 0.0 + cy * -b2
+        H[m, I_TH + 0] = 0.0 + cy * thb0
+        H[m, I_TH + 1] = 0.0 + cy * thb1
+        H[m, I_TH + 2] = 0.0 + cy * thb2
+
+
+def los(P, x, H, R, y, qw, qx, qy, qz, tau, u1, u2, depth, ang_var, depth_var, g2):
+    """Ekf.update_target's line-of-sight (and depth) update after its checks, in one call:
+    R(q) of the attitude at the capture, the relative position and height moved back by tau
+    (Ekf._line_of_sight_at) when tau != 0, ekf_model.line_of_sight_model's H and prediction
+    written out statement for statement, H's velocity columns, the innovation, the noise and
+    fuse_vector (gated; applied in place if accepted). H is 2 x N (line of sight) or 3 x N
+    (and the depth), R and y its n x n and n buffers. Returns (in front, ratio, S): not in front
+    (t_z < 0.05) leaves P and x untouched (ratio 0, S = R)."""
+    n = H.shape[0]
+    # geometry.quat_to_dcm
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    rel_n, rel_e, pos_d = x[I_R], x[I_R + 1], x[I_P + 2]
+    if tau != 0.0:
+        rel_n = x[I_R] - (x[I_VT] - x[I_V]) * tau
+        rel_e = x[I_R + 1] - (x[I_VT + 1] - x[I_V + 1]) * tau
+        pos_d = x[I_P + 2] - x[I_V + 2] * tau
+    # ekf_model.line_of_sight_model
+    rn, re, rd = rel_n, rel_e, -pos_d
+    tx = r00 * rn + r10 * re + r20 * rd
+    ty = r01 * rn + r11 * re + r21 * rd
+    tz = r02 * rn + r12 * re + r22 * rd
+    if tz < 0.05:
+        return False, 0.0, R.copy()
+    H[:, :] = 0.0
+    inv_z = 1.0 / tz
+    a0, a1, a2 = r00, r10, r20
+    b0, b1, b2 = r01, r11, r21
+    c0, c1, c2 = r02, r12, r22
+    tha0, tha1, tha2 = a1 * rd - a2 * re, -a0 * rd + a2 * rn, a0 * re - a1 * rn
+    thb0, thb1, thb2 = b1 * rd - b2 * re, -b0 * rd + b2 * rn, b0 * re - b1 * rn
+    thc0, thc1, thc2 = c1 * rd - c2 * re, -c0 * rd + c2 * rn, c0 * re - c1 * rn
+    _los_row(H, 0, inv_z, -ty * inv_z * inv_z, b0, b1, b2, c0, c1, c2, thb0, thb1, thb2, thc0, thc1, thc2)
+    _los_row(H, 1, -inv_z, tx * inv_z * inv_z, a0, a1, a2, c0, c1, c2, tha0, tha1, tha2, thc0, thc1, thc2)
+    y[0] = u1 - ty * inv_z
+    y[1] = u2 - -tx * inv_z
+    R[:, :] = 0.0
+    R[0, 0] = ang_var
+    R[1, 1] = ang_var
+    if n == 3:
+        H[2, I_R + 0] = 0.0 + 1.0 * c0
+        H[2, I_R + 1] = 0.0 + 1.0 * c1
+        H[2, I_P + 2] = 0.0 + 1.0 * -c2
+        H[2, I_TH + 0] = 0.0 + 1.0 * thc0
+        H[2, I_TH + 1] = 0.0 + 1.0 * thc1
+        H[2, I_TH + 2] = 0.0 + 1.0 * thc2
+        y[2] = depth - tz
+        R[2, 2] = depth_var
+    if tau != 0.0:
+        for m in range(n):                  # Ekf._line_of_sight_at's chain rule
+            H[m, I_VT] = H[m, I_R] * -tau
+            H[m, I_VT + 1] = H[m, I_R + 1] * -tau
+            H[m, I_V] = H[m, I_R] * tau
+            H[m, I_V + 1] = H[m, I_R + 1] * tau
+            H[m, I_V + 2] = H[m, I_P + 2] * -tau
+    ratio, S = fuse_vector(P, x, H, R, y, g2)
+    return True, ratio, S
+
+
 def _warm_up(kernels) -> None:
     # each kernel once with small arguments of the flight's types (warm(): the cache loaded at start-up)
     P = np.eye(N_STATES)
@@ -295,11 +386,16 @@ def _warm_up(kernels) -> None:
     kernels["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
     kernels["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
     kernels["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
+    x[I_P + 2] = -1.0
+    for n in (2, 3):
+        kernels["los"](P.copy(), x.copy(), np.zeros((n, N_STATES)), np.zeros((n, n)), np.zeros(n), 1.0, 0.0, 0.0,
+                       0.0, 0.01, 0.0, 0.0, 1.0, 1.6e-5, 1.6e-3, 25.0)
 
 
 # the helpers first: mag() and health() call them through these module globals
-_KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats"),
-                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health"),
+_KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
+                                            "fuse_vector", "_los_row"),
+                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los"),
                         sample=_warm_up, cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None

@@ -87,3 +87,41 @@ def test_a_filter_with_it_follows_the_numpy_filter(monkeypatch):
     for name in ("vel_ned", "pos_ned", "target_rel_ne", "target_vel_ne", "q", "std_vel", "std_target"):
         va, vb = np.atleast_1d(getattr(a, name)), np.atleast_1d(getattr(b, name))
         assert np.allclose(vb, va, rtol=1e-7, atol=1e-9), name
+
+
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_the_compiled_line_of_sight_update_is_the_python_one(monkeypatch, with_depth):
+    """ekf_kernels.los (model, H, innovation, fusion in one call) against update_target's Python
+    model with the compiled fuse_vector: the same filter after each of 40 updates, at the
+    capture time (tau > 0) and now, accepted and gated (bit for bit on this machine; held to
+    1e-12: the compiled arithmetic is the same statements, not promised the same rounding)."""
+    import copy
+
+    from tests.autopilot.test_target_delay import _aligned_ekf, _seen
+
+    compiled = ekf_kernels._compile()
+    without = {k: v for k, v in compiled.items() if k != "los"}
+    rng = np.random.default_rng(5)
+    base, sim = _aligned_ekf()
+    seen = _seen(sim)
+    outcomes = set()
+    for trial in range(40):
+        a, b = copy.deepcopy(base), copy.deepcopy(base)
+        lag = 0 if trial % 2 else int(rng.integers(1, 10)) * 4000
+        ax, ay, dist = (seen[0] + rng.normal(0, 0.01), seen[1] + rng.normal(0, 0.01), seen[2])
+        if trial % 5 == 4:
+            ax += 0.3                                 # far off: the gate refuses it
+        args = (ax, ay, dist if with_depth else None, (1.0, 0.0, 0.0, 0.0), None, None, base.t_usec - lag)
+        monkeypatch.setattr(ekf_kernels, "KERNELS", without)
+        ok_a = a.update_target(*args)
+        monkeypatch.setattr(ekf_kernels, "KERNELS", compiled)
+        ok_b = b.update_target(*args)
+        assert ok_a == ok_b
+        outcomes.add((ok_a, lag > 0))
+        np.testing.assert_allclose(b._kf.x, a._kf.x, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b._kf.P, a._kf.P, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(b._q, a._q, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b._kf.y, a._kf.y, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(b._kf.S, a._kf.S, rtol=1e-12, atol=1e-18)
+        assert a.counters == b.counters and a._ratios == pytest.approx(b._ratios, rel=1e-12)
+    assert outcomes == {(True, True), (True, False), (False, True), (False, False)}
