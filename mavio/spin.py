@@ -26,7 +26,10 @@ station, the other flight of a sweep) or burns a core for nothing.
 ``wait(timeout, work=fn)`` first uses the wait for ``fn``: one step of work the caller would
 otherwise do later (``fn()`` returns True while more is left; quad-sitl renders its camera
 frame this way, docs/sitl.md), a poll of the sockets before each step, so the data is noticed
-at most one step late. Then, the work done, it spins and blocks as above; the hand-off time
+at most one step late, and a ``sched_yield`` after each, so a process that waits for this CPU
+(the peer, when both share it) waits one step at most; a yield that gave the CPU away for
+longer than ``contended_s`` ends the work and the spin of that wait (``work_yielded``): the
+CPU is wanted, the caller does the rest where it must. Then, the work done, it spins and blocks as above; the hand-off time
 it learns still counts from the call, so the budget does not depend on the work.
 
 Waits and outcomes are counted in ``stats`` (``hit``: data during the spin; ``miss``: the
@@ -71,7 +74,7 @@ class SpinWait:
         self.budget_s = self.max_spin_s          # before anything is learnt: the whole budget
         self.ready: list[int] = []               # the sockets found readable by the last wait
         self.stats = {"hit": 0, "miss": 0, "block": 0, "contended": 0, "timeout": 0, "backoffs": 0, "work": 0,
-                      "steps": 0}
+                      "steps": 0, "work_yielded": 0}
         self._poll = select.poll()
         for fd in self.fds:
             self._poll.register(fd, select.POLLIN)
@@ -99,8 +102,10 @@ class SpinWait:
         if timeout <= 0.0:
             self.ready = [fd for fd, _ in self._poll.poll(0)]
             return bool(self.ready)
+        taken = False
         if work is not None:
             poll = self._poll.poll
+            yield_ = self._yield
             steps = 0
             while True:
                 events = poll(0)
@@ -114,12 +119,22 @@ class SpinWait:
                 steps += 1
                 if not work():
                     break
+                # a process waiting for this CPU (the peer itself, when the scheduler put both on
+                # one CPU) runs now: it waits for one step at most, not for all of them; if one
+                # did run that long, the CPU is wanted: the rest of the work waits, and so does
+                # the spin (the caller does the work later, where it must)
+                t_yield = clock()
+                yield_()
+                if clock() - t_yield > self.contended_s:
+                    self.stats["work_yielded"] += 1
+                    taken = True
+                    break
             self.stats["steps"] += steps
         budget = min(self.budget_s, timeout)
         spun = False
         if self._backoff_left > 0:
             self._backoff_left -= 1
-        elif budget > 0.0:
+        elif budget > 0.0 and not taken:
             spun = True
             poll = self._poll.poll
             yield_ = self._yield

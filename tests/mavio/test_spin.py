@@ -178,7 +178,7 @@ def test_work_runs_between_polls_until_done_then_the_wait_goes_on(pair):
         steps.append(1)
         return len(steps) < 3
 
-    w = SpinWait([rx.fileno()], max_spin_s=0.0)       # never spins: blocks after the work
+    w = SpinWait([rx.fileno()], max_spin_s=0.0, yield_=lambda: None)   # never spins: blocks after the work
     threading.Timer(0.05, lambda: tx.send(b"echo")).start()
     t0 = time.monotonic()
     assert w.wait(2.0, work) is True
@@ -196,7 +196,7 @@ def test_data_stops_the_work_at_the_next_poll(pair):
             tx.send(b"echo")
         return True                 # more left: only the data ends the work
 
-    w = SpinWait([rx.fileno()], max_spin_s=0.001)
+    w = SpinWait([rx.fileno()], max_spin_s=0.001, yield_=lambda: None)
     assert w.wait(1.0, work) is True
     assert len(steps) == 2 and w.ready == [rx.fileno()]
     assert w.stats["work"] == 1 and w.stats["steps"] == 2 and w.stats["hit"] == w.stats["miss"] == 0
@@ -204,3 +204,23 @@ def test_data_stops_the_work_at_the_next_poll(pair):
     # with the data already there, no work at all
     tx.send(b"echo")
     assert w.wait(1.0, work) is True and len(steps) == 2
+
+
+def test_a_yield_that_gave_the_cpu_away_ends_the_work_and_the_spin(pair):
+    rx, tx = pair
+    clock = FakeClock(1e-5)
+    steps = []
+
+    def work():
+        steps.append(1)
+        return True
+
+    def yield_():                   # on the second step's yield someone held the CPU for 1 ms
+        if len(steps) == 2:
+            clock.t += 0.001
+            tx.send(b"echo")        # ... the peer, which answered meanwhile
+
+    w = SpinWait([rx.fileno()], max_spin_s=0.005, yield_=yield_, clock=clock)
+    assert w.wait(1.0, work) is True
+    assert len(steps) == 2 and w.stats["work_yielded"] == 1
+    assert w.stats["hit"] == 0 and w.stats["block"] == 1       # no spin after it: straight to select
