@@ -26,7 +26,7 @@ from mavio.link import Link, mavlink, open_link
 
 from sitl.mission import MissionPlan, MissionServer
 from sitl.params import ParamServer, SimParams
-from sitl.simulation import FrameOut, TickOutput, TruthOut, ned_to_geodetic
+from sitl.simulation import FrameOut, TickOutput, TruthOut, ned_to_geodetic, python_tick_wanted
 
 __all__ = ["AutopilotLink", "ControlLink", "SIM_SYSTEM", "TARGET_SYSTEM", "chunk_statustext"]
 
@@ -94,8 +94,11 @@ class AutopilotLink:
         # flags; no message object), and a datagram of the echo alone (nearly every one) without
         # the link's framing loop
         echo = mavlink.MAVLink_hil_actuator_controls_message
-        fastparse.install(self.mav, echo, records=(echo,))
-        self.link.lone_decoder = fastparse.decoder_of(self.mav, echo).lone
+        if python_tick_wanted():         # the A/B switch of sitl.tick: the message, every datagram framed
+            fastparse.install(self.mav, echo)
+        else:
+            fastparse.install(self.mav, echo, records=(echo,))
+            self.link.lone_decoder = fastparse.decoder_of(self.mav, echo).lone
         self.heard = False                 # an autopilot HEARTBEAT was heard from the current peer
         self.peer = None                   # its address
         # latest command (free-running mode and the record of what was applied)

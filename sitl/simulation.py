@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections import deque
 from dataclasses import dataclass
 from time import perf_counter
@@ -63,6 +64,16 @@ FIELDS_RESET = 1 << 31       # bit 31: the simulation (re)started: re-initialise
 RESET_PERIOD_US = 100_000    # the reset bit is set on the samples of the first 0.1 s
 
 _EARTH_RADIUS = 6378137.0    # WGS-84 equatorial radius [m]
+# "1": quad-sitl ticks through the Python models and reads the echo as pymavlink's message, as
+# before the compiled tick (sitl.tick): an A/B switch for flights and benchmarks
+PYTHON_TICK_ENV = "QUADTRACK_SITL_PYTHON_TICK"
+
+
+def python_tick_wanted() -> bool:
+    """True when $QUADTRACK_SITL_PYTHON_TICK asks for the Python models' tick."""
+    return os.environ.get(PYTHON_TICK_ENV, "") not in ("", "0")
+
+
 # the SIM_* parameters a camera frame is rendered with (apply_param finishes the frames in
 # flight before one of them changes)
 _CAMERA_SETTINGS = frozenset(("SIM_NOISE_SCALE", "SIM_CAM_FAIL", "SIM_FAIL_BIAS", "SIM_FLOOR_TEX"))
@@ -287,8 +298,8 @@ class Simulation:
         self._prepared_wind = self._wind_now
         self._zero = (0.0,) * len(vehicle.airframe.rotors)
         # the compiled tick (sitl.tick), made by warm() when numba is there; False before warm()
-        # keeps the Python models (the reference the tests hold it to)
-        self.compiled_tick = True
+        # keeps the Python models (the reference the tests hold it to; $QUADTRACK_SITL_PYTHON_TICK=1)
+        self.compiled_tick = not python_tick_wanted()
         self._compiled = None
 
         self.params = params if params is not None else SimParams(

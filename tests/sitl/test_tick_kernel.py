@@ -135,3 +135,26 @@ def test_the_draws_are_the_streams_own():
             want.append(a.next())
             got.append(b.next())
     assert got == want
+
+
+def test_the_python_tick_switch(monkeypatch):
+    """$QUADTRACK_SITL_PYTHON_TICK=1 (the A/B switch): the models' tick and the echo as the message."""
+    from mavio.link import mavlink
+    from sitl.link import AutopilotLink
+    from sitl.simulation import PYTHON_TICK_ENV
+
+    monkeypatch.setenv(PYTHON_TICK_ENV, "1")
+    sim = Simulation(load_vehicle(), load_world(), seed=7)
+    sim.sample()
+    assert sim._compiled is None and not sim.imu.in_kernel
+    link = AutopilotLink("udpin:127.0.0.1:0")
+    try:
+        enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        m = link.mav.decode(bytearray(enc.hil_actuator_controls_encode(4000, [0.5] * 16, 129, 1).pack(enc)))
+        assert isinstance(m, mavlink.MAVLink_hil_actuator_controls_message) and link.link.lone_decoder is None
+    finally:
+        link.link.close()
+    monkeypatch.delenv(PYTHON_TICK_ENV)
+    sim = Simulation(load_vehicle(), load_world(), seed=7)
+    sim.sample()
+    assert (sim._compiled is not None) == (tick_kernel.KERNELS is not None)
