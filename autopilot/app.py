@@ -839,7 +839,10 @@ class Autopilot:
         wall = time.monotonic()
         if readable:
             if fds[0] in readable:
-                self._on_sim_messages(self.sim.recv(), wall)
+                # lockstep: one datagram (the sample's) a step, answered without asking the socket
+                # for more first (a poll less before the send); one queued behind it (a resend) is
+                # read by the next step, at once (its fd is still readable)
+                self._on_sim_messages(self.sim.recv(drain=False) if self._split_sample else self.sim.recv(), wall)
             for link, fd in zip(self.gcs_links, fds[1:]):
                 if fd in readable:
                     for msg in link.recv():

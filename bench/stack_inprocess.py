@@ -173,8 +173,8 @@ def _split_by_kind(ap) -> dict[str, list[int]]:
     kind = ["HIL_SENSOR alone"]
     recv = ap.sim.recv
 
-    def recv_and_classify():
-        msgs = recv()
+    def recv_and_classify(**kwargs):
+        msgs = recv(**kwargs)
         names = {m.get_type() for m in msgs}
         kind[0] = ("a camera frame" if "LANDING_TARGET" in names else
                    "range / flow" if names & {"HIL_OPTICAL_FLOW", "DISTANCE_SENSOR"} else "HIL_SENSOR alone")

@@ -325,8 +325,10 @@ class Link:
             return False
         return bool(readable)
 
-    def recv(self, timeout: float = 0.0) -> list:
-        """All messages that have arrived (waiting up to ``timeout`` s for the first datagram)."""
+    def recv(self, timeout: float = 0.0, drain: bool = True) -> list:
+        """All messages that have arrived (waiting up to ``timeout`` s for the first datagram).
+        ``drain=False`` (UDP): those of the first datagram that has any, without asking the
+        socket for more (the lockstep's sample is answered first); the rest stays readable."""
         if self._serial_retry_at is not None:
             self._serial_reopen_due()
         if timeout > 0 and not self.wait(timeout):
@@ -362,6 +364,8 @@ class Link:
                         for m in msgs:
                             m._link_addr = addr  # which client sent it (for replies)
                         out.extend(msgs)
+                        if not drain:
+                            break                # the rest for the next call (the fd stays readable)
                 # Drained when nothing more is queued: a poll(0), not a second recvfrom that
                 # fails with BlockingIOError (the lockstep's one datagram a tick; bench/bench_rx.py)
                 if not pending(0):

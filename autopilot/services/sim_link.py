@@ -116,8 +116,9 @@ class SimLink:
     def fileno(self) -> int:
         return self.link.fileno()
 
-    def recv(self) -> list:
-        return self.link.recv()
+    def recv(self, drain: bool = True) -> list:
+        """What has arrived; ``drain=False``: the first datagram's messages only (mavio.link)."""
+        return self.link.recv(drain=drain)
 
     def heartbeat_due(self, wall: float, custom_mode: int, armed: bool) -> float:
         """Send the HEARTBEAT if due; returns the wall time of the next one."""

@@ -222,3 +222,32 @@ def test_sim_link_hands_over_a_lone_sample_over_udp():
     finally:
         ap.close()
         sitl.close()
+
+
+def test_recv_without_drain_leaves_the_rest_queued():
+    import select
+    import socket
+
+    from mavio.link import open_link
+
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = open_link(f"udpout:127.0.0.1:{peer.getsockname()[1]}", system=1, component=1)
+    try:
+        mav = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+        me = link._sock.getsockname()
+        stranger.sendto(mav.heartbeat_encode(2, 12, 0, 99, 0).pack(mav), me)  # dropped (connected socket)
+        for mode in (1, 2, 3):
+            peer.sendto(mav.heartbeat_encode(2, 12, 0, mode, 0).pack(mav), me)
+        assert select.select([link.fileno()], [], [], 1.0)[0]
+        time.sleep(0.02)
+        first = link.recv(drain=False)
+        assert [m.custom_mode for m in first] == [1] and select.select([link.fileno()], [], [], 0.0)[0]
+        assert [m.custom_mode for m in link.recv(drain=False)] == [2]
+        assert [m.custom_mode for m in link.recv()] == [3] and not select.select([link.fileno()], [], [], 0.0)[0]
+        assert link.recv(drain=False) == [] and link.stats["rx_frames"] == 3
+    finally:
+        link.close()
+        peer.close()
+        stranger.close()
