@@ -10,7 +10,8 @@ minutes:
 * ``models``: the Python models (``Simulation.compiled_tick = False``) and the echo decoded
   into pymavlink's message (no record, no lone-datagram path): the tick before this wave;
 * ``compiled``: ``sitl.tick`` (physics + battery in one numba call, IMU + magnetometer in
-  another) and the echo read straight from its bytes (``mavio.fastparse.ActuatorFrame``).
+  another), the echo read straight from its bytes (``mavio.fastparse.ActuatorFrame``), and the
+  ground stations' truth built after the send (``Simulation.truth_after_send``).
 
 The camera is stopped (its frame is another engineer's), flow, rangefinder, battery and truth
 are due as in a flight. ``--evict-mb`` writes that much memory between ticks (what the
@@ -48,6 +49,7 @@ def _setup(compiled: bool, key):
     vehicle = load_vehicle()
     sim = Simulation(vehicle, load_world(), seed=5)
     sim.compiled_tick = compiled
+    sim.truth_after_send = compiled      # the ground stations' truth after the send (quad-sitl's lockstep)
     sim.warm()
     sim.params.set("SIM_CAM_FAIL", 1.0)
     sim.params.set("SIM_GUST", 0.3)
@@ -108,6 +110,7 @@ def run(compiled: bool, ticks: int, evict_mb: float, key) -> dict:
         out = sim.sample()
         link.send_tick(out)
         t1, c1 = pc(), tc()
+        sim.complete_truth()             # after the send, as quad-sitl's loop does
         if not got:
             raise RuntimeError("the echo did not arrive")
         if k >= 250:

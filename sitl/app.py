@@ -109,6 +109,9 @@ class Runner:
         self.ap = ap
         self.ctl = ctl
         self.speed = speed                # None: lockstep
+        # lockstep: the ground stations' truth sample is built once the HIL_SENSOR is out
+        # (Simulation.complete_truth), off the critical path
+        sim.truth_after_send = speed is None
         self.saver = saver
         self.spin_s = spin_s
         # --spin-us: the spin budget's cap; the waiter learns the budget from the hand-off times
@@ -253,7 +256,7 @@ class Runner:
                 # Everything below is for the ground stations and the books: the autopilot is
                 # computing meanwhile (on the other CPU), so it costs the loop nothing there.
                 if self.ctl.has_clients or self.saver is not None:
-                    self._send_control(out)
+                    self._send_control(sim.complete_truth())   # with the truth left out of sample()
                 t3 = perf_counter()
                 sim.prepare()                    # the next step's command-free part (the wind)
                 self.cost_physics += perf_counter() - t3

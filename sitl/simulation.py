@@ -292,6 +292,11 @@ class Simulation:
         self.camera_bias_px = 0.0
         self.camera_bias_on = False
         self._last: TickOutput | None = None
+        # True (quad-sitl in lockstep): a due truth sample (for the ground stations only) is not
+        # built in sample() but by complete_truth(), which the app calls once the tick's
+        # HIL_SENSOR is out: the same values (the state has not moved), off the critical path
+        self.truth_after_send = False
+        self._truth_pending = False
         self._last_range: float | None = None
         self._wind_now = self.wind.steady
         self._prepared_us = -1           # prepare(): the time_usec its wind was drawn for
@@ -407,6 +412,7 @@ class Simulation:
 
     def advance(self, commands: Sequence[float], armed: bool) -> None:
         """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
+        self._truth_pending = False          # a truth of t left out is not built from a later state
         if self._prepared_us == self.time_usec:
             wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
         else:
@@ -494,7 +500,13 @@ class Simulation:
         if jobs and jobs[0].publish_us <= t:
             frame_out = self._publish_frame()
         bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
-        truth = self._truth(t) if self._truth_stream.due(t) else None
+        truth = None
+        self._truth_pending = False
+        if self._truth_stream.due(t):
+            if self.truth_after_send:
+                self._truth_pending = True   # complete_truth(), once the HIL_SENSOR is out
+            else:
+                truth = self._truth(t)
 
         fields = FIELDS_TEMPERATURE
         tick = self._compiled
@@ -509,6 +521,18 @@ class Simulation:
             fields |= FIELDS_RESET
         hil = HilSensorOut(t, ax, ay, az, gx, gy, gz, mx, my, mz, temp, fields)
         out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
+        self._last = out
+        return out
+
+    def complete_truth(self) -> TickOutput | None:
+        """The current tick's output with its truth sample when ``truth_after_send`` left it out
+        (built now, from the state at t: call it before ``advance``); what ``sample()`` returns
+        from now on. Without a pending truth: the tick's output as it was."""
+        last = self._last
+        if not self._truth_pending or last is None:
+            return last
+        self._truth_pending = False
+        out = dataclasses.replace(last, truth=self._truth(last.time_usec))
         self._last = out
         return out
 

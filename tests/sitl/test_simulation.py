@@ -216,3 +216,27 @@ def test_prepare_is_the_same_flight(configs):
         early.advance(cmds, True)
     assert plain.dynamics.position == early.dynamics.position
     assert plain.wind.last == early.wind.last and plain.wind.last != plain.wind.steady
+
+
+def test_truth_after_send_is_the_truth_of_the_tick(configs):
+    """quad-sitl's lockstep builds the ground stations' truth once the HIL_SENSOR is out
+    (truth_after_send, complete_truth): the same TruthOut as in sample(), nothing else moved; a
+    truth not completed before the next advance is dropped, never built from a later state."""
+    a, b = make(configs), make(configs)
+    b.truth_after_send = True
+    cmd = hover_command(a)
+    truths = dropped = 0
+    for k in range(300):
+        oa, ob = a.sample(), b.sample()
+        assert ob.truth is None and oa.hil_sensor == ob.hil_sensor
+        skip = k % 7 == 3                                    # no ground station this tick
+        if not skip:
+            done = b.complete_truth()
+            assert done.truth == oa.truth and b.sample() is done
+            truths += oa.truth is not None
+        for sim in (a, b):
+            sim.advance([cmd * 1.1] * 4, True)
+        if skip and oa.truth is not None:
+            assert b.complete_truth().truth is None          # dropped, not built from the moved state
+            dropped += 1
+    assert truths > 40 and dropped > 2 and a.dynamics.position == b.dynamics.position
