@@ -22,6 +22,9 @@ def _setup():
         ekf.predict(t, (0.0, 0.0, 0.0), (0.0, 0.0, -G))
         if k % 5 == 0:
             ekf.update_mag((0.21, 0.0, 0.42))
+    # 1 m up (the camera's measurements need a target in front of it: on the floor every one was
+    # refused as invalid after re-initialising the target, which is what update_target measured)
+    ekf._kf.x[m.I_P + 2] = -1.0
     return ekf, t
 
 
@@ -51,12 +54,15 @@ def main() -> None:
         "update_flow": lambda: ekf.update_flow(0.001, -0.002, 0.0, 0.0, T, 255, 1.0),
         "update_mag": lambda: ekf.update_mag((0.21, 0.0, 0.42)),
         "update_target": lambda: ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0)),
+        # a frame captured 16 ms before the latest sample: the model at its capture time
+        "update_target@16ms": lambda: ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0), t_usec=ekf.t_usec - 16000),
         "output": ekf.output,
     }
-    print(f"{'call':<16}{'best us':>10}{'p50 us':>10}{'p99 us':>10}")
+    print(f"{'call':<20}{'best us':>10}{'p50 us':>10}{'p99 us':>10}")
     for name, fn in calls.items():
         s = _time(fn, 3000)
-        print(f"{name:<16}{s[0] / 1e3:>10.1f}{s[len(s) // 2] / 1e3:>10.1f}{s[int(len(s) * 0.99)] / 1e3:>10.1f}")
+        print(f"{name:<20}{s[0] / 1e3:>10.1f}{s[len(s) // 2] / 1e3:>10.1f}{s[int(len(s) * 0.99)] / 1e3:>10.1f}")
+    _camera_kernel()
 
     ekf, t = _setup()
     state = {"t": t, "k": 0}
@@ -88,6 +94,35 @@ def main() -> None:
     b50, pr50 = base[len(base) // 2] / 1e3, pred[len(pred) // 2] / 1e3
     print(f"baseline bare numpy F @ P @ F.T + Q ({n}x{n}): p50 {b50:.1f} us; "
           f"predict / baseline = {pr50 / b50:.1f}x")
+
+
+def _camera_kernel() -> None:
+    """update_target with the EKF's compiled kernels (the sitl profile's), its line of sight
+    through ekf_kernels.los against the Python model with the compiled fusion, alternated in
+    this process; the course owed (as lockstep fuses it after the send)."""
+    from autopilot.estimation import ekf_kernels
+
+    compiled = ekf_kernels._compile()
+    if compiled is None:
+        print("update_target compiled: numba not available")
+        return
+    without = {k: v for k, v in compiled.items() if k != "los"}
+    saved = ekf_kernels.KERNELS
+    try:
+        rows = {}
+        for _ in range(3):
+            for name, ks in (("Python model", without), ("ekf_kernels.los", compiled)):
+                ekf_kernels.KERNELS = ks
+                ekf, _t = _setup()
+                for lag in (0, 16000):
+                    s = _time(lambda: ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0), None, None,
+                                                        ekf.t_usec - lag, True), 2000)
+                    rows.setdefault((name, lag), []).append(s[len(s) // 2] / 1e3)
+        for (name, lag), p50s in rows.items():
+            print(f"update_target compiled kernels, {name:<16} capture {lag / 1000:>4.0f} ms back: p50 "
+                  + ", ".join(f"{v:.1f}" for v in p50s) + " us (3 alternated rounds)")
+    finally:
+        ekf_kernels.KERNELS = saved
 
 
 if __name__ == "__main__":

@@ -798,10 +798,13 @@ class Ekf:
         pred = m.line_of_sight_model(H, r, x[I_R] - (x[I_VT] - vn) * tau, x[I_R + 1] - (x[I_VT + 1] - ve) * tau,
                                      x[I_P + 2] - vd * tau, with_depth=with_depth)
         if pred is not None:
-            d_rel = H[:, I_R:I_R + 2]
-            H[:, I_VT:I_VT + 2] = d_rel * -tau
-            H[:, I_V:I_V + 2] = d_rel * tau
-            H[:, I_V + 2] = H[:, I_P + 2] * -tau
+            for row in range(len(pred)):        # element by element: cheaper than slices here
+                hn, he, hd = H[row, I_R], H[row, I_R + 1], H[row, I_P + 2]
+                H[row, I_VT] = hn * -tau
+                H[row, I_VT + 1] = he * -tau
+                H[row, I_V] = hn * tau
+                H[row, I_V + 1] = he * tau
+                H[row, I_V + 2] = hd * -tau
         return pred
 
     def fuse_target_course(self) -> None:

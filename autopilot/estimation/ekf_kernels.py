@@ -387,7 +387,7 @@ def _warm_up(kernels) -> None:
     kernels["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
     kernels["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
     x[I_P + 2] = -1.0
-    for n in (2, 3):
+    for n in (2, 3) if kernels.get("los") is not None else ():
         kernels["los"](P.copy(), x.copy(), np.zeros((n, N_STATES)), np.zeros((n, n)), np.zeros(n), 1.0, 0.0, 0.0,
                        0.0, 0.01, 0.0, 0.0, 1.0, 1.6e-5, 1.6e-3, 25.0)
 
