@@ -158,3 +158,19 @@ def test_the_python_tick_switch(monkeypatch):
     sim = Simulation(load_vehicle(), load_world(), seed=7)
     sim.sample()
     assert (sim._compiled is not None) == (tick_kernel.KERNELS is not None)
+
+
+def test_an_emptying_battery_is_the_models_bit_for_bit():
+    """The state of charge through 0 (the OCV curve's clamped ends), the voltage sagging with it."""
+    forms = tick_kernel._compile() or PYTHON_FORMS
+    a, b = _sim(None), _sim(forms)
+    for sim in (a, b):
+        sim.battery.reset(0.0008)
+    compiled = 0
+    for k in range(400):
+        assert a.sample().hil_sensor == b.sample().hil_sensor
+        compiled += b.imu.in_kernel
+        for sim in (a, b):
+            sim.advance((0.7,) * 4, k > 20)
+        assert _state(a) == _state(b), k
+    assert a.battery.soc == 0.0 and compiled == 400
