@@ -213,7 +213,9 @@ class InputGate:
             verdict = self._pending             # the re-initialisation is still owed
         ax, ay, az = acc
         gx, gy, gz = gyro
-        if not (_finite3(ax, ay, az) and _finite3(gx, gy, gz)):
+        # _finite3 of both, in one expression (every sample): v - v is 0.0 for a finite v and NaN
+        # for an infinite or NaN one, so the sum is 0.0 iff all six are finite
+        if (ax - ax) + (ay - ay) + (az - az) + (gx - gx) + (gy - gy) + (gz - gz) != 0.0:
             c["nan"] += 1
             self._owe(verdict)
             return Verdict.REJECT, None
@@ -225,7 +227,7 @@ class InputGate:
         self._pending = Verdict.NEW
         if mag is not None and fields_updated & MAG_BITS == MAG_BITS:
             mx, my, mz = mag
-            if not _finite3(mx, my, mz) or mx * mx + my * my + mz * mz > lim.mag_max * lim.mag_max \
+            if (mx - mx) + (my - my) + (mz - mz) != 0.0 or mx * mx + my * my + mz * mz > lim.mag_max * lim.mag_max \
                     or mx * mx + my * my + mz * mz == 0.0:
                 c["mag_refused"] += 1
                 mag = None
