@@ -468,7 +468,7 @@ class Autopilot:
         # the simulator computes (docs/performance.md). A camera measurement's line of sight is
         # fused before the command (its 4 ms later effect costs ~4 % of the tracking RMS), with
         # the covariance step first and the rest after the send; the filter's order is
-        # predict, camera, magnetometer, range, flow, the camera's course, in both forms
+        # predict, camera (line of sight, course), magnetometer, range, flow, in both forms
         camera_first = split and self._pending_target and not self._camera_after_send
         if not split:
             ekf.predict(t_usec, sample.gyro, sample.accel)
@@ -482,7 +482,7 @@ class Autopilot:
         else:
             if camera_first:
                 ekf.predict(t_usec, sample.gyro, sample.accel)
-                self._fuse_camera(t)        # its course, the magnetometer, range and flow: after the send
+                self._fuse_camera(t)        # the magnetometer, range and flow: after the send
             else:
                 ekf.predict_state(t_usec, sample.gyro, sample.accel)
             est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
@@ -541,8 +541,7 @@ class Autopilot:
 
     def _fuse_aiding(self, t: float) -> None:
         """The range and flow measurements that arrived since the last IMU sample, in the
-        filter's order (after predict, the camera's line of sight and the magnetometer), then the
-        camera's course (owed by _fuse_camera)."""
+        filter's order (after predict, the camera and the magnetometer)."""
         ekf = self.ekf
         if self._pending_range is not None:
             ekf.update_range(self._pending_range)
@@ -553,11 +552,10 @@ class Autopilot:
                                 s.integration_time_s, s.quality, s.distance)
             self._pending_flow.clear()
             self._t_flow = t
-        ekf.fuse_target_course()
 
     def _fuse_camera(self, t: float) -> None:
-        """The camera's measurements that arrived since the last IMU sample (their line of
-        sight; the arrow's course is owed to _fuse_aiding), at their capture time."""
+        """The camera's measurements that arrived since the last IMU sample (line of sight,
+        depth, the arrow's course), at their capture time."""
         ekf = self.ekf
         if self._pending_target:
             lag_usec = int(round(self.params["PLND_LAG"] * 1e6))
@@ -566,7 +564,7 @@ class Autopilot:
                     stamp = ekf.t_usec if lag_usec else None      # None: now, the sample's time
                 t_capture = None if stamp is None else stamp - lag_usec
                 if ekf.update_target(s.angle_x, s.angle_y, s.distance, s.heading_q, s.size_x, s.size_y,
-                                     t_capture, True) and s.distance is not None:
+                                     t_capture) and s.distance is not None:
                     # eps of eq. 14 from the depth along the optical axis: Z = |d| / |los|, eps = f L / Z
                     tx, ty = math.tan(s.angle_x), math.tan(s.angle_y)
                     depth = s.distance / math.sqrt(1.0 + tx * tx + ty * ty)

@@ -99,7 +99,7 @@ def main() -> None:
 def _camera_kernel() -> None:
     """update_target with the EKF's compiled kernels (the sitl profile's), its line of sight
     through ekf_kernels.los against the Python model with the compiled fusion, alternated in
-    this process; the course owed (as lockstep fuses it after the send)."""
+    this process."""
     from autopilot.estimation import ekf_kernels
 
     compiled = ekf_kernels._compile()
@@ -116,7 +116,7 @@ def _camera_kernel() -> None:
                 ekf, _t = _setup()
                 for lag in (0, 16000):
                     s = _time(lambda: ekf.update_target(0.05, -0.03, 1.0, (1.0, 0.0, 0.0, 0.0), None, None,
-                                                        ekf.t_usec - lag, True), 2000)
+                                                        ekf.t_usec - lag), 2000)
                     rows.setdefault((name, lag), []).append(s[len(s) // 2] / 1e3)
         for (name, lag), p50s in rows.items():
             print(f"update_target compiled kernels, {name:<16} capture {lag / 1000:>4.0f} ms back: p50 "

@@ -121,7 +121,6 @@ class Ekf:
         self._hist_t: list[int] = []
         self._hist_q: list[tuple[float, float, float, float]] = []
         self._hist_trim_at = _HISTORY_TRIM
-        self._course_owed = None  # (rel heading, attitude at the capture) of update_target(defer_course=True)
         self._reject_since: dict[str, int | None] = {k: None for k in KINDS}
         self._ratios = {"vel_ratio": 0.0, "pos_horiz_ratio": 0.0, "pos_vert_ratio": 0.0,
                         "mag_ratio": 0.0, "hagl_ratio": 0.0, "tas_ratio": 0.0}
@@ -199,8 +198,6 @@ class Ekf:
         """
         if self._cov_owed is not None:
             self.predict_covariance()
-        if self._course_owed is not None:
-            self.fuse_target_course()
         gx, gy, gz = gyro
         ax, ay, az = accel
         if not _finite(gx, gy, gz, ax, ay, az):
@@ -651,7 +648,7 @@ class Ekf:
         return True
 
     def update_target(self, angle_x, angle_y, distance, heading_q=None, size_x=None, size_y=None,
-                      t_usec: int | None = None, defer_course: bool = False) -> bool:
+                      t_usec: int | None = None) -> bool:
         """LANDING_TARGET from the camera (body FRD, not attitude-compensated).
 
         Fuses the exact line of sight (eq. 7, pinhole) and, when a distance is given (or the
@@ -665,16 +662,9 @@ class Ekf:
         Jacobians on the velocities (docs/estimation.md). A stamp in the future or older than
         ``target_delay_max_s`` (or than the history) is refused and counted (``target_future``,
         ``target_late``).
-
-        ``defer_course``: the arrow's course, fused right after the line of sight otherwise, is
-        owed to `fuse_target_course` (lockstep: after the command is sent; the next sample's
-        `predict_state` pays it if nobody did), the same operation on the same values whenever
-        nothing else is fused in between.
         """
         if self._cov_owed is not None:
             self.predict_covariance()
-        if self._course_owed is not None:
-            self.fuse_target_course()
         opt = [v for v in (distance, size_x, size_y) if v is not None]
         if heading_q is not None:
             opt.extend(heading_q)
@@ -755,10 +745,7 @@ class Ekf:
                 self.target_delay_sum_s += tau
                 self.target_delay_max_s = max(self.target_delay_max_s, tau)
             if self._target_rel_heading is not None:
-                if defer_course:
-                    self._course_owed = (self._target_rel_heading, q)
-                else:
-                    self._fuse_target_course(self._target_rel_heading, q)
+                self._fuse_target_course(self._target_rel_heading, q)
         elif self._rejected_for("target") > p.reset_after_reject_s:
             self._reject_since["target"] = None
             self._init_target(r, los_dir, depth, tau)
@@ -806,16 +793,6 @@ class Ekf:
                 H[row, I_V + 1] = he * tau
                 H[row, I_V + 2] = hd * -tau
         return pred
-
-    def fuse_target_course(self) -> None:
-        """The arrow's course owed by ``update_target(..., defer_course=True)`` (a no-op if none)."""
-        owed = self._course_owed
-        if owed is None:
-            return
-        self._course_owed = None
-        if self._cov_owed is not None:
-            self.predict_covariance()
-        self._fuse_target_course(*owed)
 
     def _fuse_target_course(self, rel_heading: float, q=None) -> None:
         """The arrow points along the target's direction of travel: its heading relative to

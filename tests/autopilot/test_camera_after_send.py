@@ -1,7 +1,7 @@
-"""Lockstep's camera sample: the line of sight fused before the command, its course, the
-magnetometer, range and flow after the send; or (``Autopilot._camera_after_send``) the whole
-camera measurement after the send. Either way the same filter operations in the same order as
-the one-order form (predict, camera, magnetometer, range, flow, course), bit for bit, with the
+"""Lockstep's camera sample: the camera's measurement (line of sight, course) fused before the
+command, the magnetometer, range and flow after the send; or (``Autopilot._camera_after_send``)
+the camera's too. Either way the same filter operations in the same order as the one-order
+form (predict, camera, magnetometer, range, flow), bit for bit, with the
 datagrams as the sim link hands them over (range, flow, battery and LANDING_TARGET frames as
 mavio.fastparse.Pending)."""
 import time
