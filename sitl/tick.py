@@ -81,7 +81,7 @@ class CompiledTick:
         if b != self._battery_seen:
             B[:] = b
         dyn = sim.dynamics
-        st, w = dyn.kernel_arrays()
+        st, w = (dyn._ks, dyn._kw) if dyn._kfresh else dyn.kernel_arrays()
         wn, we, wd = wind
         status = (self._period_fast or self._period)(
             st, w, self._raw, n, bool(armed), self._cmd, self._scales, self._kc, self._arms, self.substeps,
@@ -108,12 +108,19 @@ class CompiledTick:
         if key != self._mag_seen:
             self._fill_mag_inputs(mag, *key)
             self._mag_seen = key
-        st, _ = sim.dynamics.kernel_arrays()
-        I = imu.kernel_load()
-        M = mag.kernel_load()
+        dyn = sim.dynamics
+        st = dyn._ks if dyn._kfresh else dyn.kernel_arrays()[0]
+        # (the usual case inline: the arrays already the kernel's, the draws in the batch)
+        I = imu.kernel_state if imu.in_kernel else imu.kernel_load()
+        M = mag.kernel_state if mag.in_kernel else mag.kernel_load()
         ni, nm = imu._n, mag._n
-        ibuf, ii = ni.reserve(12)
-        mbuf, mi = nm.reserve(3)
+        ii, mi = ni._i, nm._i
+        ibuf = ni._arr if ii + 12 <= len(ni._buf) else None
+        mbuf = nm._arr if mi + 3 <= len(nm._buf) else None
+        if ibuf is None:
+            ibuf, ii = ni.reserve(12)
+        if mbuf is None:
+            mbuf, mi = nm.reserve(3)
         status = (self._sense_fast or self._sense)(st, self.imu_dt, I, self._IC, ibuf, ii, self._MV, M, mbuf, mi,
                                                    self._O)
         if self._sense_fast is False:
