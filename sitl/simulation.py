@@ -39,7 +39,7 @@ from autopilot.vision.features import TargetFeatures
 from autopilot.vision.landing_target import landing_target_fields
 from autopilot.vision.pinhole import down_in_body
 from sitl.battery import Battery, BatteryStatus
-from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture
+from sitl.camera import CameraConfig, CameraRenderer, make_floor_texture, run_stages
 from sitl.config import ConfigError, load_section
 from sitl.dynamics import Multirotor
 from sitl.params import SimParams
@@ -608,8 +608,10 @@ class Simulation:
         job = jobs[0]
         if not job.done:
             t0 = perf_counter()
-            while not job.done:
-                self._run_stage(job)
+            stages = job.stages if job.stages is not None else self._camera_frame_stages(job.capture)
+            job.frame = run_stages(stages)       # the rest of its stages in one loop
+            job.done = True
+            job.stages = None
             self.camera_s += perf_counter() - t0
         jobs.popleft()
         return job.frame
