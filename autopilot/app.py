@@ -330,10 +330,10 @@ class Autopilot:
             if 0 < start < n and type(msgs[start]) in _SAMPLE_TYPES:
                 early = msgs[:start]
                 if not self._camera_after_send:
-                    for msg in early:
-                        if msg.get_type() == "LANDING_TARGET":
+                    camera = [msg for msg in early if msg.get_type() == "LANDING_TARGET"]
+                    if camera:
+                        for msg in camera:
                             self._handle_sim_message(msg, wall)      # the camera's, before the sample
-                    if self._pending_target:
                         early = [msg for msg in early if msg.get_type() != "LANDING_TARGET"]
                 self._early = early
                 self._early_clock = self.gate.clock()

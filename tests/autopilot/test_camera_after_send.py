@@ -20,6 +20,18 @@ def _fused(ap):
             c["flow_accepted"] + c["flow_rejected"], c["mag_accepted"] + c["mag_rejected"])
 
 
+def _with_stale_frames(datagrams):
+    """AP4's datagrams, and now and then a LANDING_TARGET stamped 0.6 s back (IN_STALE_S is
+    0.5 s: the gate refuses it, once) before the HIL_SENSOR."""
+    for k, msgs in enumerate(datagrams):
+        if k % 97 == 50 and k < 900:
+            t = msgs[-1].time_usec - 600_000
+            msgs.insert(len(msgs) - 1, mavlink.MAVLink_landing_target_message(
+                t, 0, mavlink.MAV_FRAME_BODY_FRD, 0.01, 0.0, 1.0, 0.2, 0.05, 0.0, 0.01, 1.0,
+                (1.0, 0.0, 0.0, 0.0), mavlink.LANDING_TARGET_TYPE_VISION_OTHER, 1))
+        yield msgs
+
+
 def _fly(camera_after_send: bool):
     aps = []
     for split in (False, True):
@@ -35,7 +47,7 @@ def _fly(camera_after_send: bool):
     plain = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     decode = lockstep.sim.link.mav.decode
     try:
-        for k, msgs in enumerate(_datagrams(1500)):
+        for k, msgs in enumerate(_with_stale_frames(_datagrams(1500))):
             frames = [bytearray(m.pack(encoder)) for m in msgs]
             wall = time.monotonic()
             for f in frames:
@@ -44,6 +56,7 @@ def _fly(camera_after_send: bool):
             assert not lockstep._early and not lockstep._pending_target
             assert _same_state(_state(one_order), _state(lockstep)), k
         assert one_order.ekf.counters["target_accepted"] > 50
+        assert one_order.gate.counters["stale"] == 1 + 9       # the restart's flow frame, the 9 camera frames
         return list(zip(*(s.at_send for s in spies)))
     finally:
         for ap in aps:
