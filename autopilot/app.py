@@ -129,6 +129,12 @@ class Autopilot:
         self.ekf = Ekf(p.ekf_params(), camera=self._camera(), target_length_m=p["TGT_LENGTH"])
         self.commander = Commander(CommanderConfig.from_params(p))
         self.navigator = Navigator(NavigatorConfig.from_params(p))
+        if profile == "sitl":
+            from autopilot.estimation import frenet_kernel
+
+            if frenet_kernel.enable():
+                # the TRACK sample's Frenet reference in one compiled call (the same reference)
+                self.navigator.use_kernel()
         self.cascade = Cascade(p.control_params(), self._mixer(), gravity=p["EKF_GRAV"])
         if profile == "sitl" and control_kernels.enable():
             # the cascade's numerics in one compiled call a sample (~20 us less on the lockstep

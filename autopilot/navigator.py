@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from autopilot.commander import Mode
 from autopilot.control.types import ControlInput, ControlSetpoint
 from autopilot.estimation.frenet import FrenetReference, tilt_for_acceleration
-from autopilot.estimation.types import NavEstimate
+from autopilot.estimation.types import AttitudeReference, NavEstimate
 
 __all__ = ["NavigatorConfig", "Navigator", "control_input", "camera_lead"]
 
@@ -106,6 +106,7 @@ class Navigator:
         self.frenet = FrenetReference(v_min=self.cfg.frenet_vmin, cutoff_hz=self.cfg.frenet_fc,
                                       tilt_max=self.cfg.tilt_max,
                                       gravity=self.cfg.gravity)
+        self._k_step = None     # the compiled reference (use_kernel), else self.frenet runs
         self.reset()
 
     def configure(self, cfg: NavigatorConfig) -> None:
@@ -114,6 +115,40 @@ class Navigator:
         self.frenet.diff.set_cutoff(cfg.frenet_fc)
         self.frenet.tilt_max = cfg.tilt_max
         self.frenet.gravity = cfg.gravity
+        if self._k_step is not None:
+            self._k_C = self._fk.constants(self.frenet)
+
+    def use_kernel(self) -> bool:
+        """The TRACK sample's Frenet reference through ``frenet_kernel.reference_step`` from now
+        on (when ``frenet_kernel.enable()`` found numba; False otherwise): the same reference in
+        one compiled call (tests/autopilot/test_frenet_kernel.py). ``self.frenet`` keeps the
+        parameters; the kernel's state array the differentiator and the held yaw (so
+        ``self.frenet``'s own state is not updated meanwhile)."""
+        from autopilot.estimation import frenet_kernel as fk
+
+        if fk.KERNELS is None:
+            return False
+        import numpy as np
+
+        f = self.frenet
+        self._fk = fk
+        self._k_S = fk.new_state(f._yaw)
+        if f.diff._t is not None:       # a reference already running: carried over
+            self._k_S[fk.S_T:fk.S_AE + 1] = (f.diff._t, *f.diff._v, *f.diff.value)
+        self._k_C = fk.constants(f)
+        self._k_out = np.zeros(fk.N_OUT)
+        self._k_step = fk.KERNELS["reference_step"]
+        return True
+
+    @property
+    def last_reference(self) -> AttitudeReference | None:
+        """The Frenet reference of the last TRACK sample (for logs; the compiled step's values
+        are built into one when read)."""
+        ref = self._last_ref
+        if type(ref) is list:
+            ref = self._last_ref = AttitudeReference(ref[0] == 1.0, ref[1], ref[2], ref[3], (ref[4], ref[5]),
+                                                     ref[6], ref[7])
+        return ref
 
     def reset(self) -> None:
         self._mode: Mode | None = None
@@ -124,7 +159,7 @@ class Navigator:
         self._td_since: float | None = None
         self.takeoff_done = False
         self.touchdown = False
-        self.last_reference = None   # the Frenet reference of the last TRACK sample (for logs)
+        self._last_ref = None        # the Frenet reference of the last TRACK sample (last_reference)
 
     def _capture(self, est: NavEstimate) -> None:
         self._hold_ne = (est.pos_ned[0], est.pos_ned[1])
@@ -150,6 +185,8 @@ class Navigator:
                 self._hold_h = max(0.3, est.height)
             if entering == Mode.TRACK:
                 self.frenet.reset(est.yaw)
+                if self._k_step is not None:
+                    self._k_S[:] = self._fk.new_state(est.yaw)
         if not armed or mode == Mode.STANDBY:
             return _CUT
         pn, pe = est.pos_ned[0], est.pos_ned[1]
@@ -162,20 +199,35 @@ class Navigator:
             err = (rel[0], rel[1])
             vff = (tv[0], tv[1])
             if cfg.frenet:
-                ref = self.frenet.update(t, tv)      # eqs. 9-12
-                self.last_reference = ref
-                if ref.valid:
-                    yaw_sp = ref.yaw
-                    att_ff = (ref.roll, ref.pitch)
-                    self._hold_yaw = ref.yaw
+                if self._k_step is None:
+                    ref = self.frenet.update(t, tv)      # eqs. 9-12
+                    self._last_ref = ref
+                    valid = ref.valid
+                    if valid:
+                        yaw, roll, pitch, curvature = ref.yaw, ref.roll, ref.pitch, ref.curvature
+                        acc_n, acc_e = ref.accel_ne
+                else:
+                    # the same reference in one compiled call (frenet_kernel), the record built when read
+                    out = self._k_out
+                    self._k_step(self._k_S, self._k_C, t, float(tv[0]), float(tv[1]), out)
+                    status, yaw, roll, pitch, acc_n, acc_e, curvature, _speed = o = out.tolist()
+                    if status == 2.0:     # what frenet_frame raises (a non-finite acceleration)
+                        raise ValueError(f"frenet_frame: non-finite input vel={(float(tv[0]), float(tv[1]), 0.0)!r} "
+                                         f"acc={(acc_n, acc_e, 0.0)!r}")
+                    self._last_ref = o
+                    valid = status == 1.0
+                if valid:
+                    yaw_sp = yaw
+                    att_ff = (roll, pitch)
+                    self._hold_yaw = yaw
                     # the lead is off by default (TRK_LEAD_GAIN 0: camera_lead returns no offset)
-                    dn, de, scale = camera_lead(ref.accel_ne, ref.curvature, cfg.track_height, cfg.gravity,
+                    dn, de, scale = camera_lead((acc_n, acc_e), curvature, cfg.track_height, cfg.gravity,
                                                 cfg.lead_gain, cfg.lead_tilt) if cfg.lead_gain > 0.0 else _NO_LEAD
                     if scale != 1.0 or dn or de:
                         err = (rel[0] + dn, rel[1] + de)
                         vff = (tv[0] * scale, tv[1] * scale)
-                        att_ff = tilt_for_acceleration(ref.accel_ne[0] * scale, ref.accel_ne[1] * scale, 0.0,
-                                                       ref.yaw, cfg.gravity, cfg.tilt_max)
+                        att_ff = tilt_for_acceleration(acc_n * scale, acc_e * scale, 0.0,
+                                                       yaw, cfg.gravity, cfg.tilt_max)
             # positional (horizontal, pos_err_ne, vel_ff_ne, acc_ff_ne, height_sp, descend_rate, yaw_sp,
             # attitude_ff): the same setpoint, without keyword matching every TRACK sample
             return ControlSetpoint("track", err, vff, _ZERO2, cfg.track_height, None, yaw_sp, att_ff)

@@ -156,14 +156,15 @@ def test_the_compiled_paths_only_in_the_sitl_profile(profile):
         "from autopilot.params import ParamTable\n"
         f"ap = Autopilot(ParamTable(), sim_url='udpout:127.0.0.1:{ports[0]}', "
         f"gcs_urls=('udpin:127.0.0.1:{ports[1]}',), profile='{profile}', log=None, spin_us=300)\n"
-        "print('numba' in sys.modules, ap.cascade._kernel is not None, ap._split_sample, ap.spin_s)\n"
+        "print('numba' in sys.modules, ap.cascade._kernel is not None, ap._split_sample, ap.spin_s,\n"
+        "      ap.navigator._k_step is not None)\n"
         "ap.close()\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
-    numba_loaded, kernel, split, spin = res.stdout.split()
+    numba_loaded, kernel, split, spin, frenet = res.stdout.split()
     if profile == "hardware":
-        assert (numba_loaded, kernel, split, float(spin)) == ("False", "False", "False", 0.0)
+        assert (numba_loaded, kernel, split, float(spin), frenet) == ("False", "False", "False", 0.0, "False")
     else:
         assert split == "True" and float(spin) == pytest.approx(300e-6)
         if ekf_kernels._compile() is not None:
-            assert numba_loaded == "True" and kernel == "True"
+            assert numba_loaded == "True" and kernel == "True" and frenet == "True"
