@@ -118,6 +118,10 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
     m = re.search(r"\((\d+) frames, (\d+) not drawn\)", sl)
     if m:
         res.update(sitl_frames=int(m[1]), sitl_frames_skipped=int(m[2]))
+    # the camera's latency and the share of its work done while waiting for the echo (docs/sitl.md)
+    m = re.search(r"camera: latency ([\d.]+) ms; ([\d.]+) of ([\d.]+) ms per simulated s done while waiting", sl)
+    if m:
+        res.update(sitl_cam_latency_ms=float(m[1]), sitl_cam_idle_ms=float(m[2]), sitl_cam_ms=float(m[3]))
     # CPU seconds of the two lockstep processes while streaming: simulated time over their sum is
     # what the pair reaches when nothing else wants the CPUs (the hand-offs' own CPU included,
     # not the time spent waiting for a busy CPU) -- the figure this shared machine cannot spoil
@@ -157,7 +161,9 @@ def bench_stack(runs: int, duration: float, tmp: str, baseline: bool = True) -> 
             print(f"           sitl critical path p50 {r['sitl_crit_p50_us']} / mean {r['sitl_crit_mean_us']} us "
                   f"(camera ticks p50 {r.get('sitl_crit_frame_p50_us')} / mean {r.get('sitl_crit_frame_mean_us')} us), "
                   f"autopilot receive-to-send p50 {r.get('ap_p50_us')} / mean {r.get('ap_mean_us')} us, "
-                  f"frames {r.get('sitl_frames')} ({r.get('sitl_frames_skipped')} not drawn)", flush=True)
+                  f"frames {r.get('sitl_frames')} ({r.get('sitl_frames_skipped')} not drawn)"
+                  + (f", camera latency {r['sitl_cam_latency_ms']:g} ms: {r['sitl_cam_idle_ms']:g} of "
+                     f"{r['sitl_cam_ms']:g} ms/s in the waits" if "sitl_cam_latency_ms" in r else ""), flush=True)
     rtfs = [r["rtf"] for r in results if r.get("rtf")]
     if rtfs:
         SUMMARY["stack_rtf_median"] = round(statistics.median(rtfs), 2)
