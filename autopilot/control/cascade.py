@@ -15,6 +15,7 @@ lift-off) every integrator is frozen so nothing winds up against the floor.
 from __future__ import annotations
 
 import math
+import struct
 
 from . import kernels as _k
 from .altitude import AltitudeControl
@@ -112,7 +113,11 @@ class Cascade:
         self._S = np.zeros(_k.N_STATE)
         self._G = np.zeros(_k.N_GAINS)
         self._C = np.zeros(_k.N_CONST)
-        self._IN = np.zeros(_k.N_IN)
+        # the inputs: IN views these bytes, written by one struct.pack_into a sample (a C loop; a numpy
+        # slice store of the tuple converts value by value): the same float64s
+        self._in_buf = bytearray(8 * _k.N_IN)
+        self._IN = np.frombuffer(self._in_buf, dtype=np.float64)
+        self._in_pack = struct.Struct(f"={_k.N_IN}d").pack_into
         self._load_state()
         self._pack_constants()
         self._kernel = _k.KERNELS["cascade_step"]
@@ -174,12 +179,14 @@ class Cascade:
         descend = sp.descend_rate if sp.descend_rate is not None else \
             (p.MPC_LAND_SPEED if sp.height_sp is None else None)
         ff = sp.attitude_ff
-        IN[:] = (dt, q[0], q[1], q[2], q[3], roll, pitch, rates[0], rates[1], rates[2], vel[0], vel[1],
-                 height, climb, nan if target_size_px is None else target_size_px,
-                 1.0 if sp.horizontal == "level" else 0.0, sp.pos_err_ne[0], sp.pos_err_ne[1], sp.vel_ff_ne[0],
-                 sp.vel_ff_ne[1], sp.acc_ff_ne[0], sp.acc_ff_ne[1], nan if sp.height_sp is None else sp.height_sp,
-                 nan if descend is None else descend, sp.yaw_sp, 0.0 if ff is None else 1.0,
-                 0.0 if ff is None else ff[0], 0.0 if ff is None else ff[1], 1.0 if grounded else 0.0)
+        # IN[:] = (...), the same float64s written by one struct.pack_into into the bytes IN views
+        self._in_pack(self._in_buf, 0,
+                      dt, q[0], q[1], q[2], q[3], roll, pitch, rates[0], rates[1], rates[2], vel[0], vel[1],
+                      height, climb, nan if target_size_px is None else target_size_px,
+                      1.0 if sp.horizontal == "level" else 0.0, sp.pos_err_ne[0], sp.pos_err_ne[1], sp.vel_ff_ne[0],
+                      sp.vel_ff_ne[1], sp.acc_ff_ne[0], sp.acc_ff_ne[1], nan if sp.height_sp is None else sp.height_sp,
+                      nan if descend is None else descend, sp.yaw_sp, 0.0 if ff is None else 1.0,
+                      0.0 if ff is None else ff[0], 0.0 if ff is None else ff[1], 1.0 if grounded else 0.0)
         rf, pf, yf, pairs = self._k_tables
         OUT = self._OUT
         self._kernel(self._S, self._G, self._C, rf, pf, yf, pairs, IN, OUT)
