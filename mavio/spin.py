@@ -27,10 +27,14 @@ station, the other flight of a sweep) or burns a core for nothing.
 otherwise do later (``fn()`` returns True while more is left; quad-sitl renders its camera
 frame this way, docs/sitl.md), a poll of the sockets before each step, so the data is noticed
 at most one step late, and a ``sched_yield`` after each, so a process that waits for this CPU
-(the peer, when both share it) waits one step at most; a yield that gave the CPU away for
-longer than ``contended_s`` ends the work and the spin of that wait (``work_yielded``): the
-CPU is wanted, the caller does the rest where it must. Then, the work done, it spins and blocks as above; the hand-off time
-it learns still counts from the call, so the budget does not depend on the work.
+(the peer, when both share it) waits one step at most. A yield that gave the CPU away for
+longer than ``shared_s`` (someone ran: this CPU is not idle, the work would only compete with
+it) ends the work of that wait and of the next ``work_backoff`` waits (8: a ground station's
+packet costs a few frames' work; a peer on the same CPU, which recurs at every working wait,
+doubles it up to ``max_backoff``) (``work_yielded``, ``work_skipped``); longer than
+``contended_s``, the spin of that wait too. The caller does what is left where it must. Then,
+the work done, it spins and blocks as above; the hand-off time it learns still counts from
+the call, so the budget does not depend on the work.
 
 Waits and outcomes are counted in ``stats`` (``hit``: data during the spin; ``miss``: the
 budget ran out, then blocked; ``block``: no spin tried; ``contended``: a spin abandoned
@@ -54,11 +58,13 @@ class SpinWait:
 
     __slots__ = ("fds", "max_spin_s", "margin", "quantile", "window", "contended_s", "min_backoff",
                  "max_backoff", "budget_s", "stats", "ready", "_poll", "_clock", "_yield", "_samples", "_misses",
-                 "_spins", "_backoff_left", "_backoff", "_contended")
+                 "_spins", "_backoff_left", "_backoff", "_contended", "shared_s", "min_work_backoff",
+                 "_work_backoff_left", "_work_backoff")
 
     def __init__(self, fds, *, max_spin_s: float = 0.0005, margin: float = 1.3, quantile: float = 0.97,
                  window: int = 32, contended_s: float = 0.0002, backoff: int = 64, max_backoff: int = 4096,
-                 clock=time.perf_counter, yield_=_sched_yield):
+                 shared_s: float = 0.00003, work_backoff: int = 8, clock=time.perf_counter,
+                 yield_=_sched_yield):
         if not 0.0 <= max_spin_s <= 0.01:
             raise ValueError(f"max_spin_s must be in [0, 0.01] s, got {max_spin_s!r}")
         if window < 4:
@@ -69,12 +75,14 @@ class SpinWait:
         self.quantile = float(quantile)
         self.window = int(window)
         self.contended_s = float(contended_s)
+        self.shared_s = float(shared_s)
+        self.min_work_backoff = int(work_backoff)
         self.min_backoff = int(backoff)
         self.max_backoff = int(max_backoff)
         self.budget_s = self.max_spin_s          # before anything is learnt: the whole budget
         self.ready: list[int] = []               # the sockets found readable by the last wait
         self.stats = {"hit": 0, "miss": 0, "block": 0, "contended": 0, "timeout": 0, "backoffs": 0, "work": 0,
-                      "steps": 0, "work_yielded": 0}
+                      "steps": 0, "work_yielded": 0, "work_skipped": 0}
         self._poll = select.poll()
         for fd in self.fds:
             self._poll.register(fd, select.POLLIN)
@@ -86,6 +94,8 @@ class SpinWait:
         self._contended = 0                       # contended spins in this window
         self._backoff_left = 0                    # waits left to block without spinning
         self._backoff = self.min_backoff
+        self._work_backoff_left = 0               # waits left without work (the CPU was shared)
+        self._work_backoff = self.min_work_backoff
 
     @property
     def spinning(self) -> bool:
@@ -103,7 +113,12 @@ class SpinWait:
             self.ready = [fd for fd, _ in self._poll.poll(0)]
             return bool(self.ready)
         taken = False
+        if work is not None and self._work_backoff_left > 0:
+            self._work_backoff_left -= 1
+            self.stats["work_skipped"] += 1
+            work = None
         if work is not None:
+            shared = False
             poll = self._poll.poll
             yield_ = self._yield
             steps = 0
@@ -113,6 +128,7 @@ class SpinWait:
                     self.ready = [fd for fd, _ in events]
                     self.stats["work"] += 1
                     self.stats["steps"] += steps
+                    self._work_backoff = self.min_work_backoff    # a working wait that went well
                     # a hand-off time like any other (not a spin: no hit or miss to count)
                     self._learn(clock() - t0, spun=False, missed=False)
                     return True
@@ -120,16 +136,24 @@ class SpinWait:
                 if not work():
                     break
                 # a process waiting for this CPU (the peer itself, when the scheduler put both on
-                # one CPU) runs now: it waits for one step at most, not for all of them; if one
-                # did run that long, the CPU is wanted: the rest of the work waits, and so does
-                # the spin (the caller does the work later, where it must)
+                # one CPU) runs now: it waits for one step at most, not for all of them. If one
+                # ran at all (the yield took longer than shared_s), this CPU is not idle: the work
+                # would only compete with it, so it stops, and the next waits do none (a back-off
+                # as the spin's); longer than contended_s, the spin is skipped too
                 t_yield = clock()
                 yield_()
-                if clock() - t_yield > self.contended_s:
+                held = clock() - t_yield
+                if held > self.shared_s:
                     self.stats["work_yielded"] += 1
-                    taken = True
+                    shared = True
+                    taken = held > self.contended_s
                     break
             self.stats["steps"] += steps
+            if shared:
+                self._work_backoff_left = self._work_backoff
+                self._work_backoff = min(self.max_backoff, self._work_backoff * 2)
+            else:
+                self._work_backoff = self.min_work_backoff
         budget = min(self.budget_s, timeout)
         spun = False
         if self._backoff_left > 0:

@@ -224,3 +224,40 @@ def test_a_yield_that_gave_the_cpu_away_ends_the_work_and_the_spin(pair):
     assert w.wait(1.0, work) is True
     assert len(steps) == 2 and w.stats["work_yielded"] == 1
     assert w.stats["hit"] == 0 and w.stats["block"] == 1       # no spin after it: straight to select
+
+
+def test_a_shared_cpu_stops_the_work_for_a_while_then_it_is_tried_again(pair):
+    rx, tx = pair
+    clock = FakeClock(1e-6)
+    steps = []
+    shared = [True]
+
+    def work():
+        steps.append(1)
+        return True
+
+    def yield_():                   # someone runs on this CPU for 50 us during each yield
+        if shared[0]:
+            clock.t += 0.00005
+            if not steps[1:]:
+                tx.send(b"x")       # ... the peer, which answered meanwhile
+
+    w = SpinWait([rx.fileno()], max_spin_s=0.0, work_backoff=4, yield_=yield_, clock=clock)
+    assert w.wait(1.0, work) is True
+    _drain(rx)
+    assert len(steps) == 1 and w.stats["work_yielded"] == 1   # one step, then the work stopped
+    for _ in range(4):              # the next 4 waits do no work
+        tx.send(b"x")
+        assert w.wait(1.0, work) is True
+        _drain(rx)
+    assert len(steps) == 1 and w.stats["work_skipped"] == 4
+    shared[0] = False               # then it is tried again: with the CPU idle it goes on
+    calls = []
+
+    def three():
+        calls.append(1)
+        if len(calls) == 3:
+            tx.send(b"x")
+        return True
+
+    assert w.wait(1.0, three) is True and len(calls) == 3 and w.stats["work"] == 1
