@@ -11,8 +11,11 @@
   socket), CAMERA_IMAGE_CAPTURED per frame, a copy of each LANDING_TARGET, STATUSTEXT, the
   ``SIM_*`` parameters and the target's mission.
 
-Encoding goes straight through the pymavlink encoder's ``*_send`` methods (no message
-objects kept); nothing is packed for the control link while it has no client.
+The per-tick frames of both links (the lockstep stream; the truth, CAMERA_IMAGE_CAPTURED and
+LANDING_TARGET copies) are packed directly by ``mavio.fastpack`` (byte for byte pymavlink's
+``*_send``); the rest goes through the encoders' ``*_send`` methods. Nothing is packed for
+the control link while it has no client. The lockstep defers the control link's copies
+into its wait for the echo (``ControlLink.defer_tick``; docs/sitl.md).
 """
 from __future__ import annotations
 
@@ -59,6 +62,26 @@ class _FrameBatch:
 
     def write(self, frame) -> None:
         self.buf += frame
+
+
+def _flush_first(ctl: "ControlLink", encoder_send):
+    """An encoder's ``send`` that sends a deferred tick (ControlLink.defer_tick) first, before
+    the message takes its sequence number: a parameter, a mission item, a STATUSTEXT, a
+    HEARTBEAT go out after it, as they would have had it been sent at once."""
+
+    def send(mavmsg, force_mavlink1=False):
+        if ctl._pending is not None:
+            ctl._send_pending(late=True)
+        encoder_send(mavmsg, force_mavlink1=force_mavlink1)
+    return send
+
+
+def landing_target_frame(packer: FramePacker, time_usec: int, lt: dict) -> bytes:
+    """The LANDING_TARGET frame of ``landing_target_send(time_usec, **lt)``, packed by ``packer``."""
+    q = lt["q"]
+    return packer.pack(time_usec, lt["angle_x"], lt["angle_y"], lt["distance"], lt["size_x"], lt["size_y"],
+                       lt["target_num"], lt["frame"], lt["x"], lt["y"], lt["z"], q[0], q[1], q[2], q[3],
+                       lt["type"], lt["position_valid"])
 
 
 class _StatusTexter:
@@ -170,12 +193,7 @@ class AutopilotLink:
         self.send_hil_sensor(out)
 
     def _write_landing_target(self, write, frame: FrameOut) -> None:
-        lt = frame.landing_target
-        q = lt["q"]
-        write(self._landing_target.pack(frame.time_usec, lt["angle_x"], lt["angle_y"], lt["distance"],
-                                        lt["size_x"], lt["size_y"], lt["target_num"], lt["frame"], lt["x"],
-                                        lt["y"], lt["z"], q[0], q[1], q[2], q[3], lt["type"],
-                                        lt["position_valid"]))
+        write(landing_target_frame(self._landing_target, frame.time_usec, frame.landing_target))
 
     def send_hil_sensor(self, out: TickOutput) -> None:
         self.mav.file.write(self._hil_frame(out.hil_sensor))
@@ -209,6 +227,22 @@ class ControlLink:
         self._next_heartbeat = 0.0
         self._batch = _FrameBatch()
         self.rejected_input: Callable[[], dict] | None = None   # set by the app: counters by kind
+        # the truth and frame copies packed directly (mavio.fastpack; byte for byte pymavlink's
+        # *_send: tests/sitl/test_control_frames.py), each encoder its own sequence
+        self._state_q = FramePacker(self.mav, mavlink.MAVLink_hil_state_quaternion_message)
+        self._position = FramePacker(self.mav, mavlink.MAVLink_local_position_ned_message)
+        self._target_position = FramePacker(self.mav201, mavlink.MAVLink_local_position_ned_message)
+        self._target_attitude = FramePacker(self.mav201, mavlink.MAVLink_attitude_message)
+        self._captured = FramePacker(self.mav, mavlink.MAVLink_camera_image_captured_message)
+        self._landing_target = FramePacker(self.mav, mavlink.MAVLink_landing_target_message)
+        # A deferred tick (defer_tick: the lockstep sends it from its wait for the echo, off the
+        # critical path). Every other way out of this link's encoders sends it first, so the
+        # ground stations see the same frames in the same order (and sequence numbers) as if it
+        # had gone at once (both encoders' send: _flush_first; Link.send_to: _send_counters).
+        self._pending: tuple | None = None
+        self.deferred = {"in_wait": 0, "late": 0}   # deferred ticks sent from a wait / by a later output
+        for mav in (self.mav, self.mav201):
+            mav.send = _flush_first(self, mav.send)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -244,23 +278,52 @@ class ControlLink:
                                    mavlink.MAV_STATE_ACTIVE)
 
     def send_tick(self, out: TickOutput, file_url: str = "") -> None:
-        """Truth and frame messages due at this tick, in one datagram per client."""
+        """Truth and frame messages due at this tick, in one datagram per client (now; a deferred
+        tick first)."""
+        if self._pending is not None:
+            self._send_pending(late=True)
         if not self.link.clients or (out.truth is None and out.frame is None):
             return
-        batch = self._batch
-        self.mav.file = self.mav201.file = batch
-        try:
-            if out.truth is not None:
-                self.send_truth(out.truth)
-            if out.frame is not None:
-                self.send_frame(out.frame, file_url)
-        finally:
-            self.mav.file = self.mav201.file = self.link
-        self.link.write(batch.buf)
-        batch.buf.clear()
+        self._send(out.truth, out.frame, file_url)
 
-    def send_truth(self, tr: TruthOut) -> None:
-        mav = self.mav
+    def defer_tick(self, out: TickOutput, file_url: str = "") -> None:
+        """``send_tick`` later: at :meth:`flush` (the lockstep's wait for the echo) or before
+        anything else this link sends, whichever comes first (a deferred tick first)."""
+        if self._pending is not None:
+            self._send_pending(late=True)
+        if not self.link.clients or (out.truth is None and out.frame is None):
+            return
+        self._pending = (out.truth, out.frame, file_url)
+
+    @property
+    def pending(self) -> bool:
+        """A deferred tick waits to be sent."""
+        return self._pending is not None
+
+    def flush(self) -> bool:
+        """Send the deferred tick, if any (a step of the lockstep wait's work: False, no more)."""
+        if self._pending is not None:
+            self._send_pending(late=False)
+        return False
+
+    def _send_pending(self, *, late: bool) -> None:
+        truth, frame, url = self._pending
+        self._pending = None
+        self.deferred["late" if late else "in_wait"] += 1
+        self._send(truth, frame, url)
+
+    def _send(self, truth: TruthOut | None, frame: FrameOut | None, file_url: str) -> None:
+        buf = self._batch.buf
+        if truth is not None:
+            self._pack_truth(buf, truth)
+        if frame is not None:
+            self._pack_frame(buf, frame, file_url)
+        self.link.write(buf)
+        buf.clear()
+
+    def _pack_truth(self, buf: bytearray, tr: TruthOut) -> None:
+        # the fields as hil_state_quaternion_send / local_position_ned_send / attitude_send took
+        # them, in wire order (the same geodetic conversion and rounding)
         t_ms = tr.time_usec // 1000
         pn, pe, pd = tr.position
         vn, ve, vd = tr.velocity
@@ -269,28 +332,29 @@ class ControlLink:
         airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + (vd - wd) ** 2)
         fx, fy, fz = tr.specific_force
         p, q, r = tr.rates
-        mav.hil_state_quaternion_send(
-            tr.time_usec, tr.quaternion, p, q, r, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000.0)), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
-            _u16(airspeed * 100.0), _u16(airspeed * 100.0),
+        qw, qx, qy, qz = tr.quaternion
+        air = _u16(airspeed * 100.0)
+        buf += self._state_q.pack(
+            tr.time_usec, qw, qx, qy, qz, p, q, r, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000.0)), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), air, air,
             _i16(fx / _G * 1000.0), _i16(fy / _G * 1000.0), _i16(fz / _G * 1000.0))
-        mav.local_position_ned_send(t_ms, pn, pe, pd, vn, ve, vd)
+        buf += self._position.pack(t_ms, pn, pe, pd, vn, ve, vd)
         tn, te, td = tr.target_position
         tvn, tve, tvd = tr.target_velocity
-        m2 = self.mav201
-        m2.local_position_ned_send(t_ms, tn, te, td, tvn, tve, tvd)
+        buf += self._target_position.pack(t_ms, tn, te, td, tvn, tve, tvd)
         yaw = math.atan2(math.sin(tr.target_heading), math.cos(tr.target_heading))
-        m2.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+        buf += self._target_attitude.pack(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
 
-    def send_frame(self, fr: FrameOut, file_url: str = "") -> None:
-        mav = self.mav
+    def _pack_frame(self, buf: bytearray, fr: FrameOut, file_url: str = "") -> None:
         la, lo, al = ned_to_geodetic(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, *fr.position)
-        lat, lon, alt = int(round(la * 1e7)), int(round(lo * 1e7)), int(round(al * 1000.0))
-        rel = int(round(-fr.position[2] * 1000.0))
-        mav.camera_image_captured_send(fr.time_usec // 1000, 0, 0, lat, lon, alt, rel, fr.quaternion, fr.index, 1,
-                                       file_url.encode("utf-8")[:205])
+        qw, qx, qy, qz = fr.quaternion
+        # wire order: time_utc 0, time_boot_ms, lat, lon, alt, relative_alt, q, image_index,
+        # camera_id 0, capture_result 1, file_url
+        buf += self._captured.pack(0, fr.time_usec // 1000, int(round(la * 1e7)), int(round(lo * 1e7)),
+                                   int(round(al * 1000.0)), int(round(-fr.position[2] * 1000.0)), qw, qx, qy, qz,
+                                   fr.index, 0, 1, file_url.encode("utf-8")[:205])
         if fr.landing_target is not None:
-            mav.landing_target_send(fr.time_usec, **fr.landing_target)
+            buf += landing_target_frame(self._landing_target, fr.time_usec, fr.landing_target)
 
     # --- input ---------------------------------------------------------------------------------
     def handle(self, msg) -> None:
@@ -307,6 +371,8 @@ class ControlLink:
     def _send_counters(self, request) -> None:
         """REQUEST_MESSAGE of NAMED_VALUE_INT: the rejected-input counters, then the ACK."""
         addr = getattr(request, "_link_addr", None)
+        if self._pending is not None:     # send_to bypasses the encoders' file: the deferred tick first
+            self._send_pending(late=True)
         out = [self.mav.named_value_int_encode(0, name.encode(), min(int(v), 2**31 - 1))
                for name, v in self.rejected_input().items()]
         out.append(self.mav.command_ack_encode(request.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0,
@@ -324,6 +390,7 @@ class ControlLink:
         self.mission.poll()
 
     def close(self) -> None:
+        self.flush()
         self.link.close()
 
 
