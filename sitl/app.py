@@ -123,6 +123,8 @@ class Runner:
         # every frame finished at its publish tick (the same flight: a comparison)
         self.camera_idle = not camera_sync
         self._work_waiter = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=0.0)
+        self._echo_poll = select.poll()         # the autopilot link alone: is the echo there?
+        self._echo_poll.register(ap.fileno(), select.POLLIN)
         # the stages' lengths: an echo that arrives during one is noticed when it ends
         self.camera_stages = LatencyHistogram()
         self.clock = clock
@@ -217,14 +219,26 @@ class Runner:
         else:
             self._run_free()
 
-    def _send_control(self, out) -> None:
-        """Truth, frames and LANDING_TARGET copies to the control link (and frames to disk)."""
+    def _send_control(self, out, defer: bool = False) -> None:
+        """Truth, frames and LANDING_TARGET copies to the control link (and frames to disk).
+        ``defer``: the copies go from the wait for the echo (ControlLink.defer_tick, _send_copies)."""
         ctl, saver = self.ctl, self.saver
+        send = ctl.defer_tick if defer else ctl.send_tick
         if saver is None:
-            ctl.send_tick(out)
+            send(out)
             return
         url = saver.save(out.frame) if out.frame is not None else ""
-        ctl.send_tick(out, url)
+        send(out, url)
+
+    def _send_copies(self) -> None:
+        """The wait's first step: this tick's copies for the ground stations (one datagram),
+        unless the echo is already there (then they wait for the next output: ControlLink).
+        Not a step of the SpinWait's work: that one backs off when a yield finds the CPU
+        shared, for the camera's stages, which compete with the peer; the copies must go
+        anyway and cost the same now or later, and a ground station woken by them must not
+        read as a CPU taken."""
+        if not self._echo_poll.poll(0):
+            self.ctl.flush()
 
     def _wait_for_autopilot(self) -> None:
         """Idle: no autopilot heard yet (or lost). Block in select, serve the control link."""
@@ -254,9 +268,13 @@ class Runner:
                     self._t_wake = None
                 ls.sent(out.time_usec, clock())
                 # Everything below is for the ground stations and the books: the autopilot is
-                # computing meanwhile (on the other CPU), so it costs the loop nothing there.
+                # computing meanwhile (on the other CPU). The copies for the ground stations are
+                # sent from the wait below (its first step, after a look for the echo); when that
+                # step does not run (the echo first, a resend due) they go before anything else
+                # the control link sends, at the latest here at the next tick, before its own
+                # (ControlLink.defer_tick).
                 if self.ctl.has_clients or self.saver is not None:
-                    self._send_control(sim.complete_truth())   # with the truth left out of sample()
+                    self._send_control(sim.complete_truth(), defer=True)   # with the truth left out of sample()
                 t3 = perf_counter()
                 sim.prepare()                    # the next step's command-free part (the wind)
                 self.cost_physics += perf_counter() - t3
@@ -268,11 +286,13 @@ class Runner:
             # Wait for the echo: right after a new sample an adaptive spin (--spin-us, mavio.spin:
             # it saves the VM's sleep and cross-CPU wake-up when the autopilot answers fast, and
             # backs off to blocking when it does not pay), else block in select.
-            # A captured camera frame's stages run first, between polls (the echo is noticed
-            # at most one stage late).
+            # The ground stations' copies go first (_send_copies), then a captured camera frame's
+            # stages run, between polls (the echo is noticed at most one step late).
             now = clock()
             wait = ls.time_to_resend(now)
             if wait > 0.0:
+                if self.ctl.pending:
+                    self._send_copies()
                 if self.camera_idle and sim.camera_work_pending:
                     waiter = self.spinner if fresh and self.spinner is not None else self._work_waiter
                     waiter.wait(min(wait, IDLE_WAIT_S), self._camera_stage)
@@ -286,6 +306,7 @@ class Runner:
                     self._advance()
                     continue
                 now = clock()
+            self.ctl.flush()      # no echo yet (a resend due, a stall): the copies go now
             self._poll_control()
             if ls.check_stall(now):
                 self._stream_stopped = True
@@ -600,6 +621,10 @@ def main(argv: list[str] | None = None) -> int:
             _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
             _log(f"critical path of the ticks with a camera frame: {runner.critical_path_frames.summary()}")
         _log(f"camera: {runner.camera_summary()}")
+        d = ctl.deferred
+        if d["in_wait"] or d["late"]:
+            _log(f"ground-station copies: {d['in_wait']} ticks sent from the wait for the echo, "
+                 f"{d['late']} later (the echo first)")
         sp = runner.spinner
         if sp is not None:
             _log(f"lockstep wait: spin cap {args.spin_us:g} us, learnt budget {sp.budget_s * 1e6:.0f} us; "
