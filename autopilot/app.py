@@ -35,7 +35,8 @@ from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SIM_DEFERRED, SimLink
 from mavio.fastparse import ImuFrame, Pending
-from autopilot.services.telemetry import MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock, statustext_chunks
+from autopilot.services.telemetry import (FAST, MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock,
+                                          statustext_chunks)
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import LinkError, mavlink, open_link
@@ -195,6 +196,16 @@ class Autopilot:
         rates = {MSG["HEARTBEAT"]: 1.0}
         rates.update({msgid: p[name] for msgid, name in STREAM_PARAMS.items()})
         self.scheduler = StreamScheduler(rates)
+        # the high-rate streams packed for each link from their values (its own sequence, signing)
+        self._tx_links = [(link, Telemetry.packers(link.mav)) for link in self.gcs_links]
+        # lockstep: the telemetry due after a sample is sent from the next wait for the simulator
+        # (SpinWait's work: one message a step), off the critical path; built from the state the
+        # sample left (nothing changes until the next sample is read). What the wait leaves (the
+        # sample came first, the work was skipped) is built before that sample is read (_tx_due
+        # -> _tx_built) and sent once its command is out, before anything else goes out (_tx_flush)
+        self._tx_in_wait = profile == "sitl" and self.spin_s > 0.0
+        self._tx_due: list[int] = []
+        self._tx_built: list[tuple[int, object]] = []
         self.param_service = ParamService(p, self.mav, self.announce)
         self.handlers = self._command_handlers()
         if profile == "hardware":
@@ -310,8 +321,57 @@ class Autopilot:
                 self._broadcast(m)
 
     def _broadcast(self, msg) -> None:
+        if self._tx_built or self._tx_due:
+            self._tx_flush()     # the telemetry due before it goes out first: the order stays
         for link in self.gcs_links:
             link.send(msg)
+
+    # ------------------------------------------------------------------ telemetry out
+    def _tx_build(self, msgid: int):
+        """The stream's values (a FAST one) or message, from the current state; None: nothing."""
+        try:
+            if msgid in FAST:
+                return self.telemetry.values(msgid)
+            return self.telemetry.build(msgid)
+        except Exception as exc:   # one bad value must not end the program: count it, say it once
+            self._internal_error("telemetry", _Named(f"message {msgid}"), exc)
+            return None
+
+    def _tx_send(self, msgid: int, item) -> None:
+        if item is None:
+            return
+        if type(item) is tuple:
+            for link, packers in self._tx_links:
+                link.write(packers[msgid].pack(*item))
+        else:
+            for link in self.gcs_links:
+                link.send(item)
+
+    def _tx_work(self) -> bool:
+        """One step of the lockstep wait's work: the next due message built and sent; True
+        while more is left."""
+        if self._tx_built:
+            msgid, item = self._tx_built.pop(0)
+            self._tx_send(msgid, item)
+        elif self._tx_due:
+            msgid = self._tx_due.pop(0)
+            self._tx_send(msgid, self._tx_build(msgid))
+        return bool(self._tx_built or self._tx_due)
+
+    def _tx_capture(self) -> None:
+        """What the wait left, built now, before the next sample changes the state it reads."""
+        if self._tx_due:
+            self._tx_built += [(msgid, self._tx_build(msgid)) for msgid in self._tx_due]
+            self._tx_due = []
+
+    def _tx_flush(self) -> None:
+        """Everything pending sent, in order (built first, then built from the current state)."""
+        built, due = self._tx_built, self._tx_due
+        self._tx_built, self._tx_due = [], []
+        for msgid, item in built:
+            self._tx_send(msgid, item)
+        for msgid in due:
+            self._tx_send(msgid, self._tx_build(msgid))
 
     # ------------------------------------------------------------------ the sensor path
     def _on_sim_messages(self, msgs: list, wall: float) -> None:
@@ -810,13 +870,10 @@ class Autopilot:
         if due:
             if MSG["SYS_STATUS"] in due:
                 self._update_health()
-            for msgid in due:
-                try:
-                    msg = self.telemetry.build(msgid)
-                    if msg is not None:
-                        self._broadcast(msg)
-                except Exception as exc:   # one bad value must not end the program: count it, say it once
-                    self._internal_error("telemetry", _Named(f"message {msgid}"), exc)
+            if self.gcs_links:
+                self._tx_due += due
+                if not self._tx_in_wait:
+                    self._tx_flush()
         self._flush_announcements()
 
     def step(self, timeout: float = 0.02) -> None:
@@ -832,8 +889,13 @@ class Autopilot:
                 spinner = self.spinner
                 if spinner is None or spinner.fds != live:
                     spinner = self.spinner = SpinWait(live, max_spin_s=self.spin_s)
-                readable = spinner.ready if spinner.wait(timeout) else []
+                tx = self._tx_work if self._tx_due or self._tx_built else None
+                readable = spinner.ready if spinner.wait(timeout, tx) else []
+                if self._tx_due:
+                    self._tx_capture()
             else:
+                if self._tx_due or self._tx_built:
+                    self._tx_flush()
                 readable, _, _ = select.select(live, [], [], timeout)
         except InterruptedError:
             readable = []
@@ -841,12 +903,14 @@ class Autopilot:
         self._t_rx_ns = time.perf_counter_ns()
         self._t_rx_cpu_ns = time.thread_time_ns()
         wall = time.monotonic()
+        if readable and fds[0] in readable:
+            # lockstep: one datagram (the sample's) a step, answered without asking the socket
+            # for more first (a poll less before the send); one queued behind it (a resend) is
+            # read by the next step, at once (its fd is still readable)
+            self._on_sim_messages(self.sim.recv(drain=False) if self._split_sample else self.sim.recv(), wall)
+        if self._tx_built:
+            self._tx_flush()     # what the wait left, now that the sample's command is out
         if readable:
-            if fds[0] in readable:
-                # lockstep: one datagram (the sample's) a step, answered without asking the socket
-                # for more first (a poll less before the send); one queued behind it (a resend) is
-                # read by the next step, at once (its fd is still readable)
-                self._on_sim_messages(self.sim.recv(drain=False) if self._split_sample else self.sim.recv(), wall)
             for link, fd in zip(self.gcs_links, fds[1:]):
                 if fd in readable:
                     for msg in link.recv():
@@ -891,6 +955,11 @@ class Autopilot:
         self._stop = True
 
     def close(self) -> None:
+        if getattr(self, "_tx_due", None) or getattr(self, "_tx_built", None):
+            try:
+                self._tx_flush()
+            except Exception:    # closing: a link already gone loses its frames, as a radio would
+                pass
         self.sim.close()
         for link in self.gcs_links:
             link.close()

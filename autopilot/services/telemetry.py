@@ -13,9 +13,10 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
+from mavio.fastpack import FramePacker
 from mavio.link import mavlink
 
-__all__ = ["TelemetryClock", "StreamScheduler", "Telemetry", "STREAM_PARAMS", "MSG", "statustext_chunks",
+__all__ = ["TelemetryClock", "StreamScheduler", "Telemetry", "STREAM_PARAMS", "MSG", "FAST", "statustext_chunks",
            "VehicleView"]
 
 MSG = {
@@ -29,6 +30,14 @@ STREAM_PARAMS = {
     MSG["GLOBAL_POSITION_INT"]: "SR_GLOBAL_POS", MSG["GPS_GLOBAL_ORIGIN"]: "SR_HOME",
     MSG["HOME_POSITION"]: "SR_HOME", MSG["EXTENDED_SYS_STATE"]: "SR_EXT_STATE",
     MSG["ESTIMATOR_STATUS"]: "SR_EST_STATUS", MSG["LANDING_TARGET"]: "SR_LAND_TARGET",
+}
+# the streams packed from their values (Telemetry.values), without a message object
+FAST = {
+    MSG["ATTITUDE"]: mavlink.MAVLink_attitude_message,
+    MSG["LOCAL_POSITION_NED"]: mavlink.MAVLink_local_position_ned_message,
+    MSG["GLOBAL_POSITION_INT"]: mavlink.MAVLink_global_position_int_message,
+    MSG["ESTIMATOR_STATUS"]: mavlink.MAVLink_estimator_status_message,
+    MSG["LANDING_TARGET"]: mavlink.MAVLink_landing_target_message,
 }
 EARTH_RADIUS = 6378137.0
 
@@ -74,6 +83,8 @@ class StreamScheduler:
         self.interval: dict[int, float] = {}
         self.next_due: dict[int, float] = {}
         self._now = 0.0
+        # the earliest time any stream is due: most calls (one a lockstep sample, 250 Hz) end there
+        self._earliest = -math.inf
         for msgid, hz in rates_hz.items():
             self._set_hz(msgid, hz)
 
@@ -82,6 +93,7 @@ class StreamScheduler:
 
     def _set(self, msgid: int, interval: float) -> None:
         self.interval[msgid] = interval
+        self._earliest = -math.inf       # recomputed by the next due()
         # a faster rate takes effect now, not after the old (longer) interval
         due = self.next_due.get(msgid, 0.0)
         self.next_due[msgid] = min(due, self._now + interval) if interval > 0.0 else due
@@ -96,6 +108,7 @@ class StreamScheduler:
             return False
         if interval_us < 0:
             self.interval[msgid] = 0.0
+            self._earliest = -math.inf
         elif interval_us == 0:
             self._set_hz(msgid, self.default_hz[msgid])
         else:
@@ -104,13 +117,24 @@ class StreamScheduler:
 
     def due(self, now: float) -> list[int]:
         self._now = now
+        if now < self._earliest:
+            return []
         out = []
+        earliest = math.inf
+        next_due = self.next_due
         for msgid, interval in self.interval.items():
-            if interval > 0.0 and now >= self.next_due[msgid]:
-                out.append(msgid)
-                # keep the phase, but do not burst to catch up after a stall
-                nxt = self.next_due[msgid] + interval
-                self.next_due[msgid] = nxt if nxt > now else now + interval
+            if interval > 0.0:
+                due = next_due[msgid]
+                if now >= due:
+                    out.append(msgid)
+                    # keep the phase, but do not burst to catch up after a stall
+                    due += interval
+                    if due <= now:
+                        due = now + interval
+                    next_due[msgid] = due
+                if due < earliest:
+                    earliest = due
+        self._earliest = earliest
         return out
 
 
@@ -153,6 +177,16 @@ class Telemetry:
     def supports(self, msgid: int) -> bool:
         return msgid in self._builders
 
+    def values(self, msgid: int):
+        """A high-rate stream's field values in its wire order (None: nothing to say); KeyError
+        for a message without a packer (``FAST``): build it instead."""
+        return self._values[msgid](self)
+
+    @staticmethod
+    def packers(mav) -> dict:
+        """msgid -> a FramePacker of encoder ``mav`` (one link's: its own sequence and signing)."""
+        return {msgid: FramePacker(mav, cls) for msgid, cls in FAST.items()}
+
     # --- builders
     def heartbeat(self):
         v = self.view
@@ -175,18 +209,27 @@ class Telemetry:
         return self.mav.sys_status_encode(_SENSORS, _SENSORS, health, 0, min(mv, 65535), -1, pct, 0, 0, 0, 0, 0, 0)
 
     def attitude(self):
+        a = self.attitude_values()
+        return None if a is None else self.mav.attitude_encode(*a)
+
+    def attitude_values(self):
+        """ATTITUDE's fields (in its wire order, as all ``*_values``), or None."""
         e = self.view.estimate
         if e is None:
             return None
         r = e.rates
-        return self.mav.attitude_encode(self.view.time_boot_ms, e.roll, e.pitch, e.yaw, r[0], r[1], r[2])
+        return self.view.time_boot_ms, e.roll, e.pitch, e.yaw, r[0], r[1], r[2]
 
     def local_position(self):
+        a = self.local_position_values()
+        return None if a is None else self.mav.local_position_ned_encode(*a)
+
+    def local_position_values(self):
         e = self.view.estimate
         if e is None:
             return None
         p, vel = e.pos_ned, e.vel_ned
-        return self.mav.local_position_ned_encode(self.view.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2])
+        return self.view.time_boot_ms, p[0], p[1], p[2], vel[0], vel[1], vel[2]
 
     def _latlon(self, dn: float, de: float) -> tuple[int, int]:
         lat0, lon0, _ = self.view.origin
@@ -195,6 +238,10 @@ class Telemetry:
         return int(round(lat * 1e7)), int(round(lon * 1e7))
 
     def global_position(self):
+        a = self.global_position_values()
+        return None if a is None else self.mav.global_position_int_encode(*a)
+
+    def global_position_values(self):
         e = self.view.estimate
         if e is None:
             return None
@@ -202,9 +249,8 @@ class Telemetry:
         lat, lon = self._latlon(p[0], p[1])
         alt0 = self.view.origin[2]
         hdg = int(round(math.degrees(e.yaw) * 100.0)) % 36000
-        return self.mav.global_position_int_encode(self.view.time_boot_ms, lat, lon, int(round((alt0 - p[2]) * 1000)),
-                                                   int(round(-p[2] * 1000)), int(round(vel[0] * 100)),
-                                                   int(round(vel[1] * 100)), int(round(vel[2] * 100)), hdg)
+        return (self.view.time_boot_ms, lat, lon, int(round((alt0 - p[2]) * 1000)), int(round(-p[2] * 1000)),
+                int(round(vel[0] * 100)), int(round(vel[1] * 100)), int(round(vel[2] * 100)), hdg)
 
     def gps_global_origin(self):
         lat0, lon0, alt0 = self.view.origin
@@ -220,6 +266,11 @@ class Telemetry:
         return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.view.landed_state))
 
     def estimator_status(self):
+        a = self.estimator_status_values()
+        # the encoder's argument order: flags second (the wire order puts it last: 16 bits)
+        return None if a is None else self.mav.estimator_status_encode(a[0], a[9], *a[1:9])
+
+    def estimator_status_values(self):
         e = self.view.estimate
         if e is None:
             return None
@@ -231,21 +282,27 @@ class Telemetry:
                       | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_VERT_AGL
                       | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL)
         tr = e.test_ratios
-        return self.mav.estimator_status_encode(self.view.time_usec, flags, tr.vel_ratio, tr.pos_horiz_ratio,
-                                                tr.pos_vert_ratio, tr.mag_ratio, tr.hagl_ratio, tr.tas_ratio,
-                                                e.std_target if e.target_valid else 0.0, e.std_height)
+        return (self.view.time_usec, tr.vel_ratio, tr.pos_horiz_ratio, tr.pos_vert_ratio, tr.mag_ratio,
+                tr.hagl_ratio, tr.tas_ratio, e.std_target if e.target_valid else 0.0, e.std_height, flags)
 
     def landing_target(self):
         """The estimated target relative to the vehicle, MAV_FRAME_LOCAL_OFFSET_NED."""
+        a = self.landing_target_values()
+        if a is None:
+            return None
+        # the encoder's argument order (the wire order puts the two 8-bit fields after the floats)
+        return self.mav.landing_target_encode(a[0], a[6], a[7], a[1], a[2], a[3], a[4], a[5], a[8], a[9], a[10],
+                                              a[11:15], a[15], a[16])
+
+    def landing_target_values(self):
         e = self.view.estimate
         if e is None or not e.target_valid:
             return None
         x, y, z = e.target_rel_ne[0], e.target_rel_ne[1], e.height
         dist = math.sqrt(x * x + y * y + z * z)
-        return self.mav.landing_target_encode(self.view.time_usec, 0, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
-                                              math.atan2(y, z) if z > 0 else 0.0, math.atan2(-x, z) if z > 0 else 0.0,
-                                              dist, 0.0, 0.0, x, y, z, (1.0, 0.0, 0.0, 0.0),
-                                              mavlink.LANDING_TARGET_TYPE_VISION_OTHER, 1)
+        return (self.view.time_usec, math.atan2(y, z) if z > 0 else 0.0, math.atan2(-x, z) if z > 0 else 0.0,
+                dist, 0.0, 0.0, 0, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, x, y, z, 1.0, 0.0, 0.0, 0.0,
+                mavlink.LANDING_TARGET_TYPE_VISION_OTHER, 1)
 
     def autopilot_version(self):
         caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -260,4 +317,12 @@ class Telemetry:
         MSG["GPS_GLOBAL_ORIGIN"]: gps_global_origin, MSG["HOME_POSITION"]: home_position,
         MSG["EXTENDED_SYS_STATE"]: extended_sys_state, MSG["ESTIMATOR_STATUS"]: estimator_status,
         MSG["LANDING_TARGET"]: landing_target, MSG["AUTOPILOT_VERSION"]: autopilot_version,
+    }
+    # the high-rate streams: their field values in the message's wire order, packed for each link
+    # by a mavio.fastpack.FramePacker (no message object: ~5x cheaper than pymavlink's path),
+    # byte for byte the frame the builder above gives (tests/autopilot/test_telemetry_fastpack.py)
+    _values = {
+        MSG["ATTITUDE"]: attitude_values, MSG["LOCAL_POSITION_NED"]: local_position_values,
+        MSG["GLOBAL_POSITION_INT"]: global_position_values, MSG["ESTIMATOR_STATUS"]: estimator_status_values,
+        MSG["LANDING_TARGET"]: landing_target_values,
     }

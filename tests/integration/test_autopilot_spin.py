@@ -55,8 +55,9 @@ def test_lockstep_with_and_without_the_spin_and_no_busy_idle(start_process, spin
     else:
         line = next(ln for ln in err.splitlines() if "lockstep spin:" in ln)
         stats = dict(part.strip().rsplit(" ", 1) for part in line.split(":", 2)[2].split(";")[0].split(","))
-        # every wait after a command was counted once: spun and hit / missed, backed off, or timed out
-        assert sum(int(stats[k]) for k in ("hit", "miss", "block", "timeout")) >= 299
+        # every wait after a command was counted once: spun and hit / missed, backed off, timed out,
+        # or found the sample between two steps of its work (the telemetry sent in the wait)
+        assert sum(int(stats[k]) for k in ("hit", "miss", "block", "timeout", "work")) >= 299
 
 
 def test_spin_option_is_validated(capsys, monkeypatch):
