@@ -151,6 +151,12 @@ def main() -> None:
         arms = [("base", args.base_tree)] if args.base_tree else []
         for label, tree in arms + [("now", None)]:
             results[label].append(report(f"{label} {i + 1}", traced_flight(args.duration, tree)))
+    now = [r for r in results["now"] if r]
+    if now:
+        def avg(key):
+            return float(np.mean([r[key] for r in now]))
+        print(f"\ntimeline: tick mean {avg('tick'):.1f} us; busy after the send {avg(PARTS[0]) + avg(PARTS[3]):.1f} us "
+              f"(autopilot {avg(PARTS[0]):.1f}, quad-sitl {avg(PARTS[3]):.1f}); hand-offs {avg(PARTS[1]) + avg(PARTS[4]):.1f} us")
     if args.base_tree:
         print("\n  mean over the runs, base -> now [us]:")
         for key in ("tick",) + PARTS:

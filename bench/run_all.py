@@ -26,6 +26,8 @@ PATTERNS = [
     ("sitl", "SITL compute-bound RTF", r"total\s+[\d.]+ ms per simulated s\s+-> compute-bound RTF ([\d.]+)x", "x"),
     ("sitl", "bare pymavlink pair (baseline)", r"baseline: bare pymavlink sender .*?: ([\d.]+)x real time", "x"),
     ("sitl", "quad-sitl <-> echo client", r"quad-sitl lockstep \(--spin-us 0\) <-> echo client: ([\d.]+)x", "x"),
+    ("timeline", "lockstep tick mean / busy after the send / hand-offs",
+     r"timeline: tick mean ([\d.]+) us; busy after the send ([\d.]+) us .*?; hand-offs ([\d.]+) us", "us"),
     ("tick", "quad-sitl tick alone p50, models / compiled", r"median p50: models ([\d.]+) us -> compiled ([\d.]+) us", "us"),
 ]
 STACK_LABELS = {
