@@ -46,6 +46,7 @@ DEFAULT_SPIN_US = 500.0
 SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
 CAMERA_LATENCY_ENV = "QUADTRACK_SITL_CAMERA_LATENCY_MS"   # --camera-latency-ms (benchmarks, quad-gcs run's children)
 CAMERA_SYNC_ENV = "QUADTRACK_SITL_CAMERA_SYNC"   # "1": --camera-sync
+COPIES_BATCH_ENV = "QUADTRACK_SITL_COPIES_BATCH"  # the default of --copies-batch
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -306,7 +307,7 @@ class Runner:
                     self._advance()
                     continue
                 now = clock()
-            self.ctl.flush()      # no echo yet (a resend due, a stall): the copies go now
+            self.ctl.flush(hold=False)   # no echo yet (a resend due, a stall): the copies go now
             self._poll_control()
             if ls.check_stall(now):
                 self._stream_stopped = True
@@ -454,6 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--camera-sync", action="store_true", default=os.environ.get(CAMERA_SYNC_ENV, "") == "1",
                     help="lockstep: no camera work while waiting for the echo, each frame finished at its publish "
                          f"tick (the same flight; for comparison; or ${CAMERA_SYNC_ENV}=1)")
+    ap.add_argument("--copies-batch", type=_copies_batch, default=os.environ.get(COPIES_BATCH_ENV, "1"), metavar="N",
+                    help="lockstep: the ground stations' truth and frame copies of up to N ticks in one datagram "
+                         "(fewer wake-ups of the ground stations; anything else the control link sends, a stall "
+                         f"or the exit send them first; default 1: one datagram a tick, or ${COPIES_BATCH_ENV})")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
@@ -477,6 +482,16 @@ def _latency(text: str) -> float:
         raise argparse.ArgumentTypeError(f"--camera-latency-ms needs milliseconds, got {text!r}") from None
     if not (math.isfinite(v) and 0.0 <= v <= 200.0):
         raise argparse.ArgumentTypeError(f"--camera-latency-ms must be in [0, 200], got {text!r}")
+    return v
+
+
+def _copies_batch(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--copies-batch needs a whole number of ticks, got {text!r}") from None
+    if not 1 <= v <= 32:
+        raise argparse.ArgumentTypeError(f"--copies-batch must be in [1, 32], got {text!r}")
     return v
 
 
@@ -580,6 +595,8 @@ def main(argv: list[str] | None = None) -> int:
         sim.full_frames = True      # saved frames are whole (otherwise only the tracking window is drawn)
     runner = Runner(sim, ap_link, ctl, speed=args.speed, saver=saver, spin_s=args.spin_us * 1e-6,
                     camera_sync=args.camera_sync)
+    if args.speed is None:
+        ctl.batch_ticks = args.copies_batch      # free-running sends each tick's copies at once
 
     def on_signal(signum, frame):
         runner.stop = True
@@ -624,7 +641,7 @@ def main(argv: list[str] | None = None) -> int:
         d = ctl.deferred
         if d["in_wait"] or d["late"]:
             _log(f"ground-station copies: {d['in_wait']} ticks sent from the wait for the echo, "
-                 f"{d['late']} later (the echo first)")
+                 f"{d['late']} later (the echo first), in {ctl.datagrams} datagrams")
         sp = runner.spinner
         if sp is not None:
             _log(f"lockstep wait: spin cap {args.spin_us:g} us, learnt budget {sp.budget_s * 1e6:.0f} us; "

@@ -70,8 +70,8 @@ def _flush_first(ctl: "ControlLink", encoder_send):
     HEARTBEAT go out after it, as they would have had it been sent at once."""
 
     def send(mavmsg, force_mavlink1=False):
-        if ctl._pending is not None:
-            ctl._send_pending(late=True)
+        if ctl._pending is not None or ctl._held:
+            ctl._send_deferred()
         encoder_send(mavmsg, force_mavlink1=force_mavlink1)
     return send
 
@@ -239,8 +239,15 @@ class ControlLink:
         # critical path). Every other way out of this link's encoders sends it first, so the
         # ground stations see the same frames in the same order (and sequence numbers) as if it
         # had gone at once (both encoders' send: _flush_first; Link.send_to: _send_counters).
+        # With batch_ticks > 1 the same bytes, the copies of several ticks in one datagram.
         self._pending: tuple | None = None
         self.deferred = {"in_wait": 0, "late": 0}   # deferred ticks sent from a wait / by a later output
+        # --copies-batch: the wait's flush holds the packed copies of up to this many ticks in one
+        # datagram (fewer wake-ups of the ground stations, each a few tens to 200 us of a CPU on
+        # this VM); anything else the link sends, a stall, a closing send them first. 1: one a tick
+        self.batch_ticks = 1
+        self._held = 0                               # ticks packed into _batch, not written yet
+        self.datagrams = 0                           # datagrams of copies written
         for mav in (self.mav, self.mav201):
             mav.send = _flush_first(self, mav.send)
 
@@ -280,11 +287,12 @@ class ControlLink:
     def send_tick(self, out: TickOutput, file_url: str = "") -> None:
         """Truth and frame messages due at this tick, in one datagram per client (now; a deferred
         tick first)."""
-        if self._pending is not None:
-            self._send_pending(late=True)
+        self._send_deferred()
         if not self.link.clients or (out.truth is None and out.frame is None):
             return
         self._send(out.truth, out.frame, file_url)
+        if self._held:
+            self._write_held()
 
     def defer_tick(self, out: TickOutput, file_url: str = "") -> None:
         """``send_tick`` later: at :meth:`flush` (the lockstep's wait for the echo) or before
@@ -300,11 +308,21 @@ class ControlLink:
         """A deferred tick waits to be sent."""
         return self._pending is not None
 
-    def flush(self) -> bool:
-        """Send the deferred tick, if any (a step of the lockstep wait's work: False, no more)."""
+    def flush(self, hold: bool = True) -> bool:
+        """Send the deferred tick, if any (False: no more work). ``hold``: into the datagram of
+        held copies, written once it holds ``batch_ticks`` ticks; False: written now too."""
         if self._pending is not None:
             self._send_pending(late=False)
+        if not hold and self._held:
+            self._write_held()
         return False
+
+    def _send_deferred(self) -> None:
+        """What defer_tick and flush left, out now: before anything else this link sends."""
+        if self._pending is not None:
+            self._send_pending(late=True)
+        if self._held:
+            self._write_held()
 
     def _send_pending(self, *, late: bool) -> None:
         truth, frame, url = self._pending
@@ -318,8 +336,16 @@ class ControlLink:
             self._pack_truth(buf, truth)
         if frame is not None:
             self._pack_frame(buf, frame, file_url)
+        self._held += 1
+        if self._held >= self.batch_ticks:
+            self._write_held()
+
+    def _write_held(self) -> None:
+        buf = self._batch.buf
         self.link.write(buf)
         buf.clear()
+        self._held = 0
+        self.datagrams += 1
 
     def _pack_truth(self, buf: bytearray, tr: TruthOut) -> None:
         # the fields as hil_state_quaternion_send / local_position_ned_send / attitude_send took
@@ -371,8 +397,7 @@ class ControlLink:
     def _send_counters(self, request) -> None:
         """REQUEST_MESSAGE of NAMED_VALUE_INT: the rejected-input counters, then the ACK."""
         addr = getattr(request, "_link_addr", None)
-        if self._pending is not None:     # send_to bypasses the encoders' file: the deferred tick first
-            self._send_pending(late=True)
+        self._send_deferred()    # send_to bypasses the encoders' send: the deferred copies first
         out = [self.mav.named_value_int_encode(0, name.encode(), min(int(v), 2**31 - 1))
                for name, v in self.rejected_input().items()]
         out.append(self.mav.command_ack_encode(request.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0,
@@ -390,7 +415,7 @@ class ControlLink:
         self.mission.poll()
 
     def close(self) -> None:
-        self.flush()
+        self.flush(hold=False)
         self.link.close()
 
 

@@ -14,7 +14,8 @@ import pytest
 from tests.integration.test_sitl_process import CLIMB, Peer, lockstep, start_sitl
 
 
-@pytest.mark.parametrize("wait", [("--spin-us", "0"), ("--spin-us", "500")], ids=["block", "spin"])
+@pytest.mark.parametrize("wait", [("--spin-us", "0"), ("--spin-us", "500"), ("--copies-batch", "4")],
+                         ids=["block", "spin", "batch4"])
 def test_copies_from_the_wait_are_complete_and_in_order(start_process, wait):
     proc, ap_port, ctl_port = start_sitl(start_process, *wait)
     ap, gcs = Peer(ap_port, 1, 1), Peer(ctl_port, 255, 190)

@@ -155,11 +155,12 @@ def test_truth_and_frame_copies_are_pymavlinks(signed):
         ctl.close()
 
 
-def _stream(deferred: bool, signed: bool):
+def _stream(deferred: bool, signed: bool, batch: int = 1):
     """A run of ticks with other control-link output in between (STATUSTEXT, HEARTBEAT, a
     parameter reply, a mission upload answer): sent at once, or deferred and flushed only
-    sometimes (as the lockstep's wait does when it has the time)."""
+    sometimes (as the lockstep's wait does when it has the time), ``batch`` ticks a datagram."""
     ctl, sink, *_ = _link(signed)
+    ctl.batch_ticks = batch
     rng = random.Random(11)
     try:
         for k, out in enumerate(_ticks(rng, 300)):
@@ -179,7 +180,7 @@ def _stream(deferred: bool, signed: bool):
                 ctl.handle(req)
             if k % 31 == 11:
                 ctl.handle(mavlink.MAVLink_mission_count_message(201, 1, 0, 0))
-        ctl.close()               # a tick still deferred goes out before the link closes
+        ctl.close()               # a tick still deferred (or held) goes out before the link closes
         return sink.frames, dict(ctl.deferred)
     finally:
         ctl.link.close()
@@ -222,5 +223,41 @@ def test_no_client_nothing_is_deferred_or_packed():
             assert not ctl.pending
         ctl.flush()
         assert sink.frames == [] and ctl.mav.seq == seq
+    finally:
+        ctl.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_copies_batched_over_ticks_are_the_same_bytes_in_fewer_datagrams(signed):
+    at_once, _ = _stream(False, signed)
+    batched, counts = _stream(True, signed, batch=4)
+    assert b"".join(batched) == b"".join(at_once)
+    assert counts["in_wait"] > 50 and len(batched) < 0.6 * len(at_once)
+
+
+def test_a_held_datagram_goes_when_full_when_forced_or_before_other_output():
+    ctl, sink, *_ = _link(False)
+    try:
+        ctl.batch_ticks = 3
+        ticks = [t for t in _ticks(random.Random(4), 40) if t.truth is not None or t.frame is not None]
+        for out in ticks[:2]:
+            ctl.defer_tick(out)
+            ctl.flush()
+        assert sink.frames == [] and ctl.datagrams == 0          # two ticks held
+        ctl.defer_tick(ticks[2])
+        ctl.flush()
+        assert len(sink.frames) == 1 and ctl.datagrams == 1      # the third fills the datagram
+        ctl.defer_tick(ticks[3])
+        ctl.flush(hold=False)                                    # a stall: out now
+        assert len(sink.frames) == 2
+        ctl.defer_tick(ticks[4])
+        ctl.flush()
+        ctl.statustext(mavlink.MAV_SEVERITY_INFO, "an event")     # held copies first, then the text
+        rx = mavlink.MAVLink(None)
+        assert [m.get_type() for m in rx.parse_buffer(sink.frames[-2])][0] != "STATUSTEXT"
+        assert [m.get_type() for m in rx.parse_buffer(sink.frames[-1])] == ["STATUSTEXT"]
+        ctl.defer_tick(ticks[5])
+        ctl.send_tick(ticks[6])                                   # at once (free-running): all written
+        assert not ctl.pending and ctl._held == 0
     finally:
         ctl.close()
