@@ -337,41 +337,47 @@ class Autopilot:
             self._internal_error("telemetry", _Named(f"message {msgid}"), exc)
             return None
 
-    def _tx_send(self, msgid: int, item) -> None:
-        if item is None:
-            return
-        if type(item) is tuple:
-            for link, packers in self._tx_links:
-                link.write(packers[msgid].pack(*item))
-        else:
-            for link in self.gcs_links:
-                link.send(item)
+    def _tx_send(self, items: list) -> None:
+        """Built telemetry out, in order: to each link its frames in one datagram (one send, one
+        wake-up of the ground station), each frame packed by that link's encoder."""
+        for link, packers in self._tx_links:
+            mav = link.mav
+            frames = []
+            for msgid, item in items:
+                if item is None:
+                    continue
+                if type(item) is tuple:
+                    frames.append(packers[msgid].pack(*item))
+                else:            # pymavlink's MAVLink.send, without its write
+                    buf = item.pack(mav)
+                    mav.seq = (mav.seq + 1) % 256
+                    mav.total_packets_sent += 1
+                    mav.total_bytes_sent += len(buf)
+                    frames.append(buf)
+            if frames:
+                link.write_frames(frames)
 
     def _tx_work(self) -> bool:
-        """One step of the lockstep wait's work: the next due message built and sent; True
-        while more is left."""
-        if self._tx_built:
-            msgid, item = self._tx_built.pop(0)
-            self._tx_send(msgid, item)
-        elif self._tx_due:
-            msgid = self._tx_due.pop(0)
-            self._tx_send(msgid, self._tx_build(msgid))
-        return bool(self._tx_built or self._tx_due)
+        """The lockstep wait's work, two steps: the due telemetry built (the state the sample
+        left), then sent; True while a step is left."""
+        if self._tx_due:
+            self._tx_capture()
+            return True
+        built, self._tx_built = self._tx_built, []
+        self._tx_send(built)
+        return False
 
     def _tx_capture(self) -> None:
-        """What the wait left, built now, before the next sample changes the state it reads."""
+        """The due telemetry built now, before the next sample changes the state it reads."""
         if self._tx_due:
             self._tx_built += [(msgid, self._tx_build(msgid)) for msgid in self._tx_due]
             self._tx_due = []
 
     def _tx_flush(self) -> None:
-        """Everything pending sent, in order (built first, then built from the current state)."""
-        built, due = self._tx_built, self._tx_due
-        self._tx_built, self._tx_due = [], []
-        for msgid, item in built:
-            self._tx_send(msgid, item)
-        for msgid in due:
-            self._tx_send(msgid, self._tx_build(msgid))
+        """Everything pending sent, in order (what is not built yet, from the current state)."""
+        self._tx_capture()
+        built, self._tx_built = self._tx_built, []
+        self._tx_send(built)
 
     # ------------------------------------------------------------------ the sensor path
     def _on_sim_messages(self, msgs: list, wall: float) -> None:

@@ -234,6 +234,26 @@ class Link:
             except Exception:
                 self.stats["tx_errors"] += 1
 
+    def write_frames(self, frames: list) -> None:
+        """Several frames out together: on UDP one datagram (to each client) instead of one a
+        frame, so one send and one wake-up of each reader (PX4 fills its datagrams the same way;
+        every MAVLink parser reads a datagram's frames in order); the tlog still gets each frame,
+        with its own timestamp. Other links write them one after the other (a byte stream)."""
+        if self._sock is None or len(frames) < 2:
+            for buf in frames:
+                self.write(buf)
+            return
+        self.stats["tx_frames"] += len(frames)
+        if self.tlog is not None:
+            for buf in frames:
+                self.tlog.write(buf)
+        buf = b"".join(frames)
+        if self._dest is not None:
+            self._send_connected(buf)
+        else:
+            for addr in self.live_clients():
+                self._sendto(buf, addr)
+
     def _send_connected(self, buf: bytes) -> None:
         """``_sendto(buf, self._dest)`` on the connected udpout socket: ``send``, without the
         address to convert every frame (the lockstep's command, 0.2 us); the same errors."""

@@ -3,7 +3,8 @@ the simulator (SpinWait's work), not after the sample's send; what the wait leav
 sample was there first) is built before that sample is read and sent once its command is out.
 Over loopback UDP, the ground station gets the very datagrams, byte for byte and in the same
 order (among them replies to its requests), that an autopilot sending its telemetry at once
-writes: nothing lost, nothing reordered, the values of the state after each sample."""
+writes: nothing lost, nothing reordered, the values of the state after each sample; the frames
+due together in one datagram."""
 import os
 import random
 import socket
@@ -26,6 +27,15 @@ def _samples(n, seed=11):
             rng.gauss(0, 0.003), rng.gauss(0, 0.003), rng.gauss(0, 0.003), 0.2, 0.0, 0.43, 1013.0, 0.0, 0.0,
             20.0, 0x1FFF)
         yield m.pack(enc)
+
+
+def _types(datagrams):
+    """The message types of the datagrams' frames, in order (a sample's telemetry shares one)."""
+    parser = mavlink.MAVLink(None)
+    out = []
+    for d in datagrams:
+        out += [m.get_type() for m in parser.parse_buffer(d) or []]
+    return out
 
 
 def _recv_all(sock):
@@ -101,7 +111,8 @@ def test_telemetry_in_the_wait_is_what_the_immediate_path_sends():
             rig.collect()
         steps = ap.spinner.stats["steps"]
         assert waiting.frames == reference.frames
-        types = [mavlink.MAVLink(None).decode(bytearray(f)).get_type() for f in reference.frames]
+        types = _types(reference.frames)
+        assert len(types) > len(reference.frames)     # frames due together went out together
         assert types.count("ATTITUDE") > 100 and types.count("LOCAL_POSITION_NED") > 60
         assert types.count("PARAM_VALUE") >= 5 and types.count("AUTOPILOT_VERSION") >= 5
         assert types.count("GLOBAL_POSITION_INT") >= 8 and types.count("ESTIMATOR_STATUS") >= 8
@@ -122,7 +133,7 @@ def test_pending_telemetry_goes_out_on_close():
         assert rig.ap._tx_due           # the sample's telemetry waits for the next wait
         rig.ap.close()
         rig.collect()
-        types = [mavlink.MAVLink(None).decode(bytearray(f)).get_type() for f in rig.frames]
+        types = _types(rig.frames)
         assert "ATTITUDE" in types and not rig.ap._tx_due
     finally:
         rig.sim.close()

@@ -1,0 +1,73 @@
+"""Link.write_frames: on UDP the frames go out as one datagram to each client (udpin) or to the
+peer (udpout), decoded in order by pymavlink; the tlog keeps each frame as its own record, and
+the frame counter counts frames. One frame is an ordinary write."""
+import socket
+
+from pymavlink import mavutil
+
+from mavio.link import mavlink, open_link
+from mavio.tlog import TlogWriter
+from tests.integration.conftest import free_udp_ports
+
+
+def _frames(n):
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    for k in range(n):
+        m = enc.attitude_encode(k, 0.1 * k, -0.2, 0.3, 0.0, 0.01, -0.01)
+        out.append(m.pack(enc))
+        enc.seq += 1
+    return out
+
+
+def _recv(sock):
+    sock.settimeout(2.0)
+    return sock.recv(65536)
+
+
+def test_udpin_clients_each_get_one_datagram_and_the_tlog_each_frame(tmp_path):
+    (port,) = free_udp_ports(1)
+    tlog = TlogWriter(str(tmp_path / "out.tlog"))
+    link = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1, tlog=tlog)
+    clients = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        hb = mavlink.MAVLink(None, 255, 190)
+        for c in clients:
+            c.connect(("127.0.0.1", port))
+            c.send(hb.heartbeat_encode(6, 8, 0, 0, 0).pack(hb))
+        link.recv(0.5)
+        assert len(link.live_clients()) == 2
+        frames = _frames(3)
+        link.write_frames(frames)
+        link.write_frames(frames[:1])
+        for c in clients:
+            assert _recv(c) == b"".join(frames)
+            assert _recv(c) == frames[0]
+            msgs = mavlink.MAVLink(None).parse_buffer(b"".join(frames))
+            assert [m.time_boot_ms for m in msgs] == [0, 1, 2]
+        assert link.stats["tx_frames"] == 4
+        tlog.close()
+        log = mavutil.mavlink_connection(str(tmp_path / "out.tlog"))
+        got = []
+        while (m := log.recv_match(type="ATTITUDE")) is not None:
+            got.append(m.time_boot_ms)
+        assert got == [0, 1, 2, 0]
+    finally:
+        link.close()
+        for c in clients:
+            c.close()
+
+
+def test_udpout_peer_gets_one_datagram():
+    (port,) = free_udp_ports(1)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", port))
+    link = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
+    try:
+        frames = _frames(4)
+        link.write_frames(frames)
+        assert _recv(peer) == b"".join(frames)
+        assert link.stats["tx_frames"] == 4
+    finally:
+        link.close()
+        peer.close()
