@@ -47,6 +47,7 @@ SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
 CAMERA_LATENCY_ENV = "QUADTRACK_SITL_CAMERA_LATENCY_MS"   # --camera-latency-ms (benchmarks, quad-gcs run's children)
 CAMERA_SYNC_ENV = "QUADTRACK_SITL_CAMERA_SYNC"   # "1": --camera-sync
 COPIES_BATCH_ENV = "QUADTRACK_SITL_COPIES_BATCH"  # the default of --copies-batch
+COPIES_SYNC_ENV = "QUADTRACK_SITL_COPIES_SYNC"    # "1": --copies-sync
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
 
 
@@ -123,6 +124,7 @@ class Runner:
         # the wait after a resend) a waiter that never spins does it. --camera-sync: none of it,
         # every frame finished at its publish tick (the same flight: a comparison)
         self.camera_idle = not camera_sync
+        self.copies_sync = False          # --copies-sync: the copies at the post-send point (for comparison)
         self._work_waiter = SpinWait([ap.fileno(), ctl.fileno()], max_spin_s=0.0)
         self._echo_poll = select.poll()         # the autopilot link alone: is the echo there?
         self._echo_poll.register(ap.fileno(), select.POLLIN)
@@ -275,7 +277,7 @@ class Runner:
                 # the control link sends, at the latest here at the next tick, before its own
                 # (ControlLink.defer_tick).
                 if self.ctl.has_clients or self.saver is not None:
-                    self._send_control(sim.complete_truth(), defer=True)   # with the truth left out of sample()
+                    self._send_control(sim.complete_truth(), defer=not self.copies_sync)   # with the truth left out of sample()
                 t3 = perf_counter()
                 sim.prepare()                    # the next step's command-free part (the wind)
                 self.cost_physics += perf_counter() - t3
@@ -459,6 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lockstep: the ground stations' truth and frame copies of up to N ticks in one datagram "
                          "(fewer wake-ups of the ground stations; anything else the control link sends, a stall "
                          f"or the exit send them first; default 1: one datagram a tick, or ${COPIES_BATCH_ENV})")
+    ap.add_argument("--copies-sync", action="store_true", default=os.environ.get(COPIES_SYNC_ENV, "") == "1",
+                    help="lockstep: the ground stations' copies sent right after the sample, not from the wait "
+                         f"for the echo (the same stream; for comparison; or ${COPIES_SYNC_ENV}=1)")
     ap.add_argument("--signing-key", metavar="FILE", default=None,
                     help="sign both links with this MAVLink 2 key and refuse unsigned, wrongly signed and "
                          "replayed frames (key file format: docs/reliability.md; quad-gcs signing setup)")
@@ -597,6 +602,7 @@ def main(argv: list[str] | None = None) -> int:
                     camera_sync=args.camera_sync)
     if args.speed is None:
         ctl.batch_ticks = args.copies_batch      # free-running sends each tick's copies at once
+        runner.copies_sync = args.copies_sync
 
     def on_signal(signum, frame):
         runner.stop = True

@@ -14,8 +14,8 @@ import pytest
 from tests.integration.test_sitl_process import CLIMB, Peer, lockstep, start_sitl
 
 
-@pytest.mark.parametrize("wait", [("--spin-us", "0"), ("--spin-us", "500"), ("--copies-batch", "4")],
-                         ids=["block", "spin", "batch4"])
+@pytest.mark.parametrize("wait", [("--spin-us", "0"), ("--spin-us", "500"), ("--copies-batch", "4"), ("--copies-sync",)],
+                         ids=["block", "spin", "batch4", "sync"])
 def test_copies_from_the_wait_are_complete_and_in_order(start_process, wait):
     proc, ap_port, ctl_port = start_sitl(start_process, *wait)
     ap, gcs = Peer(ap_port, 1, 1), Peer(ctl_port, 255, 190)
@@ -62,6 +62,9 @@ def test_copies_from_the_wait_are_complete_and_in_order(start_process, wait):
     # (how many of each depends on the scheduler: a peer woken on this CPU can answer first)
     summary = re.search(r"ground-station copies: (\d+) ticks sent from the wait for the echo, (\d+) later",
                         proc.output())
+    if "--copies-sync" in wait:          # each tick's copies at once: none deferred
+        assert summary is None, proc.output()[-2000:]
+        return
     assert summary, proc.output()[-2000:]
     in_wait, late = int(summary[1]), int(summary[2])
     assert in_wait + late == len(set(truth) | {m.time_boot_ms for m in captured})
