@@ -59,6 +59,9 @@ SIM_LINK_ID = 1                     # MAVLink 2 signing link ids of our links (t
 # docs/autopilot.md has the measurement behind the default); the environment variable overrides it
 # (benchmarks, quad-gcs run's children)
 DEFAULT_SPIN_US = 500.0   # measured: docs/performance.md ("both programs spinning")
+# lockstep: telemetry the waits could not send goes out at the latest this many samples later
+# (16 ms of flight time; its values are those of its own sample)
+TX_HOLD_SAMPLES = 4
 SPIN_ENV = "QUADTRACK_AP_SPIN_US"
 
 _S = mavlink
@@ -199,13 +202,15 @@ class Autopilot:
         # the high-rate streams packed for each link from their values (its own sequence, signing)
         self._tx_links = [(link, Telemetry.packers(link.mav)) for link in self.gcs_links]
         # lockstep: the telemetry due after a sample is sent from the next wait for the simulator
-        # (SpinWait's work: one message a step), off the critical path; built from the state the
-        # sample left (nothing changes until the next sample is read). What the wait leaves (the
-        # sample came first, the work was skipped) is built before that sample is read (_tx_due
-        # -> _tx_built) and sent once its command is out, before anything else goes out (_tx_flush)
+        # (SpinWait's work: built from the state the sample left, nothing changes until the next
+        # sample is read; then sent), off the critical path. What the wait leaves (the sample came
+        # first, the work was skipped) is built before that sample is read (_tx_due -> _tx_built)
+        # and sent by a later wait's work with what is due then, in order; at the latest once it
+        # has waited TX_HOLD_SAMPLES samples, and before anything else goes out (_tx_flush)
         self._tx_in_wait = profile == "sitl" and self.spin_s > 0.0
         self._tx_due: list[int] = []
         self._tx_built: list[tuple[int, object]] = []
+        self._tx_held = 0               # samples the oldest of _tx_built has waited
         self.param_service = ParamService(p, self.mav, self.announce)
         self.handlers = self._command_handlers()
         if profile == "hardware":
@@ -364,6 +369,7 @@ class Autopilot:
             self._tx_capture()
             return True
         built, self._tx_built = self._tx_built, []
+        self._tx_held = 0
         self._tx_send(built)
         return False
 
@@ -377,6 +383,7 @@ class Autopilot:
         """Everything pending sent, in order (what is not built yet, from the current state)."""
         self._tx_capture()
         built, self._tx_built = self._tx_built, []
+        self._tx_held = 0
         self._tx_send(built)
 
     # ------------------------------------------------------------------ the sensor path
@@ -915,7 +922,11 @@ class Autopilot:
             # read by the next step, at once (its fd is still readable)
             self._on_sim_messages(self.sim.recv(drain=False) if self._split_sample else self.sim.recv(), wall)
         if self._tx_built:
-            self._tx_flush()     # what the wait left, now that the sample's command is out
+            # what the waits left: sent by the next wait's work, unless it has waited long enough
+            # or a ground station's message is to be handled (its reply goes after it)
+            self._tx_held += 1
+            if self._tx_held > TX_HOLD_SAMPLES or (readable and (len(readable) > 1 or fds[0] not in readable)):
+                self._tx_flush()
         if readable:
             for link, fd in zip(self.gcs_links, fds[1:]):
                 if fd in readable:

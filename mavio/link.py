@@ -56,6 +56,9 @@ def _report_to_stderr(text: str) -> None:
     print(f"mavio: {text}", file=sys.stderr, flush=True)
 
 
+BATCH_BYTES = 1400   # Link.write_frames: the largest datagram of several frames
+
+
 class LinkError(Exception):
     """A connection string or an endpoint that cannot be used."""
 
@@ -247,12 +250,20 @@ class Link:
         if self.tlog is not None:
             for buf in frames:
                 self.tlog.write(buf)
-        buf = b"".join(frames)
-        if self._dest is not None:
-            self._send_connected(buf)
-        else:
-            for addr in self.live_clients():
-                self._sendto(buf, addr)
+        clients = None if self._dest is not None else self.live_clients()
+        i, n = 0, len(frames)
+        while i < n:     # datagrams of at most BATCH_BYTES (under an Ethernet MTU: no IP fragments)
+            j, size = i + 1, len(frames[i])
+            while j < n and size + len(frames[j]) <= BATCH_BYTES:
+                size += len(frames[j])
+                j += 1
+            buf = b"".join(frames[i:j])
+            i = j
+            if clients is None:
+                self._send_connected(buf)
+            else:
+                for addr in clients:
+                    self._sendto(buf, addr)
 
     def _send_connected(self, buf: bytes) -> None:
         """``_sendto(buf, self._dest)`` on the connected udpout socket: ``send``, without the

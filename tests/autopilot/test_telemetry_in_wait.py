@@ -1,15 +1,16 @@
 """Lockstep (the sitl profile): the telemetry due after a sample goes out from the next wait for
 the simulator (SpinWait's work), not after the sample's send; what the wait leaves (the next
-sample was there first) is built before that sample is read and sent once its command is out.
-Over loopback UDP, the ground station gets the very datagrams, byte for byte and in the same
-order (among them replies to its requests), that an autopilot sending its telemetry at once
-writes: nothing lost, nothing reordered, the values of the state after each sample; the frames
-due together in one datagram."""
+sample was there first) is built before that sample is read and sent by a later wait, at the
+latest TX_HOLD_SAMPLES samples later or before a ground station's request is answered. Over
+loopback UDP, the ground station gets the very frames, byte for byte and in the same order
+(among them replies to its requests), that an autopilot sending its telemetry at once writes:
+nothing lost, nothing reordered, the values of the state after each sample; frames due together
+in one datagram."""
 import os
 import random
 import socket
 
-from autopilot.app import DEFAULT_SPIN_US, Autopilot
+from autopilot.app import DEFAULT_SPIN_US, TX_HOLD_SAMPLES, Autopilot
 from autopilot.params import ParamTable
 from mavio.link import mavlink
 from mavio.spin import SpinWait
@@ -95,6 +96,7 @@ def test_telemetry_in_the_wait_is_what_the_immediate_path_sends():
         ap.spinner = SpinWait(fds, max_spin_s=ap.spin_s, shared_s=1.0)
         rng = random.Random(4)
         idle_waits = 0
+        held = []
         for k, frame in enumerate(_samples(600)):
             late = rng.random() < 0.6     # the sample comes after the wait's work (else: before it)
             if late and k > 0:
@@ -106,11 +108,14 @@ def test_telemetry_in_the_wait_is_what_the_immediate_path_sends():
                 rig.sim.sendto(frame, rig.ap_addr)
                 rig.ap.step(0.05)
                 rig.collect()
+            held.append(ap._tx_held)
         for rig in rigs:
             rig.ap.step(0.003)
             rig.collect()
         steps = ap.spinner.stats["steps"]
-        assert waiting.frames == reference.frames
+        assert b"".join(waiting.frames) == b"".join(reference.frames)
+        assert len(waiting.frames) <= len(reference.frames)
+        assert max(held) <= TX_HOLD_SAMPLES and held.count(TX_HOLD_SAMPLES) >= 2   # the bound was reached
         types = _types(reference.frames)
         assert len(types) > len(reference.frames)     # frames due together went out together
         assert types.count("ATTITUDE") > 100 and types.count("LOCAL_POSITION_NED") > 60

@@ -329,6 +329,11 @@ def test_board_supervision_refusal_and_a_pilot_taking_over(start_process, tmp_pa
         board.heartbeat()
         board.serve(1.0)
         assert gcs.text_seen("board: disarmed by itself")
+        # HEARTBEAT is 1 Hz of the board's IMU clock, slower than the wall clock here (~1.25 s):
+        # the one after the disarm may come after serve(1.0) ended, so serve on until it does
+        end = time.monotonic() + 2.0
+        while gcs.msg(AP, "HEARTBEAT").base_mode & S.MAV_MODE_FLAG_SAFETY_ARMED and time.monotonic() < end:
+            board.serve(0.1)
         hb = gcs.msg(AP, "HEARTBEAT")
         assert hb is not None and not hb.base_mode & S.MAV_MODE_FLAG_SAFETY_ARMED
         assert len([m for m in board.commands(S.MAV_CMD_COMPONENT_ARM_DISARM) if m.param1 == 0.0]) == disarms

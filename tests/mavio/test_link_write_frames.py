@@ -1,11 +1,12 @@
 """Link.write_frames: on UDP the frames go out as one datagram to each client (udpin) or to the
-peer (udpout), decoded in order by pymavlink; the tlog keeps each frame as its own record, and
-the frame counter counts frames. One frame is an ordinary write."""
+peer (udpout), decoded in order by pymavlink, in datagrams of at most BATCH_BYTES; the tlog keeps
+each frame as its own record, and the frame counter counts frames. One frame is an ordinary
+write."""
 import socket
 
 from pymavlink import mavutil
 
-from mavio.link import mavlink, open_link
+from mavio.link import BATCH_BYTES, mavlink, open_link
 from mavio.tlog import TlogWriter
 from tests.integration.conftest import free_udp_ports
 
@@ -68,6 +69,26 @@ def test_udpout_peer_gets_one_datagram():
         link.write_frames(frames)
         assert _recv(peer) == b"".join(frames)
         assert link.stats["tx_frames"] == 4
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_many_frames_are_cut_into_datagrams_under_the_mtu():
+    (port,) = free_udp_ports(1)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", port))
+    link = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [enc.file_transfer_protocol_encode(0, 1, 1, bytes([k + 1]) * 251).pack(enc) for k in range(12)]
+    try:
+        link.write_frames(frames)
+        got = []
+        while len(b"".join(got)) < len(b"".join(frames)):
+            got.append(_recv(peer))
+        assert b"".join(got) == b"".join(frames)
+        assert len(got) > 1 and all(len(d) <= BATCH_BYTES for d in got)
+        assert len(got) == -(-len(b"".join(frames)) // (len(frames[0]) * (BATCH_BYTES // len(frames[0]))))
     finally:
         link.close()
         peer.close()
