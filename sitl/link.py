@@ -25,7 +25,7 @@ from typing import Callable
 
 from mavio import fastparse
 from mavio.fastpack import FramePacker
-from mavio.link import Link, mavlink, open_link
+from mavio.link import BATCH_BYTES, Link, mavlink, open_link
 
 from sitl.mission import MissionPlan, MissionServer
 from sitl.params import ParamServer, SimParams
@@ -332,10 +332,17 @@ class ControlLink:
 
     def _send(self, truth: TruthOut | None, frame: FrameOut | None, file_url: str) -> None:
         buf = self._batch.buf
+        # copies held (batch_ticks > 1): the datagram stays within BATCH_BYTES (no IP fragments
+        # on a real network); one tick's copies are far less
+        tick = bytearray() if self._held else buf
         if truth is not None:
-            self._pack_truth(buf, truth)
+            self._pack_truth(tick, truth)
         if frame is not None:
-            self._pack_frame(buf, frame, file_url)
+            self._pack_frame(tick, frame, file_url)
+        if tick is not buf:
+            if len(buf) + len(tick) > BATCH_BYTES:
+                self._write_held()
+            buf += tick
         self._held += 1
         if self._held >= self.batch_ticks:
             self._write_held()

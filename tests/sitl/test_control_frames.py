@@ -14,7 +14,7 @@ import pytest
 from autopilot.vision.features import TargetFeatures
 from autopilot.vision.landing_target import landing_target_fields
 from autopilot.vision.pinhole import CameraIntrinsics
-from mavio.link import mavlink
+from mavio.link import BATCH_BYTES, mavlink
 from mavio.signing import enable_signing
 from sitl.link import ControlLink
 from sitl.params import SimParams
@@ -233,6 +233,9 @@ def test_copies_batched_over_ticks_are_the_same_bytes_in_fewer_datagrams(signed)
     batched, counts = _stream(True, signed, batch=4)
     assert b"".join(batched) == b"".join(at_once)
     assert counts["in_wait"] > 50 and len(batched) < 0.6 * len(at_once)
+    # however many ticks a datagram may hold, it stays under an Ethernet MTU
+    big, _ = _stream(True, signed, batch=32)
+    assert b"".join(big) == b"".join(at_once) and max(map(len, big)) <= BATCH_BYTES < sum(map(len, big)) / 20
 
 
 def test_a_held_datagram_goes_when_full_when_forced_or_before_other_output():
