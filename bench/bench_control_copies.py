@@ -16,68 +16,16 @@ of this thread, the median of the rounds) and the ratio fastpack / pymavlink.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import statistics
 import sys
 import time
-import types
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-
-_G = 9.80665
-
-
-class _Sink:
-    def __init__(self):
-        self.frames: list[bytes] = []
-
-    def write(self, buf) -> None:
-        self.frames.append(bytes(buf))
-
-
-def _i16(v):
-    return max(-32768, min(32767, int(round(v))))
-
-
-def _u16(v):
-    return max(0, min(65535, int(round(v))))
-
-
-def pymavlink_copies(mav, mav201, origin, out, ned_to_geodetic) -> None:
-    """One tick's copies through pymavlink's *_send (ControlLink's encoding before fastpack)."""
-    tr, fr = out.truth, out.frame
-    if tr is not None:
-        t_ms = tr.time_usec // 1000
-        pn, pe, pd = tr.position
-        vn, ve, vd = tr.velocity
-        lat, lon, alt = ned_to_geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m, pn, pe, pd)
-        wn, we, wd = tr.wind
-        airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + (vd - wd) ** 2)
-        fx, fy, fz = tr.specific_force
-        p, q, r = tr.rates
-        mav.hil_state_quaternion_send(
-            tr.time_usec, tr.quaternion, p, q, r, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000.0)), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
-            _u16(airspeed * 100.0), _u16(airspeed * 100.0),
-            _i16(fx / _G * 1000.0), _i16(fy / _G * 1000.0), _i16(fz / _G * 1000.0))
-        mav.local_position_ned_send(t_ms, pn, pe, pd, vn, ve, vd)
-        tn, te, td = tr.target_position
-        tvn, tve, tvd = tr.target_velocity
-        mav201.local_position_ned_send(t_ms, tn, te, td, tvn, tve, tvd)
-        yaw = math.atan2(math.sin(tr.target_heading), math.cos(tr.target_heading))
-        mav201.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
-    if fr is not None:
-        la, lo, al = ned_to_geodetic(origin.lat_deg, origin.lon_deg, origin.alt_m, *fr.position)
-        mav.camera_image_captured_send(fr.time_usec // 1000, 0, 0, int(round(la * 1e7)), int(round(lo * 1e7)),
-                                       int(round(al * 1000.0)), int(round(-fr.position[2] * 1000.0)),
-                                       fr.quaternion, fr.index, 1, b"")
-        if fr.landing_target is not None:
-            mav.landing_target_send(fr.time_usec, **fr.landing_target)
 
 
 def flight_ticks(seconds: float) -> tuple[list, object]:
@@ -107,23 +55,9 @@ def flight_ticks(seconds: float) -> tuple[list, object]:
 
 
 def _encoders(signed: bool, origin):
-    from mavio.link import mavlink
-    from mavio.signing import enable_signing
-    from sitl.link import ControlLink
-    from sitl.params import SimParams
+    from tests.helpers import control_link_and_reference
 
-    ctl = ControlLink("udpin:127.0.0.1:0", SimParams(), lambda plan: None, origin, log=lambda text: None)
-    sink = _Sink()
-    ctl.link.write = sink.write
-    ctl.link.clients[("127.0.0.1", 9)] = time.monotonic()
-    ref_sink = _Sink()
-    ref = mavlink.MAVLink(ref_sink, srcSystem=200, srcComponent=1)
-    ref201 = mavlink.MAVLink(ref_sink, srcSystem=201, srcComponent=1)
-    if signed:
-        key, clock = bytes(range(32)), (lambda: 1.8e9)   # a fixed clock: the same timestamps both ways
-        enable_signing(ctl.link, key, 2, clock=clock, extra_encoders=(ctl.mav201,))
-        enable_signing(types.SimpleNamespace(mav=ref), key, 2, clock=clock, extra_encoders=(ref201,))
-    return ctl, sink, ref, ref201, ref_sink
+    return control_link_and_reference(origin, signed)
 
 
 def main() -> None:
@@ -133,7 +67,7 @@ def main() -> None:
     ap.add_argument("--signed", action="store_true", help="sign the control link, as quad-gcs run does")
     args = ap.parse_args()
     from mavio.link import mavlink
-    from sitl.simulation import ned_to_geodetic
+    from tests.helpers import pymavlink_copies
 
     ticks, origin = flight_ticks(args.seconds)
     n_truth = sum(t.truth is not None for t in ticks)
@@ -149,7 +83,7 @@ def main() -> None:
     ctl, sink, ref, ref201, ref_sink = _encoders(args.signed, origin)
     dctl, dsink, *_ = _encoders(args.signed, origin)
     for k, out in enumerate(ticks):
-        pymavlink_copies(ref, ref201, origin, out, ned_to_geodetic)
+        pymavlink_copies(ref, ref201, origin, out)
         ctl.send_tick(out)
         dctl.defer_tick(out)
         if k % 3:
@@ -174,7 +108,7 @@ def main() -> None:
             t0 = time.perf_counter()
             if name == "pymavlink":
                 for out in ticks:
-                    pymavlink_copies(r, r201, origin, out, ned_to_geodetic)
+                    pymavlink_copies(r, r201, origin, out)
                     # one datagram per tick (the batch the link wrote)
                     s.write(b"".join(rs.frames))
                     rs.frames.clear()

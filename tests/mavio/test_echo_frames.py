@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from mavio.fastparse import ActuatorFrame, FrameDecoder, FrameRejected
+from mavio.fastparse import ActuatorFrame, FrameDecoder
 from mavio.link import mavlink
 
-from tests.mavio.test_fastparse import KEY, OTHER_KEY, _counters, _encoder, _outcome, _receiver, _same
+from tests.mavio.test_fastparse import KEY, _decoded_variants, _encoder, _receiver, _refusals, _same, _same_nan
 
 _ECHO = mavlink.MAVLink_hil_actuator_controls_message
 
@@ -27,10 +27,6 @@ def _echo_frames(mav, sink, rng, n):
     return sink.frames
 
 
-def _same_nan(a, b):
-    return a == b or (a != a and b != b)
-
-
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_actuator_frame_holds_what_the_message_holds(key):
     rng = random.Random(17)
@@ -40,18 +36,7 @@ def test_actuator_frame_holds_what_the_message_holds(key):
     ref, fast = _receiver(key), _receiver(key)
     refused = taken = 0
     for frame in frames:
-        variants = [frame]
-        for _ in range(3):               # one flipped byte anywhere (header, payload, CRC, signature)
-            b = bytearray(frame)
-            b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
-            variants.append(bytes(b))
-        for v in variants:
-            if v[1] + 12 + (13 if v[2] & 1 else 0) != len(v) or v[2] & ~1 or \
-                    (v[7] | v[8] << 8 | v[9] << 16) != _ECHO.id:
-                continue                 # framing the link does before either decoder is asked
-            a = _outcome(ref, None, v)
-            b = _outcome(fast, rec, v)
-            assert _counters(ref) == _counters(fast)
+        for a, b in _decoded_variants(frame, rng, _ECHO.id, ref, fast, rec):
             if a is None:
                 refused += 1
                 assert b is None
@@ -71,18 +56,9 @@ def test_actuator_frame_holds_what_the_message_holds(key):
 
 
 def test_actuator_frame_refusals():
-    rec = FrameDecoder(_ECHO, record=True)
-    plain, plain_sink = _encoder(None)
-    other, other_sink = _encoder(OTHER_KEY)
-    good, good_sink = _encoder(KEY)
-    for mav in (plain, other, good):
-        mav.hil_actuator_controls_send(4000, [0.5] * 16, 129, 1)
-    mav = _receiver(KEY)
-    for frame in (plain_sink.frames[0], other_sink.frames[0], good_sink.frames[0], good_sink.frames[0]):
-        assert _outcome(mav, rec, frame) is None or frame is good_sink.frames[0]
-    assert mav.signing.rejected == {"unsigned": 1, "bad_signature": 1, "replayed": 1}
-    with pytest.raises(FrameRejected):
-        rec.decode(_receiver(None), bytearray(plain_sink.frames[0][:-1]))        # short
+    outcomes = _refusals(FrameDecoder(_ECHO, record=True),
+                         lambda mav: mav.hil_actuator_controls_send(4000, [0.5] * 16, 129, 1))
+    assert [type(o) for o in outcomes] == [type(None), type(None), ActuatorFrame, type(None)]
 
 
 @pytest.mark.parametrize("signed", [False, True])

@@ -73,6 +73,49 @@ def _counters(mav):
             dict(getattr(s, "rejected", {})))
 
 
+def _same_nan(a, b):
+    return a == b or (a != a and b != b)
+
+
+def _decoded_variants(frame, rng, msg_id, ref, fast, decoder, flips=3):
+    """``frame`` and ``flips`` copies with one flipped bit anywhere (header, payload, CRC,
+    signature), each that the link's framing passes (its length, flags and message id; the
+    rest the link drops before either decoder is asked) decoded by pymavlink on ``ref`` and
+    by ``decoder`` on ``fast``: yields (pymavlink's message or None, the decoder's or None),
+    the two receivers' signing counters checked equal after each."""
+    variants = [frame]
+    for _ in range(flips):
+        b = bytearray(frame)
+        b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
+        variants.append(bytes(b))
+    for v in variants:
+        if v[1] + 12 + (13 if v[2] & 1 else 0) != len(v) or v[2] & ~1 or \
+                (v[7] | v[8] << 8 | v[9] << 16) != msg_id:
+            continue
+        a = _outcome(ref, None, v)
+        b = _outcome(fast, decoder, v)
+        assert _counters(ref) == _counters(fast)
+        yield a, b
+
+
+def _refusals(decoder, send):
+    """``send(mav)`` from an unsigned sender, one signing with another key and one with KEY,
+    the last frame twice: the decoder's receiver refuses all but the first good one, and a
+    frame one byte short raises FrameRejected. Returns the outcomes."""
+    plain, plain_sink = _encoder(None)
+    other, other_sink = _encoder(OTHER_KEY)
+    good, good_sink = _encoder(KEY)
+    for mav in (plain, other, good):
+        send(mav)
+    mav = _receiver(KEY)
+    frames = (plain_sink.frames[0], other_sink.frames[0], good_sink.frames[0], good_sink.frames[0])
+    outcomes = [_outcome(mav, decoder, frame) for frame in frames]
+    assert mav.signing.rejected == {"unsigned": 1, "bad_signature": 1, "replayed": 1}
+    with pytest.raises(FrameRejected):
+        decoder.decode(_receiver(None), bytearray(plain_sink.frames[0][:-1]))        # short
+    return outcomes
+
+
 def _random_frames(mav, sink, rng, n):
     for _ in range(n):
         kind = rng.randrange(7)

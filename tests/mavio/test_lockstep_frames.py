@@ -12,11 +12,12 @@ import types
 import pytest
 
 from autopilot.services.sim_link import ActuatorFramer
-from mavio.fastparse import FrameDecoder, FrameRejected, ImuFrame
+from mavio.fastparse import FrameDecoder, ImuFrame
 from mavio.link import mavlink
 from mavio.signing import enable_signing
 
-from tests.mavio.test_fastparse import KEY, OTHER_KEY, _counters, _encoder, _outcome, _receiver, _same
+from tests.mavio.test_fastparse import (KEY, OTHER_KEY, _counters, _decoded_variants, _encoder, _receiver, _refusals, _same,
+                                        _same_nan)
 
 _HIL = mavlink.MAVLink_hil_sensor_message
 
@@ -31,10 +32,6 @@ def _hil_frames(mav, sink, rng, n):
     return sink.frames
 
 
-def _same_nan(a, b):
-    return a == b or (a != a and b != b)
-
-
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_imu_frame_holds_what_the_message_holds(key):
     rng = random.Random(11)
@@ -44,18 +41,7 @@ def test_imu_frame_holds_what_the_message_holds(key):
     ref, fast = _receiver(key), _receiver(key)
     refused = 0
     for frame in frames:
-        variants = [frame]
-        for _ in range(3):               # one flipped byte anywhere (header, payload, CRC, signature)
-            b = bytearray(frame)
-            b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
-            variants.append(bytes(b))
-        for v in variants:
-            if v[1] + 12 + (13 if v[2] & 1 else 0) != len(v) or v[2] & ~1 or \
-                    (v[7] | v[8] << 8 | v[9] << 16) != _HIL.id:
-                continue                 # framing the link does before either decoder is asked
-            a = _outcome(ref, None, v)
-            b = _outcome(fast, rec, v)
-            assert _counters(ref) == _counters(fast)
+        for a, b in _decoded_variants(frame, rng, _HIL.id, ref, fast, rec):
             if a is None:
                 refused += 1
                 assert b is None
@@ -78,18 +64,8 @@ def test_imu_frame_holds_what_the_message_holds(key):
 
 
 def test_imu_frame_refusals():
-    rec = FrameDecoder(_HIL, record=True)
-    plain, plain_sink = _encoder(None)
-    other, other_sink = _encoder(OTHER_KEY)
-    good, good_sink = _encoder(KEY)
-    for mav in (plain, other, good):
-        mav.hil_sensor_send(4000, *[0.5] * 13, 0x1FFF, 0)
-    mav = _receiver(KEY)
-    for frame in (plain_sink.frames[0], other_sink.frames[0], good_sink.frames[0], good_sink.frames[0]):
-        _outcome(mav, rec, frame)
-    assert mav.signing.rejected == {"unsigned": 1, "bad_signature": 1, "replayed": 1}
-    with pytest.raises(FrameRejected):
-        rec.decode(_receiver(None), bytearray(plain_sink.frames[0][:-1]))        # short
+    outcomes = _refusals(FrameDecoder(_HIL, record=True), lambda mav: mav.hil_sensor_send(4000, *[0.5] * 13, 0x1FFF, 0))
+    assert [type(o) for o in outcomes] == [type(None), type(None), ImuFrame, type(None)]
     with pytest.raises(ValueError):
         FrameDecoder(mavlink.MAVLink_heartbeat_message, record=True)             # HIL_SENSOR's only
 

@@ -6,7 +6,6 @@ stream exactly as if it had been sent at once: the same frames, order and sequen
 whatever the link sends in between, and nothing is lost."""
 import math
 import random
-import time
 import types
 
 import pytest
@@ -16,61 +15,11 @@ from autopilot.vision.landing_target import landing_target_fields
 from autopilot.vision.pinhole import CameraIntrinsics
 from mavio.link import BATCH_BYTES, mavlink
 from mavio.signing import enable_signing
-from sitl.link import ControlLink
-from sitl.params import SimParams
-from sitl.simulation import FrameOut, HilSensorOut, TickOutput, TruthOut, ned_to_geodetic
+from sitl.simulation import FrameOut, HilSensorOut, TickOutput, TruthOut
 from sitl.world import OriginConfig
+from tests.helpers import control_link_and_reference, pymavlink_copies
 
-_G = 9.80665
 ORIGIN = OriginConfig(47.397742, 8.545594, 488.0)
-
-
-class _Sink:
-    def __init__(self):
-        self.frames = []
-
-    def write(self, buf):
-        self.frames.append(bytes(buf))
-
-
-def _i16(v):
-    return max(-32768, min(32767, int(round(v))))
-
-
-def _u16(v):
-    return max(0, min(65535, int(round(v))))
-
-
-def _reference(mav, mav201, out, file_url=""):
-    """One tick's copies as the SITL wrote them through pymavlink's *_send (its former encoding)."""
-    tr, fr = out.truth, out.frame
-    if tr is not None:
-        t_ms = tr.time_usec // 1000
-        pn, pe, pd = tr.position
-        vn, ve, vd = tr.velocity
-        lat, lon, alt = ned_to_geodetic(ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, pn, pe, pd)
-        wn, we, wd = tr.wind
-        airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + (vd - wd) ** 2)
-        fx, fy, fz = tr.specific_force
-        p, q, r = tr.rates
-        mav.hil_state_quaternion_send(
-            tr.time_usec, tr.quaternion, p, q, r, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000.0)), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
-            _u16(airspeed * 100.0), _u16(airspeed * 100.0),
-            _i16(fx / _G * 1000.0), _i16(fy / _G * 1000.0), _i16(fz / _G * 1000.0))
-        mav.local_position_ned_send(t_ms, pn, pe, pd, vn, ve, vd)
-        tn, te, td = tr.target_position
-        tvn, tve, tvd = tr.target_velocity
-        mav201.local_position_ned_send(t_ms, tn, te, td, tvn, tve, tvd)
-        yaw = math.atan2(math.sin(tr.target_heading), math.cos(tr.target_heading))
-        mav201.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
-    if fr is not None:
-        la, lo, al = ned_to_geodetic(ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, *fr.position)
-        mav.camera_image_captured_send(fr.time_usec // 1000, 0, 0, int(round(la * 1e7)), int(round(lo * 1e7)),
-                                       int(round(al * 1000.0)), int(round(-fr.position[2] * 1000.0)),
-                                       fr.quaternion, fr.index, 1, file_url.encode("utf-8")[:205])
-        if fr.landing_target is not None:
-            mav.landing_target_send(fr.time_usec, **fr.landing_target)
 
 
 def _vec(rng, scale, n=3):
@@ -109,20 +58,7 @@ def _ticks(rng, n):
 
 
 def _link(signed: bool):
-    """A ControlLink with one (fake) client whose datagrams land in a sink, and the pymavlink
-    reference encoders (200 and 201, with the same signing state when signed)."""
-    ctl = ControlLink("udpin:127.0.0.1:0", SimParams(), lambda plan: None, ORIGIN, log=lambda text: None)
-    sink = _Sink()
-    ctl.link.write = sink.write
-    ctl.link.clients[("127.0.0.1", 9)] = time.monotonic()
-    ref_sink = _Sink()
-    ref = mavlink.MAVLink(ref_sink, srcSystem=200, srcComponent=1)
-    ref201 = mavlink.MAVLink(ref_sink, srcSystem=201, srcComponent=1)
-    if signed:
-        enable_signing(ctl.link, bytes(range(32)), 2, clock=lambda: 1.8e9, extra_encoders=(ctl.mav201,))
-        enable_signing(types.SimpleNamespace(mav=ref), bytes(range(32)), 2, clock=lambda: 1.8e9,
-                       extra_encoders=(ref201,))
-    return ctl, sink, ref, ref201, ref_sink
+    return control_link_and_reference(ORIGIN, signed)
 
 
 @pytest.mark.parametrize("signed", [False, True])
@@ -136,7 +72,7 @@ def test_truth_and_frame_copies_are_pymavlinks(signed):
             sent = len(sink.frames)
             ctl.send_tick(out, url)
             before = len(ref_sink.frames)
-            _reference(ref, ref201, out, url)
+            pymavlink_copies(ref, ref201, ORIGIN, out, url)
             tick_frames = ref_sink.frames[before:]
             # one datagram per tick with copies: its frames in the order pymavlink sent them
             assert sink.frames[sent:] == ([b"".join(tick_frames)] if tick_frames else [])
