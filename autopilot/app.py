@@ -1079,9 +1079,9 @@ def main(argv=None) -> int:
               f"(delay mean {ekf.target_delay_sum_s / max(n, 1) * 1e3:.1f} ms, max {ekf.target_delay_max_s * 1e3:.1f} ms); "
               f"refused: {c['target_late']} older than EKF_TGT_DLY_MAX, {c['target_future']} stamped in the future",
               file=sys.stderr)
-        import resource
+        from mavio.procstat import peak_rss_mb
 
-        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
+        rss_mb = peak_rss_mb()     # this program's own (ru_maxrss keeps a parent's across exec)
         print(f"quad-autopilot: per-sample compute in CPU time: {ap.compute_cpu.summary()}", file=sys.stderr)
         if ap.spinner is not None:
             print("quad-autopilot: lockstep spin: " + ", ".join(f"{k} {v}" for k, v in ap.spinner.stats.items())

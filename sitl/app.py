@@ -397,9 +397,9 @@ def _cpu_s() -> float:
 
 
 def _peak_rss_mb() -> float:
-    import resource
+    from mavio.procstat import peak_rss_mb
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
+    return peak_rss_mb()     # this program's own (ru_maxrss keeps a parent's across exec)
 
 
 def _speed(text: str) -> float:
