@@ -64,9 +64,12 @@ class FramePacker:
         buf += payload[:plen]
         buf += _CRC.pack(_crc(bytes(buf[1:]), self._extra))
         if signed:
-            buf += _SIGN.pack(signing.link_id, signing.timestamp)[:7]
+            # the timestamp read once: mavio.signing's is the wall clock's, max(last + 1, now), and
+            # pymavlink's ``+= 1`` reads it a second time; with a clock that does not move, the same
+            stamp = signing.timestamp
+            buf += _SIGN.pack(signing.link_id, stamp)[:7]
             buf += hashlib.sha256(signing.secret_key + bytes(buf)).digest()[:6]
-            signing.timestamp += 1
+            signing.timestamp = stamp + 1
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)

@@ -218,28 +218,25 @@ def line_of_sight_model(H, r: Mat3, rel_n, rel_e, pos_d, with_depth: bool):
     thb = (b1 * rd - b2 * re, -b0 * rd + b2 * rn, b0 * re - b1 * rn)
     thc = (c1 * rd - c2 * re, -c0 * rd + c2 * rn, c0 * re - c1 * rn)
     # u1 = ty / tz: du1/dt = (0, 1/z, -ty/z^2); u2 = -tx / tz: du2/dt = (-1/z, 0, tx/z^2)
-    cy = inv_z
-    cz = -ty * inv_z * inv_z
-    if cz != 0.0:
-        row = (0.0 + cy * b0 + cz * c0, 0.0 + cy * b1 + cz * c1, 0.0 + cy * -b2 + cz * -c2,
-               0.0 + cy * thb[0] + cz * thc[0], 0.0 + cy * thb[1] + cz * thc[1], 0.0 + cy * thb[2] + cz * thc[2])
-    else:
-        row = (0.0 + cy * b0, 0.0 + cy * b1, 0.0 + cy * -b2, 0.0 + cy * thb[0], 0.0 + cy * thb[1], 0.0 + cy * thb[2])
-    _set_los_row(H, 0, row)
-    cx = -inv_z
-    cz = tx * inv_z * inv_z
-    if cz != 0.0:
-        row = (0.0 + cx * a0 + cz * c0, 0.0 + cx * a1 + cz * c1, 0.0 + cx * -a2 + cz * -c2,
-               0.0 + cx * tha[0] + cz * thc[0], 0.0 + cx * tha[1] + cz * thc[1], 0.0 + cx * tha[2] + cz * thc[2])
-    else:
-        row = (0.0 + cx * a0, 0.0 + cx * a1, 0.0 + cx * -a2, 0.0 + cx * tha[0], 0.0 + cx * tha[1], 0.0 + cx * tha[2])
-    _set_los_row(H, 1, row)
+    _set_los_row(H, 0, _los_row(inv_z, (b0, b1, b2), thb, -ty * inv_z * inv_z, (c0, c1, c2), thc))
+    _set_los_row(H, 1, _los_row(-inv_z, (a0, a1, a2), tha, tx * inv_z * inv_z, (c0, c1, c2), thc))
     if with_depth:
         # the depth Z = t_z: du/dt = (0, 0, 1)
         _set_los_row(H, 2, (0.0 + 1.0 * c0, 0.0 + 1.0 * c1, 0.0 + 1.0 * -c2,
                             0.0 + 1.0 * thc[0], 0.0 + 1.0 * thc[1], 0.0 + 1.0 * thc[2]))
         return ty * inv_z, -tx * inv_z, tz
     return ty * inv_z, -tx * inv_z
+
+
+def _los_row(k, e, the, cz, c, thc):
+    """One line-of-sight Jacobian row, du/dt = (0 or k, k or 0, cz) in the camera frame, through
+    its axis ``e`` (position and target columns) and ``the`` (attitude columns), plus ``cz``
+    times the optical axis ``c`` / ``thc``: the loop form's products and sums in its order
+    (a zero ``cz`` term is left out, as the loop skips a zero derivative)."""
+    if cz != 0.0:
+        return (0.0 + k * e[0] + cz * c[0], 0.0 + k * e[1] + cz * c[1], 0.0 + k * -e[2] + cz * -c[2],
+                0.0 + k * the[0] + cz * thc[0], 0.0 + k * the[1] + cz * thc[1], 0.0 + k * the[2] + cz * thc[2])
+    return (0.0 + k * e[0], 0.0 + k * e[1], 0.0 + k * -e[2], 0.0 + k * the[0], 0.0 + k * the[1], 0.0 + k * the[2])
 
 
 def _set_los_row(H, m: int, row) -> None:
