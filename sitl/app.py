@@ -46,6 +46,7 @@ DEFAULT_SPIN_US = 500.0
 SPIN_ENV = "QUADTRACK_SITL_SPIN_US"
 CAMERA_LATENCY_ENV = "QUADTRACK_SITL_CAMERA_LATENCY_MS"   # --camera-latency-ms (benchmarks, quad-gcs run's children)
 CAMERA_SYNC_ENV = "QUADTRACK_SITL_CAMERA_SYNC"   # "1": --camera-sync
+SERVO_DELAY_ENV = "QUADTRACK_SITL_SERVO_DELAY"   # --servo-delay (benchmarks, quad-gcs run's children)
 COPIES_BATCH_ENV = "QUADTRACK_SITL_COPIES_BATCH"  # the default of --copies-batch
 COPIES_SYNC_ENV = "QUADTRACK_SITL_COPIES_SYNC"    # "1": --copies-sync
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
@@ -148,6 +149,7 @@ class Runner:
         self.critical_path = LatencyHistogram()
         self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
         self._t_wake: float | None = None
+        self._sent = None                        # lockstep: the latest sample sent (a resend's)
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "SIM_LOCKSTEP_TMO":
@@ -181,6 +183,10 @@ class Runner:
                 if not ap.heard or addr != ap.peer:
                     ap.heard = True
                     ap.peer = addr
+                    # a new autopilot (or one back after the link was lost) starts disarmed: the
+                    # commands of the old one still in the ESC link are dropped
+                    ap.controls, ap.armed = (0.0,) * len(ap.controls), False
+                    self.sim.reset_commands()
                     if self.stream_start is None:
                         self.sim.warm()          # the compiled physics, before the first sample
                         self.stream_start = self.clock()
@@ -270,6 +276,7 @@ class Runner:
                         self.critical_path_frames.add(ns)
                     self._t_wake = None
                 ls.sent(out.time_usec, clock())
+                self._sent = out                 # what a resend repeats (the loop may run ahead)
                 # Everything below is for the ground stations and the books: the autopilot is
                 # computing meanwhile (on the other CPU). The copies for the ground stations are
                 # sent from the wait below (its first step, after a look for the echo); when that
@@ -279,8 +286,19 @@ class Runner:
                 if self.ctl.has_clients or self.saver is not None:
                     self._send_control(sim.complete_truth(), defer=not self.copies_sync)   # with the truth left out of sample()
                 t3 = perf_counter()
-                sim.prepare()                    # the next step's command-free part (the wind)
-                self.cost_physics += perf_counter() - t3
+                if sim.servo_delay_ticks:
+                    # the actuator latency (SIM_SERVO_DELAY, N >= 1 ticks): this period's command
+                    # is N ticks old, here already, so the next tick is computed now, while the
+                    # autopilot computes its answer to this sample; its echo only queues the
+                    # command and sends the sample built here (docs/sitl.md "The actuator latency")
+                    sim.step()
+                    t4 = perf_counter()
+                    sim.sample()
+                    self.cost_sample += perf_counter() - t4
+                    self.cost_physics += t4 - t3
+                else:
+                    sim.prepare()                # the next step's command-free part (the wind)
+                    self.cost_physics += perf_counter() - t3
                 self.cost_link += t3 - t1
                 self.cost_sample += t1 - t0
                 self._tick += 1
@@ -318,7 +336,7 @@ class Runner:
                                mavlink.MAV_SEVERITY_WARNING)
             self._check_peer()
             if ls.pending is not None and ls.time_to_resend(now) <= 0.0 and ap.heard:
-                ap.send_hil_sensor(sim.sample())
+                ap.send_hil_sensor(self._sent)   # the pending sample (the simulation may be a tick ahead)
                 ls.resent(now)
 
     def _camera_stage(self) -> bool:
@@ -329,8 +347,15 @@ class Runner:
         return more
 
     def _advance(self) -> None:
+        """The echo of the pending sample came: its command enters the ESC link. Without an
+        actuator latency it drives the period of that sample now; with one the period ran
+        already (the loop is a tick ahead) and the command waits its N ticks in the link."""
         t0 = perf_counter()
-        self.sim.advance(self.ap.controls, self.ap.armed)
+        sim, ap = self.sim, self.ap
+        if sim.time_usec == self._sent.time_usec:
+            sim.advance(ap.controls, ap.armed)
+        else:
+            sim.command(ap.controls, ap.armed, self._sent.time_usec)
         self.cost_physics += perf_counter() - t0
 
     def cost_summary(self) -> str:
@@ -457,6 +482,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--camera-sync", action="store_true", default=os.environ.get(CAMERA_SYNC_ENV, "") == "1",
                     help="lockstep: no camera work while waiting for the echo, each frame finished at its publish "
                          f"tick (the same flight; for comparison; or ${CAMERA_SYNC_ENV}=1)")
+    ap.add_argument("--servo-delay", type=_servo_delay, metavar="S", default=os.environ.get(SERVO_DELAY_ENV),
+                    help="the actuator latency: a command drives the motors this many seconds (whole IMU periods) "
+                         "after the sample it answers; sets SIM_SERVO_DELAY at start (default: the vehicle file's "
+                         f"[esc] delay_s, or ${SERVO_DELAY_ENV}); lockstep with >= one period computes the next "
+                         "tick while the autopilot computes")
     ap.add_argument("--copies-batch", type=_copies_batch, default=os.environ.get(COPIES_BATCH_ENV, "1"), metavar="N",
                     help="lockstep: the ground stations' truth and frame copies of up to N ticks in one datagram "
                          "(fewer wake-ups of the ground stations; anything else the control link sends, a stall "
@@ -487,6 +517,16 @@ def _latency(text: str) -> float:
         raise argparse.ArgumentTypeError(f"--camera-latency-ms needs milliseconds, got {text!r}") from None
     if not (math.isfinite(v) and 0.0 <= v <= 200.0):
         raise argparse.ArgumentTypeError(f"--camera-latency-ms must be in [0, 200], got {text!r}")
+    return v
+
+
+def _servo_delay(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--servo-delay needs seconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 0.1):
+        raise argparse.ArgumentTypeError(f"--servo-delay must be in [0, 0.1] s, got {text!r}")
     return v
 
 
@@ -531,6 +571,8 @@ def main(argv: list[str] | None = None) -> int:
                             "SIM_FLOOR_TEX": 1.0 if world.floor_textured else 0.0})
         if args.camera_latency_ms is not None:
             params.set("SIM_CAM_LAT_MS", args.camera_latency_ms)
+        if args.servo_delay is not None:
+            params.set("SIM_SERVO_DELAY", args.servo_delay)
         sim = Simulation(vehicle, world, seed, params)
     except ConfigError as exc:
         _log(str(exc))
@@ -613,7 +655,8 @@ def main(argv: list[str] | None = None) -> int:
         _log(note)
     mode = "lockstep" if args.speed is None else f"free-running at {args.speed:g}x"
     _log(f"{mode}, autopilot link {args.autopilot}, control {args.control}, "
-         f"vehicle {Path(vehicle.path).name}, world {Path(world.path).name}, seed {seed}")
+         f"vehicle {Path(vehicle.path).name}, world {Path(world.path).name}, seed {seed}, "
+         f"actuator latency {sim.servo_delay_ticks} ticks")
     code = 0
     try:
         runner.run()

@@ -44,6 +44,8 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     _p("SIM_FLOW_FAIL", 0, 0, 3, _FAIL_DOC.format("optical flow"), True),
     _p("SIM_CAM_FAIL", 0, 0, 3, "failure of the camera: 0 none, 1 stop, 2 freeze, 3 bias (SIM_FAIL_BIAS px)", True),
     _p("SIM_CAM_LAT_MS", -1.0, -1.0, 200.0, "camera latency, capture to LANDING_TARGET [ms]; -1: the vehicle file's"),
+    _p("SIM_SERVO_DELAY", -1.0, -1.0, 0.1,
+       "actuator latency: a command drives the motors this much later [s], whole IMU periods; -1: the vehicle file's"),
     _p("SIM_FAIL_BIAS", 0.0, -100.0, 100.0,
        "bias of failure mode 3: magnetometer [gauss, each axis], rangefinder [m], flow [rad/s, each axis], camera [px, each axis]"),
     _p("SIM_IMU_BIAS_X", 0.0, -50.0, 50.0, "accelerometer fault bias x when SIM_IMU_FAIL = 3 [m/s^2]"),

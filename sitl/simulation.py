@@ -52,7 +52,7 @@ from sitl.target import GroundTarget
 from sitl.wind import WindModel
 from sitl.world import WorldConfig
 
-__all__ = ["Simulation", "TickOutput", "HilSensorOut", "FlowOut", "RangeOut", "BatteryOut", "FrameOut", "CameraCapture",
+__all__ = ["Simulation", "EscConfig", "servo_delay_ticks", "TickOutput", "HilSensorOut", "FlowOut", "RangeOut", "BatteryOut", "FrameOut", "CameraCapture",
            "TruthOut", "ned_to_geodetic", "FIELDS_IMU", "FIELDS_MAG", "FIELDS_TEMPERATURE", "FIELDS_RESET",
            "RESET_PERIOD_US"]
 
@@ -208,6 +208,28 @@ def _section(vehicle, section: str, cls, rate_hz: float, notes: list[str]):
     return cfg
 
 
+@dataclass(frozen=True, slots=True)
+class EscConfig:
+    """``[esc]`` of the vehicle file: the link from the flight controller to the ESCs."""
+    delay_s: float = dataclasses.field(default=0.0, metadata={
+        "range": (0.0, 0.1), "doc": "transport delay of the motor commands [s], in whole IMU periods "
+                                    "(SIM_SERVO_DELAY; 0: the command drives the motors in the period it answers)"})
+
+
+def _esc_section(vehicle) -> EscConfig:
+    """The vehicle file's ``[esc]``; a file without one has no delay (no note: it is optional)."""
+    if "esc" not in vehicle.raw:
+        return EscConfig()
+    return load_section(vehicle.raw, vehicle.path, "esc", EscConfig, kind="vehicle file")
+
+
+def servo_delay_ticks(delay_s: float, imu_dt: float) -> int:
+    """A delay in seconds as whole IMU periods: the nearest, at least one when positive."""
+    if not delay_s > 0.0:
+        return 0
+    return max(1, int(round(delay_s / imu_dt)))
+
+
 class _Stream:
     """A rate on the IMU grid: due at the first tick at or after k * 1e6 / rate."""
     __slots__ = ("rate", "k", "next_us")
@@ -302,6 +324,13 @@ class Simulation:
         self._prepared_us = -1           # prepare(): the time_usec its wind was drawn for
         self._prepared_wind = self._wind_now
         self._zero = (0.0,) * len(vehicle.airframe.rotors)
+        # The ESC link's transport delay (SIM_SERVO_DELAY, [esc] delay_s of the vehicle file):
+        # commands in the link, stamped with the sample they answer, oldest first, and the one
+        # driving the motors now (docs/sitl.md "The actuator latency")
+        self._esc_cfg = _esc_section(vehicle)
+        self._delay_ticks = 0
+        self._commands: deque[tuple[int, Sequence[float], bool]] = deque()
+        self._applied: tuple[int, Sequence[float], bool] = (-1, self._zero, False)
         # the compiled tick (sitl.tick), made by warm() when numba is there; False before warm()
         # keeps the Python models (the reference the tests hold it to; $QUADTRACK_SITL_PYTHON_TICK=1)
         self.compiled_tick = not python_tick_wanted()
@@ -330,6 +359,10 @@ class Simulation:
             # a negative value: the vehicle file's; frames in flight keep their publish ticks
             ms = self._camera_cfg.latency_ms if value < 0.0 else value
             self.camera_latency_us = int(round(ms * 1000.0))
+        elif name == "SIM_SERVO_DELAY":
+            # a negative value: the vehicle file's; seconds to whole IMU periods, at least one
+            # when positive (ArduPilot's SIM_SERVO_DELAY does the same on its loop rate)
+            self._delay_ticks = servo_delay_ticks(self._esc_cfg.delay_s if value < 0.0 else value, self.imu_dt)
         elif name == "SIM_NOISE_SCALE":
             for s in (self.imu, self.mag, self.rangefinder, self.flow, self.camera):
                 s.noise_scale = value
@@ -410,8 +443,51 @@ class Simulation:
     def time_s(self) -> float:
         return self.time_usec * 1e-6
 
+    # ------------------------------------------------------------------ the ESC link's delay
+    @property
+    def servo_delay_ticks(self) -> int:
+        """N, the actuator latency in IMU periods (SIM_SERVO_DELAY): the command answered to the
+        sample of tick k drives the motors from tick k + N on (0: from tick k, no delay)."""
+        return self._delay_ticks
+
+    def command(self, commands: Sequence[float], armed: bool, time_usec: int | None = None) -> None:
+        """The autopilot's command answered to the sample of ``time_usec`` (default: now) enters
+        the ESC link: it drives the motors from the IMU period that starts N periods later
+        (``step``). Commands come in the order of their samples."""
+        self._commands.append((self.time_usec if time_usec is None else time_usec, commands, armed))
+
+    def reset_commands(self) -> None:
+        """A new autopilot: the commands still in the ESC link are dropped; the motors are
+        disarmed at zero until its first command has come through the link."""
+        self._commands.clear()
+        self._applied = (-1, self._zero, False)
+
+    def step(self) -> None:
+        """Integrate one IMU period with the command the ESC link delivers now: the newest one
+        answered to a sample at or before t - N periods; none new: the last one is held (a
+        changed N acts at once: a longer delay repeats the last command, a shorter one skips
+        the commands it overtakes). With N >= 1 everything this needs is known once the sample
+        of t is out, before its echo: the pipelined lockstep (docs/sitl.md)."""
+        line = self._commands
+        limit = self.time_usec - self._delay_ticks * self.imu_period_us
+        while line and line[0][0] <= limit:
+            self._applied = line.popleft()
+        _, commands, armed = self._applied
+        self._period(commands, armed)
+
     def advance(self, commands: Sequence[float], armed: bool) -> None:
-        """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1)."""
+        """Integrate one IMU period with ``commands`` (motor i+1 = commands[i], 0..1), the
+        command of the current tick: ``command`` then ``step`` (with N = 0 the motors follow it
+        in this period; with N >= 1 it drives them N periods later)."""
+        if self._delay_ticks == 0 and not self._commands:
+            self._applied = (self.time_usec, commands, armed)
+            self._period(commands, armed)
+            return
+        self.command(commands, armed)
+        self.step()
+
+    def _period(self, commands: Sequence[float], armed: bool) -> None:
+        """One IMU period with the motor commands given (zero unless ``armed``)."""
         self._truth_pending = False          # a truth of t left out is not built from a later state
         if self._prepared_us == self.time_usec:
             wind = self._prepared_wind       # drawn by prepare() while the autopilot computed
