@@ -382,17 +382,21 @@ def bench_spin(duration: float, runs: int, budgets: list[float], tmp: str, which
 
 
 # --- 8: A/B against an older tree -------------------------------------------------------------
-def bench_ab(base_root: str, runs: int, duration: float, tmp: str) -> None:
+def bench_ab(base_root: str, runs: int, duration: float, tmp: str, base_env: dict | None = None,
+             now_env: dict | None = None) -> None:
     """Flights alternating an older tree (a ``git worktree`` at ``base_root``, run with
     PYTHONPATH pointing at it) and this one, in the same minutes, each followed by the bare
-    pymavlink pair; medians and the ratios (now / base)."""
+    pymavlink pair; medians and the ratios (now / base). ``base_env`` / ``now_env``: more
+    environment for each side's flights (--base-env / --now-env: e.g. this tree against itself
+    with another QUADTRACK_SITL_SERVO_DELAY)."""
     import bench_sitl
 
-    print(f"\n[8] A/B: {base_root} against this tree, {runs} alternated rounds of {duration:g} s")
+    print(f"\n[8] A/B: {base_root} {base_env or ''} against this tree {now_env or ''}, {runs} alternated rounds "
+          f"of {duration:g} s")
     res: dict[str, list[dict]] = {"base": [], "now": []}
     for k in range(runs):
         for name in ("base", "now"):
-            env = {"PYTHONPATH": base_root} if name == "base" else None
+            env = dict({"PYTHONPATH": base_root}, **(base_env or {})) if name == "base" else (now_env or None)
             r = flight(duration, os.path.join(tmp, f"ab_{name}{k}"), env=env)
             r["transport_rtf"] = bench_sitl.baseline_rtf(5.0)
             res[name].append(r)
@@ -400,7 +404,8 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str) -> None:
                   f"{r.get('cpu_sitl_s', 0):.2f} s + autopilot {r.get('cpu_ap_s', 0):.2f} s for {r.get('sim_s', 0):.0f} s "
                   f"simulated), RMS {r.get('rms_m')} m, in view {r.get('in_view_pct')} %, bare pair "
                   f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}; sitl critical path p50 "
-                  f"{r.get('sitl_crit_p50_us')} / mean {r.get('sitl_crit_mean_us')} us, autopilot p50 "
+                  f"{r.get('sitl_crit_p50_us')} / mean {r.get('sitl_crit_mean_us')} us (frame ticks mean "
+                  f"{r.get('sitl_crit_frame_mean_us')} us), autopilot p50 "
                   f"{r.get('ap_p50_us')} / mean {r.get('ap_mean_us')} us", flush=True)
     med = {}
     for name, rs in res.items():
@@ -414,6 +419,16 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str) -> None:
               f"quad-sitl {med[name][2]:.0f} us, quad-autopilot {med[name][3]:.0f} us")
     print(f"    now / base: RTF {med['now'][0] / med['base'][0]:.2f}, CPU-bound {med['now'][1] / med['base'][1]:.2f}")
     SUMMARY["ab_rtf_ratio"] = round(med["now"][0] / med["base"][0], 2)
+
+
+def _env_pairs(ap, items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            ap.error(f"expected NAME=VALUE, got {item!r}")
+        out[name] = value
+    return out
 
 
 def main() -> None:
@@ -431,6 +446,12 @@ def main() -> None:
                     help="[7] spin: whose lockstep wait spins")
     ap.add_argument("--base-tree", metavar="DIR",
                     help="[8] ab: an older tree (git worktree add DIR COMMIT) to alternate with this one")
+    ap.add_argument("--base-env", action="append", default=[], metavar="NAME=VALUE",
+                    help="[8] ab: an environment variable of the base side's flights (repeatable), e.g. "
+                         "QUADTRACK_SITL_SERVO_DELAY=0")
+    ap.add_argument("--now-env", action="append", default=[], metavar="NAME=VALUE",
+                    help="[8] ab: an environment variable of this tree's flights (repeatable), e.g. "
+                         "QUADTRACK_SITL_SERVO_DELAY=0.004")
     args = ap.parse_args()
     if args.quick:
         args.runs, args.duration, args.long, args.inprocess_seconds = 1, 20.0, 120.0, 8.0
@@ -455,7 +476,8 @@ def main() -> None:
         if "ab" in only:
             if not args.base_tree:
                 ap.error("--only ab needs --base-tree DIR")
-            bench_ab(args.base_tree, args.runs, args.duration, tmp)
+            bench_ab(args.base_tree, args.runs, args.duration, tmp, _env_pairs(ap, args.base_env),
+                     _env_pairs(ap, args.now_env))
     print("SUMMARY " + json.dumps(SUMMARY), flush=True)
 
 

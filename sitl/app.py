@@ -150,6 +150,11 @@ class Runner:
         self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
         self._t_wake: float | None = None
         self._sent = None                        # lockstep: the latest sample sent (a resend's)
+        # the pipelined lockstep (an actuator latency): the next tick's compute, all ticks and those
+        # with a frame, and how often the echo had come before it was done (printed on exit)
+        self.ahead_work = LatencyHistogram()
+        self.ahead_frames = LatencyHistogram()
+        self.ahead_late = self.ahead_late_frames = 0
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "SIM_LOCKSTEP_TMO":
@@ -293,9 +298,11 @@ class Runner:
                     # command and sends the sample built here (docs/sitl.md "The actuator latency")
                     sim.step()
                     t4 = perf_counter()
-                    sim.sample()
-                    self.cost_sample += perf_counter() - t4
+                    ahead = sim.sample()
+                    t5 = perf_counter()
+                    self.cost_sample += t5 - t4
                     self.cost_physics += t4 - t3
+                    self._ahead_books(ahead, int((t5 - t3) * 1e9))
                 else:
                     sim.prepare()                # the next step's command-free part (the wind)
                     self.cost_physics += perf_counter() - t3
@@ -338,6 +345,22 @@ class Runner:
             if ls.pending is not None and ls.time_to_resend(now) <= 0.0 and ap.heard:
                 ap.send_hil_sensor(self._sent)   # the pending sample (the simulation may be a tick ahead)
                 ls.resent(now)
+
+    def _ahead_books(self, out, ns: int) -> None:
+        """The pipelined tick's figures: how long the next tick took, and whether the echo was
+        already waiting when it was ready (then quad-sitl, not the autopilot, set the pace)."""
+        self.ahead_work.add(ns)
+        late = bool(self._echo_poll.poll(0))
+        self.ahead_late += late
+        if out.frame is not None:
+            self.ahead_frames.add(ns)
+            self.ahead_late_frames += late
+
+    def ahead_summary(self) -> str:
+        w, f = self.ahead_work, self.ahead_frames
+        return (f"next tick computed before the echo: {w.summary()}; the echo already there when it was ready on "
+                f"{self.ahead_late} of {w.count} ticks; the ticks with a camera frame: {f.summary()}, the echo "
+                f"already there on {self.ahead_late_frames} of {f.count}")
 
     def _camera_stage(self) -> bool:
         """One stage of the camera's work (Simulation.camera_work), timed; True while more is left."""
@@ -687,6 +710,9 @@ def main(argv: list[str] | None = None) -> int:
             _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
             _log(f"critical path of the ticks with a camera frame: {runner.critical_path_frames.summary()}")
         _log(f"camera: {runner.camera_summary()}")
+        if runner.ahead_work.count:
+            _log(f"pipelined lockstep (actuator latency {sim.servo_delay_ticks} ticks at exit): "
+                 f"{runner.ahead_summary()}")
         d = ctl.deferred
         if d["in_wait"] or d["late"]:
             _log(f"ground-station copies: {d['in_wait']} ticks sent from the wait for the echo, "
