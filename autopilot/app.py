@@ -549,6 +549,22 @@ class Autopilot:
         # the covariance step first and the rest after the send; the filter's order is
         # predict, camera (line of sight, course), magnetometer, range, flow, in both forms
         camera_first = split and self._pending_target and not self._camera_after_send
+        # PX4's order (docs/control.md, "The loops' order"), in both profiles: in flight with a
+        # setpoint held, only the inner loops (attitude, rate, mixer) run before the send, on this
+        # sample's attitude and rates against the attitude setpoint and collective the last
+        # sample's outer loops left; the commander, the navigator and the outer loops run after
+        # it (their setpoint acts from the next sample, 4 ms later). The armed state and mode are
+        # read here, before the send: a disarm, kill or idle (a ground station's command between
+        # samples, or the commander's decision on the last sample) cuts this sample's command.
+        # Disarmed, idle, with no setpoint held (the first sample of a flight, after a reset), or
+        # with a camera measurement fused before the send, the whole sample runs before the send,
+        # as the single-rate law: the camera's correction acting one sample later cost +3.7 % of
+        # the tracking RMS, the other samples' outer loops one sample later nothing measurable
+        # (docs/performance.md, RATE7's section).
+        com = self.commander
+        cascade = self.cascade
+        inner_only = (com.armed and com.mode != Mode.STANDBY and cascade.has_setpoint
+                      and not (self._pending_target and not (split and self._camera_after_send)))
         if not split:
             ekf.predict(t_usec, sample.gyro, sample.accel)
             if self._pending_target:
@@ -564,34 +580,32 @@ class Autopilot:
                 self._fuse_camera(t)        # the magnetometer, range and flow: after the send
             else:
                 ekf.predict_state(t_usec, sample.gyro, sample.accel)
-            est = ekf.flight_estimate()     # the full NavEstimate (telemetry) is built after the send
+            # the full NavEstimate (telemetry) is built after the send; the inner loops read only
+            # the attitude and rates
+            est = None if inner_only else ekf.flight_estimate()
             if self._pending_flow:
                 self._t_flow = t            # flow received (its age for the failsafe), fused after the send
 
-        com = self.commander
-        nav = self.navigator
-        com.update(FlightInputs(t, t - self._t_range, t - self._t_flow, est.healthy, est.target_valid,
-                                self.battery_pct, self._gcs_lost(wall), nav.takeoff_done, nav.touchdown,
-                                self.gate.loss.fraction))
-        if self._frame_pending and not com.armed:
-            self._frame_pending = False
-            self.cascade.mixer = self._mixer()
-        mode, armed = com.mode, com.armed
-        sp = nav.setpoint(mode, armed, est, t, takeoff_height=com.takeoff_height, range_m=self._range_m,
-                          last_thrust=self._last_thrust)
-        if not armed:
-            motors = (0.0,) * self.cascade.mixer.n
-            self.cascade.reset()
-            self._last_thrust = None
-        elif mode == Mode.STANDBY:
-            idle = self.params["ARM_IDLE_THR"]
-            motors = (idle,) * self.cascade.mixer.n
-            self.cascade.reset()
-            self._last_thrust = None
+        dt_c = min(max(dt, 1e-4), 0.05)
+        if inner_only:
+            q, rates = (est.q, est.rates) if est is not None else ekf.attitude_rates
+            motors = cascade.inner_step(dt_c, q, rates)
+            armed = True
         else:
-            size = self._target_size_px if t - self._t_target < 0.1 else None
-            # update(dt, control_input(est, size), sp) without the ControlInput and ControlStatus objects
-            motors, self._last_thrust = self.cascade.command(min(max(dt, 1e-4), 0.05), est, size, sp)
+            mode, armed, sp = self._decide(t, est, wall)
+            if not armed:
+                motors = (0.0,) * cascade.mixer.n
+                cascade.reset()
+                self._last_thrust = None
+            elif mode == Mode.STANDBY:
+                idle = self.params["ARM_IDLE_THR"]
+                motors = (idle,) * cascade.mixer.n
+                cascade.reset()
+                self._last_thrust = None
+            else:
+                size = self._target_size_px if t - self._t_target < 0.1 else None
+                # both steps on this sample (outer, then inner), without the ControlInput and ControlStatus
+                motors, self._last_thrust = cascade.command(dt_c, est, size, sp)
         self._last_motors = motors
         self.sim.send_actuators(t_usec, motors, armed)
         self._answered = True
@@ -616,7 +630,33 @@ class Autopilot:
                 ekf.update_mag(sample.mag)
             self._fuse_aiding(t)
             self._estimate_due = True          # built when read (telemetry, checks), not per sample
+            if inner_only:
+                est = ekf.flight_estimate()     # the sample's whole filter: what the outer loops read
+        if inner_only:
+            # the commander, the navigator and the outer loops: the next sample's setpoint
+            mode, armed, sp = self._decide(t, est, wall)
+            if armed and mode != Mode.STANDBY:
+                size = self._target_size_px if t - self._t_target < 0.1 else None
+                self._last_thrust = cascade.outer_step(dt_c, est, size, sp)
+            # else: cut or idle from the next sample's send (read there, before it; the cascade resets)
+        if split:
             self.after_send_cpu.add(time.thread_time_ns() - t_sent_cpu)
+
+    def _decide(self, t: float, est, wall: float):
+        """The commander on this sample, the airframe's table at a disarm, the navigator's setpoint:
+        (mode, armed, ControlSetpoint)."""
+        com = self.commander
+        nav = self.navigator
+        com.update(FlightInputs(t, t - self._t_range, t - self._t_flow, est.healthy, est.target_valid,
+                                self.battery_pct, self._gcs_lost(wall), nav.takeoff_done, nav.touchdown,
+                                self.gate.loss.fraction))
+        if self._frame_pending and not com.armed:
+            self._frame_pending = False
+            self.cascade.mixer = self._mixer()
+        mode, armed = com.mode, com.armed
+        sp = nav.setpoint(mode, armed, est, t, takeoff_height=com.takeoff_height, range_m=self._range_m,
+                          last_thrust=self._last_thrust)
+        return mode, armed, sp
 
     def _fuse_aiding(self, t: float) -> None:
         """The range and flow measurements that arrived since the last IMU sample, in the

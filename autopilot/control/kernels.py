@@ -46,7 +46,9 @@ S_ALT_SP_RATE = 47
 S_ALT_VISION = 48       # NaN: None
 S_MIX_SATURATED = 49
 S_TILT_LIMITED = 50
-N_STATE = 51
+S_SP_Q = 51             # 4: the attitude setpoint the outer step holds for the inner step
+S_SP_THRUST = 55        # the collective it holds
+N_STATE = 56
 
 # --- gains G: per PID kp, ki, kd, i_limit, out_min, out_max, d_cutoff_hz, d_tau -----------------
 N_GAINS = 48
@@ -248,9 +250,11 @@ def horizontal_reset(S):
     S[S_HOR_LIMITED] = 0.0
 
 
-def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
-    """cascade.Cascade.update after its checks (finite input, thrust cut, mode): the motors
-    to OUT[O_MOTORS:], the status values to OUT[:O_MOTORS]."""
+def outer_step(S, G, C, IN, OUT):
+    """The outer loops of cascade.Cascade.update after its checks (finite input, thrust cut,
+    mode): altitude, horizontal, the thrust direction and collective (eqs. 13, 17, 18). The
+    attitude setpoint and collective are held in S (S_SP_Q, S_SP_THRUST) for inner_step; their
+    status values to OUT[:O_RATES_SP] and OUT[O_VISION]."""
     dt = IN[I_DT]
     grounded = IN[I_GROUNDED] != 0.0
     g = C[C_GRAVITY]
@@ -305,6 +309,30 @@ def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
     spx = sr * cp * cyh - cr * sp * syh
     spy = cr * sp * cyh + sr * cp * syh
     spz = cr * cp * syh - sr * sp * cyh
+    S[S_SP_Q], S[S_SP_Q + 1], S[S_SP_Q + 2], S[S_SP_Q + 3] = spw, spx, spy, spz
+    S[S_SP_THRUST] = thrust
+    S[S_TILT_LIMITED] = 1.0 if (an != acc_n or ae != acc_e) else 0.0
+    # -- status
+    if level:
+        OUT[O_VEL_SP] = OUT[O_VEL_SP + 1] = 0.0
+    else:
+        OUT[O_VEL_SP], OUT[O_VEL_SP + 1] = S[S_VEL_SP], S[S_VEL_SP + 1]
+    OUT[O_ACC_USED], OUT[O_ACC_USED + 1] = an, ae
+    OUT[O_UZ] = u_z
+    OUT[O_ALT_SP] = S[S_ALT_SP]
+    OUT[O_ROLL], OUT[O_PITCH], OUT[O_YAW] = roll_sp, pitch_sp, yaw_sp
+    OUT[O_Q], OUT[O_Q + 1], OUT[O_Q + 2], OUT[O_Q + 3] = spw, spx, spy, spz
+    OUT[O_THRUST] = thrust
+    OUT[O_VISION] = S[S_ALT_VISION]
+
+
+def inner_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
+    """The inner loops of cascade.Cascade.update on the setpoint outer_step holds: attitude,
+    rate, mixer (the sample's dt, q and rates from IN). The motors to OUT[O_MOTORS:], the
+    status values to OUT[O_RATES_SP:O_VISION]."""
+    dt = IN[I_DT]
+    spw, spx, spy, spz = S[S_SP_Q], S[S_SP_Q + 1], S[S_SP_Q + 2], S[S_SP_Q + 3]
+    thrust = S[S_SP_THRUST]
     # -- attitude loop (attitude.AttitudeControl.update, no yaw-rate feed-forward)
     qw, qx, qy, qz = IN[I_Q], IN[I_Q + 1], IN[I_Q + 2], IN[I_Q + 3]
     ez0, ez1, ez2 = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -408,22 +436,18 @@ def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
         OUT[O_MOTORS + i] = _min(1.0, _max(0.0, shifted + (rp[i] + ywv[i])))
     saturated = rp_scale < 1.0 or yaw_scale < 1.0 or shifted != thr
     S[S_MIX_SATURATED] = 1.0 if (rp_scale < 1.0 or yaw_scale < 1.0) else 0.0
-    S[S_TILT_LIMITED] = 1.0 if (an != acc_n or ae != acc_e) else 0.0
     # -- status
-    if level:
-        OUT[O_VEL_SP] = OUT[O_VEL_SP + 1] = 0.0
-    else:
-        OUT[O_VEL_SP], OUT[O_VEL_SP + 1] = S[S_VEL_SP], S[S_VEL_SP + 1]
-    OUT[O_ACC_USED], OUT[O_ACC_USED + 1] = an, ae
-    OUT[O_UZ] = u_z
-    OUT[O_ALT_SP] = S[S_ALT_SP]
-    OUT[O_ROLL], OUT[O_PITCH], OUT[O_YAW] = roll_sp, pitch_sp, yaw_sp
-    OUT[O_Q], OUT[O_Q + 1], OUT[O_Q + 2], OUT[O_Q + 3] = spw, spx, spy, spz
-    OUT[O_THRUST] = thrust
     OUT[O_RATES_SP], OUT[O_RATES_SP + 1], OUT[O_RATES_SP + 2] = rs0, rs1, rs2
     OUT[O_TORQUE], OUT[O_TORQUE + 1], OUT[O_TORQUE + 2] = t0, t1, t2
     OUT[O_SATURATED] = 1.0 if saturated else 0.0
-    OUT[O_VISION] = S[S_ALT_VISION]
+
+
+def cascade_step(S, G, C, rf, pf, yf, pairs, IN, OUT):
+    """cascade.Cascade.update after its checks (finite input, thrust cut, mode): the outer
+    step, then the inner step on the setpoint it just made (the single-rate law); the motors
+    to OUT[O_MOTORS:], the status values to OUT[:O_MOTORS]."""
+    outer_step(S, G, C, IN, OUT)
+    inner_step(S, G, C, rf, pf, yf, pairs, IN, OUT)
 
 
 def _warm_up(kernels) -> None:
@@ -445,12 +469,15 @@ def _warm_up(kernels) -> None:
     pairs = np.array(((0, 1), (1, 0)), dtype=np.int64)
     OUT = np.zeros(N_OUT + 4)
     kernels["cascade_step"](S, G, C, f, f, f, pairs, IN, OUT)
+    kernels["outer_step"](S, G, C, IN, OUT)
+    kernels["inner_step"](S, G, C, f, f, f, pairs, IN, OUT)
 
 
-# the helpers first: cascade_step calls them through these module globals
+# the helpers first: the entries call them through these module globals (cascade_step calls the
+# other two: they are helpers of it as well as entries)
 _KERNEL_SET = KernelSet(globals(), helpers=("pid_update", "_min", "_max", "_quat_mul", "altitude_update",
-                                            "horizontal_update", "horizontal_reset"),
-                        entries=("cascade_step",), sample=_warm_up, cache=True)
+                                            "horizontal_update", "horizontal_reset", "outer_step", "inner_step"),
+                        entries=("outer_step", "inner_step", "cascade_step"), sample=_warm_up, cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
 enable = _KERNEL_SET.enable         # the compiled cascade from now on; False without numba

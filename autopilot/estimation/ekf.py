@@ -151,6 +151,13 @@ class Ekf:
         return self._t_usec
 
     @property
+    def attitude_rates(self) -> tuple:
+        """The latest sample's attitude quaternion and bias-corrected body rates (``q``, ``rates``
+        of `flight_estimate`): what the inner control loops read before the send, without the
+        record's other fields."""
+        return self._q, self._rates
+
+    @property
     def P(self) -> np.ndarray:
         """The error-state covariance (read-only view for diagnostics and tests)."""
         if self._cov_owed is not None:
