@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the target speeds up at A m/s^2 after TRACK (default 0: at once)")
     r.add_argument("--param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
                    help="set an autopilot parameter before take-off (repeatable); a refused value fails the run")
+    r.add_argument("--sim-param", type=_name_value, action="append", default=[], metavar="NAME=VALUE",
+                   help="set a SITL parameter before take-off (repeatable), e.g. SIM_SERVO_DELAY=0.004 (the "
+                        "actuator latency); a refused value fails the run")
     r.add_argument("--realtime", action="store_true", help="quad-sitl --speed 1 instead of lockstep")
     r.add_argument("--cpu", type=_cpu_choice, default="off", metavar="auto|off|N",
                    help="lockstep: pin quad-sitl and quad-autopilot to one CPU (auto: a free one, parallel runs "

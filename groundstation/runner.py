@@ -325,6 +325,8 @@ class _Flight:
             self.notes.append(f"--frenet {a.frenet} not applied: {exc}")
         for name, value in getattr(a, "param", None) or ():
             v.param_set(name, value)  # a refused value is an error: the scenario cannot be flown
+        for name, value in getattr(a, "sim_param", None) or ():
+            s.param_set(name, value, system=SIM_SYSTEM)   # before arming: the same flight as from the start
         # the full parameter lists go into the tlogs, so report.json's params are recomputable
         for client, system in ((v, AUTOPILOT_SYSTEM), (s, SIM_SYSTEM)):
             try:

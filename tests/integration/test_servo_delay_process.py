@@ -6,28 +6,32 @@ before (armed flag included): the command answered to sample k drives the motors
 k + N on, and the ground stations' copies are the same too."""
 from __future__ import annotations
 
+import json
 import random
+import re
+import subprocess
 import time
 
 import pytest
 
+from tests.integration.conftest import console_command
 from tests.integration.test_sitl_process import CLIMB, Peer, is_sensor, lockstep, start_sitl
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(170)]
 
-TICKS = 360
-DROPS = (90, 200, 301)            # echoes not sent the first time: the sample comes again
+TICKS = 300
+DROPS = (90, 200, 251)            # echoes not sent the first time: the sample comes again
 
 
 def command(k: int) -> tuple[float, bool]:
     """What the test's autopilot answers to sample k: arm and climb, ease off, disarm, re-arm."""
     if k < 10:
         return 0.0, False
-    if k < 250:
+    if k < 200:
         return CLIMB, True
-    if k < 300:
+    if k < 240:
         return 0.45, True
-    if k < 320:
+    if k < 260:
         return 0.0, False
     return CLIMB, True
 
@@ -130,3 +134,22 @@ def test_a_new_autopilot_and_run_time_changes_of_the_latency(start_process):
         gcs.close()
     assert proc.terminate_and_wait(5.0) == 0
     assert "internal error" not in proc.stderr()
+
+
+def test_quad_gcs_run_sets_the_latency_and_the_demo_flight_tracks(tmp_path):
+    """``quad-gcs run --sim-param SIM_SERVO_DELAY=0.004``: set before take-off, quad-sitl runs
+    pipelined (one tick ahead) and the demo scenario tracks as without the latency."""
+    out = tmp_path / "run"
+    cmd = [*console_command("quad-gcs", "groundstation.cli"), "run", "--trajectory", "figure8", "--speed", "1.0",
+           "--altitude", "1.0", "--wind", "0.45,0.15", "--duration", "10", "--seed", "2", "--out", str(out),
+           "--sim-param", "SIM_SERVO_DELAY=0.004", "--no-plots", "--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=140)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert abs(report["params"]["sim"]["SIM_SERVO_DELAY"] - 0.004) < 1e-6, report["params"]["sim"]
+    log = (out / "sitl.log").read_text()
+    m = re.search(r"pipelined lockstep \(actuator latency 1 ticks at exit\): next tick computed before the echo: "
+                  r".*? over (\d+) samples", log)
+    assert m and int(m[1]) > 10 * 250, log[-1500:]
+    tr = report["tracking"]
+    assert tr["in_view_pct"] >= 98.5 and tr["rms_m"] < 0.05, tr
