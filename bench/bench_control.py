@@ -62,6 +62,15 @@ def main() -> None:
         for args in inputs[:2000]:
             compiled.update(*args)
         k50, k99 = time_calls(compiled.update, inputs)
+    # quad-autopilot's split order: the inner step (attitude, rate, mixer) before the send, on the
+    # setpoint the outer step held; both forms, after an outer step on the first sample
+    inner_args = [(DT, inp.q, inp.rates) for _dt, inp, _sp in inputs]
+    cascade.update(*inputs[0])
+    i50, i99 = time_calls(cascade.inner_step, inner_args)
+    ki50 = ki99 = float("nan")
+    if compiled._kernel is not None:
+        compiled.update(*inputs[0])
+        ki50, ki99 = time_calls(compiled.inner_step, inner_args)
 
     rate = RateControl()
     rate_args = [(inp.rates, (inp.rates[0] * 0.9, inp.rates[1] * 1.1, 0.0), DT) for _dt, inp, _sp in inputs]
@@ -89,6 +98,9 @@ def main() -> None:
     print(f"Cascade.update (TRACK, target in view): p50 {p50:6.1f} us  p99 {p99:6.1f} us   (target <= 60 us)")
     print(f"  compiled (Cascade.use_kernel)        p50 {k50:6.1f} us  p99 {k99:6.1f} us   loop objects / compiled = "
           f"{p50 / k50:.2f}")
+    print(f"  inner_step (attitude, rate, mixer)   p50 {i50:6.1f} us  p99 {i99:6.1f} us   of update {i50 / p50:.2f}")
+    print(f"  inner_step compiled                  p50 {ki50:6.1f} us  p99 {ki99:6.1f} us   of compiled update "
+          f"{ki50 / k50:.2f}")
     print(f"  RateControl.update                   p50 {r50:6.1f} us  p99 {r99:6.1f} us")
     print(f"  AttitudeControl.update               p50 {a50:6.1f} us  p99 {a99:6.1f} us")
     print(f"  attitude_from_acceleration (eqs. 17-18) p50 {t50:6.1f} us  p99 {t99:6.1f} us")
