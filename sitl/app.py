@@ -17,6 +17,7 @@ import select
 import signal
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from time import perf_counter, perf_counter_ns
 
@@ -50,6 +51,7 @@ SERVO_DELAY_ENV = "QUADTRACK_SITL_SERVO_DELAY"   # --servo-delay (benchmarks, qu
 COPIES_BATCH_ENV = "QUADTRACK_SITL_COPIES_BATCH"  # the default of --copies-batch
 COPIES_SYNC_ENV = "QUADTRACK_SITL_COPIES_SYNC"    # "1": --copies-sync
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
+MAX_AHEAD = 2              # lockstep with an actuator latency: ticks built ahead of the echo at most
 
 
 def _log(text: str) -> None:
@@ -150,6 +152,7 @@ class Runner:
         self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
         self._t_wake: float | None = None
         self._sent = None                        # lockstep: the latest sample sent (a resend's)
+        self._ready: deque = deque()             # samples built ahead of the echo, not yet sent
         # the pipelined lockstep (an actuator latency): the next tick's compute, all ticks and those
         # with a frame, and how often the echo had come before it was done (printed on exit)
         self.ahead_work = LatencyHistogram()
@@ -270,7 +273,10 @@ class Runner:
             fresh = ls.pending is None
             if fresh:
                 t0 = perf_counter()
-                out = sim.sample()
+                ready = self._ready
+                # the sample built ahead (an actuator latency; its frame finished now if it was
+                # left to the waits), else this tick's
+                out = sim.finish_sample(ready.popleft()) if ready else sim.sample()
                 t1 = perf_counter()
                 ap.send_tick(out)
                 t2 = perf_counter()
@@ -288,21 +294,30 @@ class Runner:
                 # step does not run (the echo first, a resend due) they go before anything else
                 # the control link sends, at the latest here at the next tick, before its own
                 # (ControlLink.defer_tick).
-                if self.ctl.has_clients or self.saver is not None:
-                    self._send_control(sim.complete_truth(), defer=not self.copies_sync)   # with the truth left out of sample()
+                copies = self.ctl.has_clients or self.saver is not None
+                if copies:                       # with the truth left out of sample() (built ahead: there already)
+                    self._send_control(sim.complete_truth() if sim.time_usec == out.time_usec else out,
+                                       defer=not self.copies_sync)
                 t3 = perf_counter()
-                if sim.servo_delay_ticks:
-                    # the actuator latency (SIM_SERVO_DELAY, N >= 1 ticks): this period's command
-                    # is N ticks old, here already, so the next tick is computed now, while the
-                    # autopilot computes its answer to this sample; its echo only queues the
-                    # command and sends the sample built here (docs/sitl.md "The actuator latency")
-                    sim.step()
-                    t4 = perf_counter()
-                    ahead = sim.sample()
-                    t5 = perf_counter()
-                    self.cost_sample += t5 - t4
-                    self.cost_physics += t4 - t3
-                    self._ahead_books(ahead, int((t5 - t3) * 1e9))
+                ahead = self._ahead_ticks(sim.servo_delay_ticks)
+                if ahead:
+                    # the actuator latency (SIM_SERVO_DELAY, N >= 1 ticks): the next periods' commands
+                    # are here already, so the next tick (up to MAX_AHEAD) is computed now, while the
+                    # autopilot computes its answer to this sample; its echo only queues the command
+                    # and sends the sample built here (docs/sitl.md "The actuator latency")
+                    sim.publish_later = ahead > 1
+                    while len(ready) < ahead:
+                        if ready and copies:
+                            ready[-1] = sim.complete_truth()   # its truth, before the state moves on
+                        t4 = perf_counter()
+                        sim.step()
+                        t5 = perf_counter()
+                        nxt = sim.sample()
+                        t6 = perf_counter()
+                        ready.append(nxt)
+                        self.cost_sample += t6 - t5
+                        self.cost_physics += t5 - t4
+                        self._ahead_books(nxt, int((t6 - t4) * 1e9))
                 else:
                     sim.prepare()                # the next step's command-free part (the wind)
                     self.cost_physics += perf_counter() - t3
@@ -346,13 +361,22 @@ class Runner:
                 ap.send_hil_sensor(self._sent)   # the pending sample (the simulation may be a tick ahead)
                 ls.resent(now)
 
+    def _ahead_ticks(self, n: int) -> int:
+        """How many ticks to build ahead of the echo with an actuator latency of ``n`` ticks: the
+        period of tick k + a needs the command of sample k + a - n, here for a < n; at most
+        MAX_AHEAD (the second lets a camera frame's work span two of the autopilot's turns),
+        one with --save-frames (a frame's image is the renderer's until it is saved)."""
+        if n <= 0:
+            return 0
+        return min(n, MAX_AHEAD if self.saver is None else 1)
+
     def _ahead_books(self, out, ns: int) -> None:
         """The pipelined tick's figures: how long the next tick took, and whether the echo was
         already waiting when it was ready (then quad-sitl, not the autopilot, set the pace)."""
         self.ahead_work.add(ns)
         late = bool(self._echo_poll.poll(0))
         self.ahead_late += late
-        if out.frame is not None:
+        if out.frame is not None or self.sim.frame_held(out):
             self.ahead_frames.add(ns)
             self.ahead_late_frames += late
 

@@ -292,6 +292,11 @@ class Simulation:
         self._camera_cfg = cam_cfg
         self.camera_latency_us = int(round(cam_cfg.latency_ms * 1000.0))
         self._camera_jobs: deque[_CameraJob] = deque()   # captured, not yet published, oldest first
+        # True (quad-sitl running two or more ticks ahead, docs/sitl.md "The actuator latency"): a
+        # frame due at a tick is not finished in sample() but by finish_sample(), just before that
+        # sample goes out; its stages run in the waits meanwhile. The ticks whose frame is held:
+        self.publish_later = False
+        self._publish_held: deque[int] = deque()
         self.camera_idle_stages = 0  # stages run by camera_work() (idle time), and their seconds
         self.camera_idle_s = 0.0
         self.target_length = world.target_length
@@ -573,8 +578,12 @@ class Simulation:
                 publish = max(publish, jobs[-1].publish_us + self.imu_period_us)   # one a tick, in order
             jobs.append(_CameraJob(CameraCapture(t, dyn.position, q, (tgt.north, tgt.east, 0.0), tgt.heading),
                                    publish))
-        if jobs and jobs[0].publish_us <= t:
-            frame_out = self._publish_frame()
+        held = len(self._publish_held)
+        if len(jobs) > held and jobs[held].publish_us <= t:
+            if self.publish_later:
+                self._publish_held.append(t)     # finish_sample() publishes it (the frame's work meanwhile)
+            else:
+                frame_out = self._publish_frame()
         bat_out = BatteryOut(t, self.battery.status()) if self._battery_stream.due(t) else None
         truth = None
         self._truth_pending = False
@@ -599,6 +608,22 @@ class Simulation:
         out = TickOutput(t, flow_out, rng_out, frame_out, bat_out, truth, hil)
         self._last = out
         return out
+
+    def frame_held(self, out: TickOutput) -> bool:
+        """True when ``out``'s frame is due but left to ``finish_sample`` (``publish_later``)."""
+        return bool(self._publish_held) and out.time_usec in self._publish_held
+
+    def finish_sample(self, out: TickOutput) -> TickOutput:
+        """``out`` with its frame when ``publish_later`` held it (the rest of its stages now;
+        frames in capture order, so samples are finished in tick order); else ``out``."""
+        held = self._publish_held
+        if not held or held[0] != out.time_usec:
+            return out
+        held.popleft()
+        done = dataclasses.replace(out, frame=self._publish_frame())
+        if self._last is not None and self._last.time_usec == out.time_usec:
+            self._last = done
+        return done
 
     def complete_truth(self) -> TickOutput | None:
         """The current tick's output with its truth sample when ``truth_after_send`` left it out

@@ -167,3 +167,52 @@ def test_seconds_to_ticks_and_the_vehicle_files_default(configs, tmp_path):
     with pytest.raises(ConfigError, match=r"esc\.delay_s"):
         Simulation(load_vehicle(path), world, 0)
     assert EscConfig().delay_s == 0.0
+
+
+@pytest.mark.parametrize("camera_latency_ms", [0.0, 8.0])
+def test_frames_left_to_the_waits_are_the_same_frames(configs, camera_latency_ms):
+    """Two ticks ahead, quad-sitl leaves a due frame to finish_sample (publish_later) and runs
+    its stages in the waits, any number of them: the samples it sends are those of a
+    simulation that renders each frame in sample()."""
+    import random
+
+    rng = random.Random(5)
+    cmds = commands(configs, 330)
+    plain, held = make(configs, 0.008), make(configs, 0.008)
+    for sim in (plain, held):
+        sim.params.set("SIM_CAM_LAT_MS", camera_latency_ms)
+    held.publish_later = True
+    ready = []
+    frames = 0
+    for k, (c, armed) in enumerate(cmds):
+        want = plain.sample()
+        plain.advance(c, armed)
+        # held runs ahead: samples k+1 and k+2 built before sample k is "sent"
+        while len(ready) < 3:
+            if ready:
+                held.step()
+            ready.append(held.sample())
+        for _ in range(rng.choice([0, 0, 1, 3, 30])):
+            held.camera_work()
+        got = held.finish_sample(ready.pop(0))
+        held.command(c, armed, got.time_usec)
+        assert _same(got, want), k
+        frames += got.frame is not None and got.frame.landing_target is not None
+    assert frames > 10                       # the target was in view: frames with detections compared
+
+
+def _same(a, b) -> bool:
+    """TickOutputs equal, a frame's image compared pixel for pixel."""
+    import dataclasses
+
+    import numpy as np
+
+    if (a.frame is None) != (b.frame is None):
+        return False
+    if a.frame is not None:
+        fa, fb = a.frame, b.frame
+        if (fa.image is None) != (fb.image is None) or (fa.image is not None and not np.array_equal(fa.image, fb.image)):
+            return False
+        if dataclasses.replace(fa, image=None) != dataclasses.replace(fb, image=None):
+            return False
+    return dataclasses.replace(a, frame=None) == dataclasses.replace(b, frame=None)
