@@ -408,14 +408,20 @@ def test_standby_idles_without_a_setpoint_and_takeoff_starts_whole():
         ap.close()
 
 
-def test_a_sensor_reset_in_flight_resets_the_held_setpoint_and_runs_whole():
+@pytest.mark.parametrize("verdict", ["reset", "gap"])
+def test_a_sensor_reset_or_gap_in_flight_resets_the_held_setpoint_and_runs_whole(verdict):
     ap, feed, rec = _flying()
     try:
         feed.run(30)
         rec.take()
         assert ap.cascade.has_setpoint
-        feed.t -= 2_000_000                                  # a restarted simulator: an earlier clock
-        feed.sample(reset=True)
+        if verdict == "reset":
+            feed.t -= 2_000_000                              # a restarted simulator: an earlier clock
+        else:
+            feed.t += 300_000                                # 0.3 s without samples: > IN_MAX_DT
+        resets = ap.ekf.counters.get("resets", 0)
+        feed.sample(reset=verdict == "reset")
+        assert ap.ekf.counters.get("resets", 0) == resets + 1
         calls, _ = rec.take()
         assert calls[0] == "reset" and "inner_step" not in calls
         assert calls.index("command") < calls.index("send")
