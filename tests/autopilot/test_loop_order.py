@@ -346,13 +346,17 @@ def test_the_outer_step_acts_from_the_next_sample():
         ap.close()
 
 
-@pytest.mark.parametrize("profile", ["sitl", "hardware"])
-def test_a_disarm_between_samples_cuts_the_next_command(profile):
+@pytest.mark.parametrize("profile,how", [("sitl", "kill"), ("hardware", "kill"), ("sitl", "imu_lost")])
+def test_a_disarm_between_samples_cuts_the_next_command(profile, how):
     ap, feed, rec = _flying(profile)
     try:
         feed.run(20)
         rec.take()
-        assert ap.commander.disarm(force=True).accepted     # a kill: MAV_CMD_COMPONENT_ARM_DISARM forced
+        if how == "kill":
+            assert ap.commander.disarm(force=True).accepted     # MAV_CMD_COMPONENT_ARM_DISARM, forced
+        else:
+            ap._imu_lost()                                      # the IMU-lost failsafe: flight termination
+        assert not ap.commander.armed
         feed.sample()
         calls, sends = rec.take()
         assert sends == [("send", (0.0,) * 4, False)]
