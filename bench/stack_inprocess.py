@@ -201,7 +201,8 @@ def _split_by_kind(ap) -> dict[str, list[int]]:
 _PARTS = (("sim", "recv", "receive + decode"), ("gate", "imu", "input gate"),
           ("ekf", "predict_state", "predict_state"), ("ekf", "flight_estimate", "flight_estimate"),
           ("commander", "update", "commander"), ("navigator", "setpoint", "navigator"),
-          ("cascade", "command", "cascade"), ("sim", "send_actuators", "send"))
+          ("cascade", "command", "cascade"), ("cascade", "inner_step", "cascade inner step"),
+          ("sim", "send_actuators", "send"))
 
 
 def _split_by_part(ap) -> dict[str, list[int]]:
@@ -213,6 +214,7 @@ def _split_by_part(ap) -> dict[str, list[int]]:
     parts["receive-to-send"] = []
     current: dict[str, int] = {}
     lone = [False]
+    sent = [False]      # after the send (the commander, navigator, outer loops in flight): not filed
 
     def timed(obj, name, label):
         f = getattr(obj, name)
@@ -220,9 +222,11 @@ def _split_by_part(ap) -> dict[str, list[int]]:
         def call(*a, **k):
             t0 = tt()
             r = f(*a, **k)
-            current[label] = current.get(label, 0) + tt() - t0
             if label == "receive + decode":
                 lone[0] = len(r) == 1 and r[0].get_type() == "HIL_SENSOR"
+                sent[0] = False
+            if not sent[0]:
+                current[label] = current.get(label, 0) + tt() - t0
             return r
         setattr(obj, name, call)
 
@@ -241,6 +245,7 @@ def _split_by_part(ap) -> dict[str, list[int]]:
                     parts[label].append(v)
                 parts["receive-to-send"].append(ns)
             current.clear()
+            sent[0] = True
             self.record.add(ns)
 
         def __getattr__(self, name):
@@ -298,7 +303,8 @@ def main() -> None:
                 print(f"  receive-to-send (CPU), datagrams with {kind}: {len(v) / stack.ticks * 100:.1f} % of the "
                       f"samples, p50 {v[len(v) // 2] / 1e3:.1f} us, mean {sum(v) / len(v) / 1e3:.1f} us")
         if by_part:
-            print("  the lone HIL_SENSOR sample by part (CPU, timers included; the cascade runs when flying):")
+            print("  the lone HIL_SENSOR sample by part before its send (CPU, timers included; the cascade "
+                  "runs when flying, in flight its inner step):")
         for label, v in (by_part or {}).items():
             v.sort()
             if v:

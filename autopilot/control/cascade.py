@@ -95,6 +95,16 @@ def _finite_inner(dt, q4, rates) -> bool:
     return (qw - qw) + (qx - qx) + (qy - qy) + (qz - qz) + (p - p) + (q - q) + (r - r) == 0.0
 
 
+def _entry(dispatcher):
+    """numba's compiled entry point of a dispatcher with one signature (it skips the per-call
+    type resolution of the nine arguments: the inner step runs before the send), else the
+    dispatcher itself (sitl/tick.py does the same)."""
+    overloads = getattr(dispatcher, "overloads", None)
+    if overloads is not None and len(overloads) == 1:
+        return next(iter(overloads.values())).entry_point
+    return dispatcher
+
+
 class Cascade:
     def __init__(self, params: ControlParams, mixer: Mixer, *, gravity: float = GRAVITY) -> None:
         if not isinstance(mixer, Mixer):
@@ -178,6 +188,7 @@ class Cascade:
         self._kernel = _k.KERNELS["cascade_step"]
         self._k_outer = _k.KERNELS["outer_step"]
         self._k_inner = _k.KERNELS["inner_step"]
+        self._k_inner_entry = None
         self._k_mixer = None
         self._OUT = np.zeros(_k.N_OUT + self.mixer.n)
         if self._held is not None and self._held is not _HELD_CUT:
@@ -286,7 +297,12 @@ class Cascade:
         self._in_pack_inner(self._in_buf, 0, dt, q[0], q[1], q[2], q[3], 0.0, 0.0, rates[0], rates[1], rates[2])
         rf, pf, yf, pairs = self._k_tables
         OUT = self._OUT
-        self._k_inner(self._S, self._G, self._C, rf, pf, yf, pairs, self._IN, OUT)
+        entry = self._k_inner_entry
+        if entry is None:
+            self._k_inner(self._S, self._G, self._C, rf, pf, yf, pairs, self._IN, OUT)
+            self._k_inner_entry = _entry(self._k_inner)
+        else:
+            entry(self._S, self._G, self._C, rf, pf, yf, pairs, self._IN, OUT)
         motors = tuple(OUT[_k.O_MOTORS:].tolist())
         self._status_due = True
         self._last_motors = motors
