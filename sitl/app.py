@@ -51,7 +51,11 @@ SERVO_DELAY_ENV = "QUADTRACK_SITL_SERVO_DELAY"   # --servo-delay (benchmarks, qu
 COPIES_BATCH_ENV = "QUADTRACK_SITL_COPIES_BATCH"  # the default of --copies-batch
 COPIES_SYNC_ENV = "QUADTRACK_SITL_COPIES_SYNC"    # "1": --copies-sync
 CONTROL_POLL_TICKS = 8     # service the control link every N ticks when it is not readable at a wait
-MAX_AHEAD = 2              # lockstep with an actuator latency: ticks built ahead of the echo at most
+# lockstep with an actuator latency: ticks built ahead of the echo at most. 2 (with N >= 2) leaves a
+# frame due at the second to the waits, so its work could span two of the autopilot's turns:
+# measured not to pay (the waits absorbed ~25 % of it, the rest was finished after the echo, on
+# the critical path: frame ticks' mean 300-440 against 70-140 us one tick ahead; docs/performance.md)
+MAX_AHEAD = 1
 
 
 def _log(text: str) -> None:
@@ -364,7 +368,7 @@ class Runner:
     def _ahead_ticks(self, n: int) -> int:
         """How many ticks to build ahead of the echo with an actuator latency of ``n`` ticks: the
         period of tick k + a needs the command of sample k + a - n, here for a < n; at most
-        MAX_AHEAD (the second lets a camera frame's work span two of the autopilot's turns),
+        MAX_AHEAD (a second would let a camera frame's work span two of the autopilot's turns),
         one with --save-frames (a frame's image is the renderer's until it is saved)."""
         if n <= 0:
             return 0
