@@ -8,7 +8,10 @@
 One thread, one ``select`` over every link.  Each HIL_SENSOR (in order, validated) drives
 one predict, the aiding updates of the messages that arrived before it, the commander, the
 navigator and the cascade, and is answered by exactly one HIL_ACTUATOR_CONTROLS echoing its
-``time_usec``.  Telemetry, heartbeats and the wall-clock checks run between samples.
+``time_usec``; in flight the cascade's inner loops answer it and its outer loops, the
+commander and the navigator run after the send, for the next sample (PX4's order:
+docs/control.md "The loops' order").  Telemetry, heartbeats and the wall-clock checks run
+between samples.
 """
 from __future__ import annotations
 
