@@ -115,6 +115,14 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
                   r"mean (\d+) us over (\d+) samples", sl)
     if m:
         res.update(sitl_crit_frame_p50_us=int(m[1]), sitl_crit_frame_mean_us=int(m[4]), sitl_frame_ticks=int(m[5]))
+    # the pipelined lockstep (an actuator latency): how often the echo came before the next tick was ready
+    m = re.search(r"pipelined lockstep .*?next tick computed before the echo: p50 (\d+) us.*?mean (\d+) us over \d+ "
+                  r"samples; the echo already there when it was ready on (\d+) of (\d+) ticks; the ticks with a camera "
+                  r"frame: p50 (\d+) us.*?mean (\d+) us over \d+ samples, the echo already there on (\d+) of (\d+)", sl)
+    if m:
+        res.update(sitl_ahead_p50_us=int(m[1]), sitl_ahead_mean_us=int(m[2]),
+                   sitl_ahead_late_pct=100.0 * int(m[3]) / max(int(m[4]), 1), sitl_ahead_frame_p50_us=int(m[5]),
+                   sitl_ahead_frame_mean_us=int(m[6]), sitl_ahead_frame_late_pct=100.0 * int(m[7]) / max(int(m[8]), 1))
     m = re.search(r"\((\d+) frames, (\d+) not drawn\)", sl)
     if m:
         res.update(sitl_frames=int(m[1]), sitl_frames_skipped=int(m[2]))
@@ -405,7 +413,11 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str, base_env: dic
                   f"simulated), RMS {r.get('rms_m')} m, in view {r.get('in_view_pct')} %, bare pair "
                   f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}; sitl critical path p50 "
                   f"{r.get('sitl_crit_p50_us')} / mean {r.get('sitl_crit_mean_us')} us (frame ticks mean "
-                  f"{r.get('sitl_crit_frame_mean_us')} us), autopilot p50 "
+                  f"{r.get('sitl_crit_frame_mean_us')} us)"
+                  + (f", built ahead p50 {r['sitl_ahead_p50_us']} / mean {r['sitl_ahead_mean_us']} us, the echo there "
+                     f"first on {r['sitl_ahead_late_pct']:.0f} % (frame ticks: mean {r['sitl_ahead_frame_mean_us']} us, "
+                     f"{r['sitl_ahead_frame_late_pct']:.0f} %)" if "sitl_ahead_p50_us" in r else "")
+                  + ", autopilot p50 "
                   f"{r.get('ap_p50_us')} / mean {r.get('ap_mean_us')} us", flush=True)
     med = {}
     for name, rs in res.items():
