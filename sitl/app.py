@@ -654,6 +654,8 @@ def main(argv: list[str] | None = None) -> int:
 
         for note in sim.config_notes:
             _log(note)
+        if sim.servo_delay_ticks:   # the board's motor outputs go through the same ESC link (Simulation.advance)
+            _log(f"actuator latency {sim.servo_delay_ticks} ticks")
         return run_board(args, sim, vehicle, on_mission, world, _log)
     if args.camera_out:
         _log("--camera-out needs --board (without it the LANDING_TARGET goes to the autopilot link)")
