@@ -36,12 +36,13 @@ def command(k: int) -> tuple[float, bool]:
     return CLIMB, True
 
 
-def _fly(start_process, delay_s: float, shift: int, seed: int | None):
+def _fly(start_process, delay_s: float, shift: int, seed: int | None, frames=None):
     """Answer TICKS samples, sample k with command(k - shift) (disarmed before 0); with ``seed``
     after random delays (0 to 0.6 ms) and with the DROPS lost once. Returns per tick the
     HIL_SENSOR's time and payload and the other messages of its datagram, the ground station's
-    truth copies, and quad-sitl's stderr."""
-    proc, ap_port, ctl_port = start_sitl(start_process, "--servo-delay", repr(delay_s), "--spin-us", "500")
+    truth copies, and quad-sitl's stderr (``frames``: --save-frames there)."""
+    extra = ("--save-frames", str(frames)) if frames is not None else ()
+    proc, ap_port, ctl_port = start_sitl(start_process, "--servo-delay", repr(delay_s), "--spin-us", "500", *extra)
     ap = Peer(ap_port, 1, 1)
     gcs = Peer(ctl_port, 255, 190)
     rng = random.Random(seed)
@@ -89,9 +90,9 @@ def _fly(start_process, delay_s: float, shift: int, seed: int | None):
 
 
 @pytest.mark.parametrize("n", [1, 2])
-def test_the_latency_is_exact_and_the_flight_does_not_depend_on_the_echo_timing(start_process, n):
-    delayed, truth_d, resent, log = _fly(start_process, 0.004 * n, 0, seed=n)
-    shifted, truth_s, _, log0 = _fly(start_process, 0.0, n, seed=None)
+def test_the_latency_is_exact_and_the_flight_does_not_depend_on_the_echo_timing(start_process, tmp_path, n):
+    delayed, truth_d, resent, log = _fly(start_process, 0.004 * n, 0, seed=n, frames=tmp_path / "d")
+    shifted, truth_s, _, log0 = _fly(start_process, 0.0, n, seed=None, frames=tmp_path / "s")
     assert f"actuator latency {n} ticks" in log and "actuator latency 0 ticks" in log0
     assert resent == [True] * len(DROPS)           # a lost echo: the same prepared sample again
     assert [t for t, _, _ in delayed] == [4000 * k for k in range(TICKS)]
@@ -100,6 +101,13 @@ def test_the_latency_is_exact_and_the_flight_does_not_depend_on_the_echo_timing(
     # copies are those of the shifted flight, every one, in order
     assert len(truth_d) >= TICKS * 50 // 250 - 2
     assert truth_d == truth_s[:len(truth_d)] and max(-z for *_, z, _, _, _ in truth_d) > 0.05
+    # the saved frames too (each rendered while the autopilot computed, saved once its sample is out)
+    csv_d, csv_s = ((tmp_path / d / "frames.csv").read_text().splitlines() for d in ("d", "s"))
+    assert len(csv_d) > 30 and csv_d == csv_s[:len(csv_d)]
+    assert sum(line.split(",")[2] == "1" for line in csv_d[1:]) > 5      # frames with the target detected
+    pngs = sorted(p.name for p in (tmp_path / "d").glob("frame_*.png"))
+    assert len(pngs) == len(csv_d) - 1
+    assert all((tmp_path / "d" / p).read_bytes() == (tmp_path / "s" / p).read_bytes() for p in pngs)
 
 
 def test_a_new_autopilot_and_run_time_changes_of_the_latency(start_process):
