@@ -14,7 +14,10 @@ One IMU period at simulated time t (``time_usec``):
 2. ``advance(commands, armed)`` integrates ``physics_hz / imu_hz`` physics steps with the
    motor commands (zero unless ``armed``), the wind sampled once per IMU period (Dryden
    turbulence has no content near 125 Hz, so holding it over 4 ms is exact enough), the
-   battery and the target, and moves t on by one IMU period.
+   battery and the target, and moves t on by one IMU period. The motors follow the command
+   through the ESC link's delay of N periods (``SIM_SERVO_DELAY``; ``advance`` = ``command``
+   + ``step``: the command answered to the sample of tick k drives them from tick k + N on),
+   so with N >= 1 the period can run before the autopilot has answered the sample of t.
 
 Streams are scheduled on simulated time: stream k of rate R is due at the first IMU tick at
 or after ``k * 1e6 / R`` us, so every stream keeps its rate exactly on average (30 Hz camera
