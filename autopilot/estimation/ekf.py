@@ -28,6 +28,8 @@ if TYPE_CHECKING:  # the vision module is optional at run time: only .f, .width,
     from autopilot.vision.pinhole import CameraIntrinsics
 
 KINDS = ("range", "flow", "mag", "target", "target_heading", "fake_vel", "ground_height")
+_ACCEPTED = {kind: f"{kind}_accepted" for kind in KINDS}      # _fused's counter names, built once
+_REJECTED = {kind: f"{kind}_rejected" for kind in KINDS}
 # an unseen target's position variance is bounded at this many times its initial one (10 x std)
 _TARGET_VAR_CAP = 100.0
 # the attitude history is trimmed to target_delay_max_s once it holds this many samples (4 s at 250 Hz)
@@ -423,13 +425,22 @@ class Ekf:
         if ratio_key is not None:
             self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
-            self.counters[f"{kind}_rejected"] += 1
+            self.counters[_REJECTED[kind]] += 1
             if self._reject_since[kind] is None:
                 self._reject_since[kind] = self._t_usec
             return False
         self._reject_since[kind] = None
-        self.counters[f"{kind}_accepted"] += 1
+        self.counters[_ACCEPTED[kind]] += 1
         x = self._kf.x
+        kernels = ekf_kernels.KERNELS
+        if kernels is not None:
+            # the fold in one compiled call (ekf_kernels.fold), the same arithmetic
+            code, qw, qx, qy, qz = kernels["fold"](x, *self._q)
+            if code == 2:
+                raise ValueError(f"quaternion {(qw, qx, qy, qz)!r} has no direction")
+            if code:
+                self._q = (qw, qx, qy, qz)
+            return True
         dth = x[I_TH:I_TH + 3].tolist()
         if dth[0] != 0.0 or dth[1] != 0.0 or dth[2] != 0.0:
             self._q = m.quat_normalize(m.quat_mul(m.quat_from_rotvec(*dth), self._q))
@@ -808,6 +819,32 @@ class Ekf:
         x = self._kf.x
         vtn, vte = float(x[I_VT]), float(x[I_VT + 1])
         if math.hypot(vtn, vte) < p.target_heading_min_speed:
+            return
+        kernels = ekf_kernels.KERNELS
+        course = kernels.get("course") if kernels is not None else None
+        if course is not None:
+            # the model, its row, the innovation, the fusion and the attitude fold in one compiled
+            # call (ekf_kernels.course), the bookkeeping of _fused here: the same arithmetic
+            kf = self._kf
+            c = self._q if q is None else q
+            qw, qx, qy, qz = self._q
+            R = self._Rm[1]
+            R[0, 0] = r_var = p.target_heading_noise ** 2
+            code, ratio, s, y0, qw, qx, qy, qz = course(kf.P, kf.x, self._H[1][0], c[0], c[1], c[2], c[3],
+                                                        qw, qx, qy, qz, float(rel_heading), float(r_var),
+                                                        p.target_gate * p.target_gate)
+            kf.y = np.array((y0,))
+            kf.S = np.array(((s,),))
+            if code:
+                self._reject_since["target_heading"] = None
+                self.counters["target_heading_accepted"] += 1
+                if code == 2:
+                    raise ValueError(f"quaternion {(qw, qx, qy, qz)!r} has no direction")
+                self._q = (qw, qx, qy, qz)
+            else:
+                self.counters["target_heading_rejected"] += 1
+                if self._reject_since["target_heading"] is None:
+                    self._reject_since["target_heading"] = self._t_usec
             return
         yaw = m.yaw_of_quat(self._q if q is None else q)   # q: the attitude at the frame's capture
         H = self._H[1]

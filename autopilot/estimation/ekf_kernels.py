@@ -21,6 +21,10 @@ array, so the algebra itself was a small part of the time):
   model and H of ``ekf_model.line_of_sight_model`` (and ``Ekf._line_of_sight_at``'s velocity
   columns), the innovation and ``fuse_kernel.fuse_vector``, statement for statement; the
   attitude fold and the bookkeeping stay in ``Ekf._fused``.
+* ``course(P, x, h, q_capture, q, rel_heading, r_var, g2)``: the arrow's course of
+  ``Ekf._fuse_target_course`` after its speed check (the yaw at the capture, the model and its
+  row, the wrapped innovation, ``fuse_scalar``, the attitude fold), statement for statement.
+* ``fold(x, q)``: ``Ekf._fused``'s attitude-error fold (the updates that go through it).
 * ``mag(P, x, h, q, m, declination, noise2, g2)``: the whole magnetic-heading update of
   ``Ekf.update_mag`` after its checks (Euler angles of the attitude, the tilt-compensated
   heading, the tilt-inflated noise, ``fuse_scalar``, the attitude error folded into the
@@ -213,6 +217,64 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
     return 1, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
 
 
+def fold(x, qw, qx, qy, qz):
+    """Ekf._fused's fold (AP8): the attitude error x[0:3] folded into q (left-multiplied:
+    geometry.quat_from_rotvec, quat_mul, quat_normalize) and zeroed, statement for statement.
+    Returns (code, the quaternion's 4 values): 0 nothing to fold, 1 folded, 2 the product has
+    no direction (x untouched; the caller raises, as quat_normalize does)."""
+    ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
+    if ex != 0.0 or ey != 0.0 or ez != 0.0:
+        aw, ax, ay, az = _rotvec_quat(ex, ey, ez)
+        w = aw * qw - ax * qx - ay * qy - az * qz
+        wx = aw * qx + ax * qw + ay * qz - az * qy
+        wy = aw * qy - ax * qz + ay * qw + az * qx
+        wz = aw * qz + ax * qy - ay * qx + az * qw
+        n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
+        if not n > 0.0 or not math.isfinite(n):
+            return 2, w, wx, wy, wz
+        if w < 0.0:
+            n = -n
+        x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
+        return 1, w / n, wx / n, wy / n, wz / n
+    return 0, qw, qx, qy, qz
+
+
+def course(P, x, h, cw, cx, cy, cz, qw, qx, qy, qz, rel_heading, r_var, g2):
+    """Ekf._fuse_target_course after its speed check (AP8): ekf_model.yaw_of_quat of the
+    capture's attitude c, ekf_model.target_course_model (h, a 1 x N row, filled), the wrapped
+    innovation of Ekf._fuse, fuse_scalar and Ekf._fused's fold of the attitude error into the
+    filter's attitude q, statement for statement. Returns (code, ratio, S, innovation, the
+    quaternion's 4 values): code as mag's."""
+    vtn, vte = x[I_VT], x[I_VT + 1]
+    yaw = math.atan2(2 * (cx * cy + cw * cz), 1 - 2 * (cy * cy + cz * cz))
+    s2 = vtn * vtn + vte * vte
+    for i in range(h.shape[0]):
+        h[i] = 0.0
+    h[I_VT + 0] = -vte / s2
+    h[I_VT + 1] = vtn / s2
+    h[I_TH + 2] = -1.0
+    pred = _wrap_pi(math.atan2(vte, vtn) - yaw)
+    y = _wrap_pi(rel_heading - pred)
+    ratio, s = fuse_scalar(P, x, h, r_var, y, g2)
+    if not ratio <= 1.0:
+        return 0, ratio, s, y, qw, qx, qy, qz
+    ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
+    if ex != 0.0 or ey != 0.0 or ez != 0.0:
+        aw, ax, ay, az = _rotvec_quat(ex, ey, ez)
+        w = aw * qw - ax * qx - ay * qy - az * qz
+        wx = aw * qx + ax * qw + ay * qz - az * qy
+        wy = aw * qy - ax * qz + ay * qw + az * qx
+        wz = aw * qz + ax * qy - ay * qx + az * qw
+        n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
+        if not n > 0.0 or not math.isfinite(n):
+            return 2, ratio, s, y, w, wx, wy, wz
+        if w < 0.0:
+            n = -n
+        qw, qx, qy, qz = w / n, wx / n, wy / n, wz / n
+        x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
+    return 1, ratio, s, y, qw, qx, qy, qz
+
+
 def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
     """Ekf.predict_state's strapdown (ekf_model.integrate_nominal), statement for statement.
     Returns (ok, q 4, gyro_c 3, acc_ned 3, R 9 row-major); ok False: the new quaternion has
@@ -386,6 +448,12 @@ def _warm_up(kernels) -> None:
     kernels["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
     kernels["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
     kernels["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
+    if kernels.get("fold") is not None:
+        kernels["fold"](x.copy(), 1.0, 0.0, 0.0, 0.0)
+    if kernels.get("course") is not None:
+        xc = x.copy()
+        xc[I_VT] = 0.5
+        kernels["course"](P.copy(), xc, np.zeros(N_STATES), 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.1, 0.04, 25.0)
     x[I_P + 2] = -1.0
     for n in (2, 3) if kernels.get("los") is not None else ():
         kernels["los"](P.copy(), x.copy(), np.zeros((n, N_STATES)), np.zeros((n, n)), np.zeros(n), 1.0, 0.0, 0.0,
@@ -395,7 +463,7 @@ def _warm_up(kernels) -> None:
 # the helpers first: mag() and health() call them through these module globals
 _KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
                                             "fuse_vector", "_los_row"),
-                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los"),
+                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold"),
                         sample=_warm_up, cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
