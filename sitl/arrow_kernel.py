@@ -49,6 +49,10 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
             rem = s - q * area
             if rem > half or (rem == half and (q & 1) == 1):
                 q += 1                      # round half to even, as cvRound
+            if q == 0:
+                # no coverage: p + (t - p) * 0 + 0.5 truncates back to p, so the blend below
+                # would leave the pixel as it is (most of a turned arrow's box is empty)
+                continue
             cover = np.float32(q) * inv255
             for k in range(3):
                 p = np.float32(frame[y0 + r, x0 + c, k])
