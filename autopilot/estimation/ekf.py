@@ -721,10 +721,11 @@ class Ekf:
             # a thin arrow spans its bounding box's diagonal: eps ~ that, Z = L / eps
             eps = math.hypot(2.0 * math.tan(0.5 * size_x), 2.0 * math.tan(0.5 * size_y))
             depth = self.target_length_m / eps
-        r = m.quat_to_dcm(q)
+        r = None        # R(q), for the Python forms and a (re-)initialisation only: the kernel builds its own
         los_dir = (-u2, u1, 1.0)
         stale = self._target_stale(self._t_usec)
         if not self._target_init or stale:
+            r = m.quat_to_dcm(q)
             if not self._init_target(r, los_dir, depth, tau):
                 self.counters["target_invalid"] += 1
                 return False
@@ -750,7 +751,7 @@ class Ekf:
             kf.S = S
             ok = self._fused("target", "pos_horiz_ratio", ratio)
         else:
-            ok = self._fuse_line_of_sight(H, r, tau, u1, u2, depth, n)
+            ok = self._fuse_line_of_sight(H, m.quat_to_dcm(q) if r is None else r, tau, u1, u2, depth, n)
             if ok is None:
                 return False
         if depth is not None and ok:
@@ -766,7 +767,7 @@ class Ekf:
                 self._fuse_target_course(self._target_rel_heading, q)
         elif self._rejected_for("target") > p.reset_after_reject_s:
             self._reject_since["target"] = None
-            self._init_target(r, los_dir, depth, tau)
+            self._init_target(m.quat_to_dcm(q) if r is None else r, los_dir, depth, tau)
         return ok
 
     def _fuse_line_of_sight(self, H, r, tau: float, u1: float, u2: float, depth, n: int):
