@@ -23,7 +23,7 @@ import numpy as np
 
 from mavio.jit import njit
 
-__all__ = ["KERNEL", "OUTLINE", "warm"]
+__all__ = ["KERNEL", "KERNEL4", "OUTLINE", "warm"]
 
 
 def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
@@ -53,6 +53,50 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
                 # no coverage: p + (t - p) * 0 + 0.5 truncates back to p, so the blend below
                 # would leave the pixel as it is (most of a turned arrow's box is empty)
                 continue
+            cover = np.float32(q) * inv255
+            for k in range(3):
+                p = np.float32(frame[y0 + r, x0 + c, k])
+                blend = np.float32(target[k] - p) * cover
+                p = np.float32(p + blend)
+                p = np.float32(p + half32)
+                if p < lo:
+                    p = lo
+                elif p > hi:
+                    p = hi
+                frame[y0 + r, x0 + c, k] = np.uint8(int(p))   # truncates, as numpy's cast does
+
+
+def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
+    """``_cover_and_blend`` for ss = 4 with the mask read as little-endian uint32 words
+    (``mask.view(np.uint32)``: one word is one block's row of four samples, each 0 or 255), so
+    a block is four word reads, and an empty or a full row is one test: the same block sums
+    (a count of set samples times 255), the same rounding and blend, the same pixels."""
+    h = words.shape[0] // 4
+    w = words.shape[1]
+    full = np.uint32(0xFFFFFFFF)
+    one = np.uint32(1)
+    inv255 = np.float32(1.0 / 255.0)
+    half32 = np.float32(0.5)
+    lo = np.float32(0.0)
+    hi = np.float32(255.0)
+    target = (np.float32(tb), np.float32(tg), np.float32(tr))
+    for r in range(h):
+        for c in range(w):
+            n = 0
+            for i in range(4):
+                word = words[r * 4 + i, c]
+                if word == full:
+                    n += 4
+                elif word != 0:
+                    n += (word & one) + ((word >> np.uint32(8)) & one) + ((word >> np.uint32(16)) & one) \
+                        + ((word >> np.uint32(24)) & one)
+            if n == 0:
+                continue                    # no coverage: the pixel stays (see _cover_and_blend)
+            s = n * 255
+            q = s // 16
+            rem = s - q * 16
+            if rem > 8 or (rem == 8 and (q & 1) == 1):
+                q += 1                      # round half to even, as cvRound
             cover = np.float32(q) * inv255
             for k in range(3):
                 p = np.float32(frame[y0 + r, x0 + c, k])
@@ -129,14 +173,16 @@ def _compile(fn):
 
 KERNEL = _compile(_cover_and_blend)
 OUTLINE = _compile(_outline)
+KERNEL4 = _compile(_cover_and_blend4)
 
 
 def warm() -> bool:
     """Compile (or load from numba's cache) now; True when the kernel is there."""
-    if KERNEL is None or OUTLINE is None:
+    if KERNEL is None or OUTLINE is None or KERNEL4 is None:
         return False
     frame = np.zeros((2, 2, 3), np.uint8)
     KERNEL(frame, np.full((4, 4), 255, np.uint8), 0, 0, 4, 40.0, 200.0, 40.0)
+    KERNEL4(frame, np.full((4, 4), 255, np.uint8).view(np.uint32), 0, 0, 40.0, 200.0, 40.0)
     square = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
     OUTLINE(square, 0.0, 0.0, 0.0, 1.0, 0.0, 0.2, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0,
             160.0, 160.0, 120.0, 320, 240, 4, np.empty((4, 2), np.int32))

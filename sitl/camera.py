@@ -500,7 +500,6 @@ class CameraRenderer(FailureMixin):
         """``_draw_arrow`` with its outline and its coverage and blend compiled
         (``sitl.arrow_kernel``): the same float64 outline, the same OpenCV fill, the same
         float32 blend, so the same pixels; ~25 us less Python and numpy a frame."""
-        blend = _ARROW_KERNEL[1]
         ss = _SUPERSAMPLE
         pts = self._arrow_pts
         drawn, x0, y0, x1, y1 = self._outline(vpos, r, target_pos_ned, target_heading)
@@ -508,12 +507,16 @@ class CameraRenderer(FailureMixin):
             return None
         mask = np.zeros(((y1 - y0) * ss, (x1 - x0) * ss), np.uint8)
         cv2.fillPoly(mask, [pts], 255, lineType=cv2.LINE_8, shift=8)
-        blend(frame, mask, x0, y0, ss, *TARGET_BGR)
+        if ss == 4:
+            # a block's row of four samples is one uint32 word: four reads a block, not sixteen
+            _ARROW_KERNEL[2](frame, mask.view(np.uint32), x0, y0, *TARGET_BGR)
+        else:
+            _ARROW_KERNEL[1](frame, mask, x0, y0, ss, *TARGET_BGR)
         return x0, y0, x1, y1
 
 
 _ARROW_POLYGON = np.array(ARROW_POLYGON, np.float64)
-_ARROW_KERNEL = None    # (arrow_kernel.OUTLINE, arrow_kernel.KERNEL) once use_compiled_arrow() is called
+_ARROW_KERNEL = None    # (arrow_kernel.OUTLINE, arrow_kernel.KERNEL, arrow_kernel.KERNEL4) once use_compiled_arrow() is called
 
 
 def use_compiled_arrow(enable: bool = True) -> bool:
@@ -527,5 +530,5 @@ def use_compiled_arrow(enable: bool = True) -> bool:
     from sitl import arrow_kernel
 
     if arrow_kernel.warm():
-        _ARROW_KERNEL = (arrow_kernel.OUTLINE, arrow_kernel.KERNEL)
+        _ARROW_KERNEL = (arrow_kernel.OUTLINE, arrow_kernel.KERNEL, arrow_kernel.KERNEL4)
     return _ARROW_KERNEL is not None

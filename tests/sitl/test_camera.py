@@ -302,6 +302,34 @@ def test_compiled_arrow_outline_gives_the_python_arrow():
     assert drawn >= 200 and clipped >= 20
 
 
+def test_word_wise_arrow_blend_is_the_byte_wise_one():
+    """arrow_kernel.KERNEL4 (the 4x mask read as uint32 words, the one _draw_arrow uses) blends
+    the pixels KERNEL does: filled polygons, random 0 / 255 masks (every count of set samples in
+    a block), empty and full ones, into random frames at an offset."""
+    from sitl import arrow_kernel
+
+    if arrow_kernel.KERNEL4 is None:
+        pytest.skip("numba not available")
+    import cv2
+
+    rng = np.random.default_rng(23)
+    for trial in range(300):
+        h, w = (int(v) for v in rng.integers(1, 40, 2))
+        mask = np.zeros((h * 4, w * 4), np.uint8)
+        pts = (rng.uniform(0, 1, (int(rng.integers(3, 8)), 2)) * (w * 4 * 256, h * 4 * 256)).astype(np.int32)
+        cv2.fillPoly(mask, [pts], 255, lineType=cv2.LINE_8, shift=8)
+        if trial % 5 == 0:
+            mask[:] = np.where(rng.random(mask.shape) < rng.random(), 255, 0)
+        elif trial % 11 == 0:
+            mask[:] = 255 * (trial % 2)
+        frame = rng.integers(0, 256, (h + 3, w + 2, 3)).astype(np.uint8)
+        ref, got = frame.copy(), frame.copy()
+        target = tuple(float(v) for v in rng.uniform(0, 255, 3))
+        arrow_kernel.KERNEL(ref, mask, 1, 2, 4, *target)
+        arrow_kernel.KERNEL4(got, mask.view(np.uint32), 1, 2, *target)
+        assert np.array_equal(got, ref)
+
+
 def test_compiled_arrow_coverage_rounds_as_opencv_area_resize():
     """The kernel's block average is cv2.resize INTER_AREA's for uint8 at the 4x supersampling,
     on every count of covered subpixels and on arbitrary mask values."""
