@@ -21,6 +21,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from mavio import fastparse
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import enable_signing
 
@@ -106,18 +107,50 @@ def _f32(value: float) -> float:
     return struct.unpack("<f", struct.pack("<f", value))[0]
 
 
+# The high-rate streams a ground station records but reads only now and then (the autopilot's
+# telemetry, quad-sitl's per-tick truth copies): their frames are checked on arrival (framing,
+# CRC, signature: mavio.fastparse, in the link's order and with its counters) and recorded, and
+# unpacked into a message only when something asks (get(), a listener): ~70 % of quad-gcs run's
+# frames, whose report is computed from the tlogs afterwards (docs/groundstation.md).
+LAZY_TYPES = (mavlink.MAVLink_hil_state_quaternion_message, mavlink.MAVLink_local_position_ned_message,
+              mavlink.MAVLink_attitude_message, mavlink.MAVLink_global_position_int_message,
+              mavlink.MAVLink_estimator_status_message, mavlink.MAVLink_landing_target_message,
+              mavlink.MAVLink_camera_image_captured_message)
+
+
+def _yield_to_others() -> None:
+    """This thread (Linux: the calling thread only; not the process, nor its children) in
+    SCHED_BATCH: the kernel does not let its wake-ups preempt a running task, so a reader woken
+    by a datagram waits for a free CPU or the next scheduler tick (a few ms at most) instead of
+    taking the CPU of a spinning lockstep program; it keeps its fair share of CPU time, so it
+    still reads everything (the socket's receive buffer holds the wait: RCVBUF_BYTES). Needs no
+    privilege; where it is not available, nothing changes."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
+# The ground station's receive buffers: what arrives while its reader waits for a CPU (SCHED_BATCH
+# above; a busy machine) must fit. 1 MB (the kernel caps it at net.core.rmem_max) holds ~1000
+# datagrams, ~1 s of a flight's copies and telemetry at 20x real time (a 212 KB default ~200).
+RCVBUF_BYTES = 1 << 20
+
+
 class MavClient:
     """Ground-station side of one MAVLink link."""
 
     HEARTBEAT_PERIOD = 1.0
 
-    def __init__(self, url: str, *, tlog=None, name: str = "vehicle", signing_key=None):
+    def __init__(self, url: str, *, tlog=None, name: str = "vehicle", signing_key=None,
+                 background: bool = False):
         self.url = url
         self.name = name
         try:
             self.link = open_link(url, system=GCS_SYSTEM, component=GCS_COMPONENT, tlog=tlog)
         except LinkError as exc:
             raise GcsError(str(exc)) from None
+        self.link.set_rcvbuf(RCVBUF_BYTES)
         key = signing_key if signing_key is not None else DEFAULT_SIGNING_KEY
         if key is not None:
             # a link id of our own: several quad-gcs processes (system 255, component 190) can
@@ -135,6 +168,9 @@ class MavClient:
         self.lost_frames = 0
         self.received_frames = 0
         self._stop = threading.Event()
+        # checked on arrival, unpacked on demand (LAZY_TYPES; a MAVLink 1 frame is decoded as before)
+        fastparse.install(self.link.mav, *LAZY_TYPES, deferred=LAZY_TYPES)
+        self.background = background
         self._thread = threading.Thread(target=self._run, name=f"mav-{name}", daemon=True)
         self._next_heartbeat = 0.0
         self._send_heartbeat()
@@ -148,6 +184,8 @@ class MavClient:
         self._next_heartbeat = time.monotonic() + self.HEARTBEAT_PERIOD
 
     def _run(self) -> None:
+        if self.background:
+            _yield_to_others()
         while not self._stop.is_set():
             try:
                 msgs = self.link.recv(timeout=0.05)
@@ -165,10 +203,14 @@ class MavClient:
 
     def _handle(self, msg) -> None:
         mtype = msg.get_type()
-        system = msg.get_srcSystem()
-        component = msg.get_srcComponent()
+        if type(msg) is fastparse.Pending:
+            frame = msg.get_msgbuf()       # checked MAVLink 2: seq, system, component at 4, 5, 6
+            seq, system, component = frame[4], frame[5], frame[6]
+        else:
+            system = msg.get_srcSystem()
+            component = msg.get_srcComponent()
+            seq = msg.get_seq()
         key = (system, component)
-        seq = msg.get_seq()
         last = self._seq.get(key)
         if last is not None:
             gap = (seq - last - 1) % 256
@@ -185,6 +227,10 @@ class MavClient:
                 if text is not None:
                     self.statustexts.append((time.monotonic(), system, text))
             listeners = list(self._listeners)
+        if listeners and type(msg) is fastparse.Pending:
+            msg = self._unpack(msg)        # a listener sees messages, as before
+            if msg is None:
+                return
         for predicate, q in listeners:
             try:
                 if predicate(msg):
@@ -276,7 +322,20 @@ class MavClient:
 
     def get(self, system: int, mtype: str):
         with self._state_lock:
-            return self.latest.get((system, mtype))
+            msg = self.latest.get((system, mtype))
+            if type(msg) is fastparse.Pending:
+                msg = self._unpack(msg)
+                self.latest[(system, mtype)] = msg   # unpacked once, however often asked
+            return msg
+
+    @staticmethod
+    def _unpack(pending):
+        """The message of a checked frame (None: its payload cannot be instantiated, which an
+        eager decode would have dropped and counted as bad: the same outcome, later)."""
+        try:
+            return pending.message()
+        except fastparse.FrameRejected:
+            return None
 
     def alive(self, system: int, within: float = 3.0) -> bool:
         t = self.heard.get(system)

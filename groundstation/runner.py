@@ -202,10 +202,12 @@ class _Flight:
             self.children.append(ChildProcess("quad-sitl", sitl_cmd, os.path.join(self.run_dir, "sitl.log"), cpu))
             self.children.append(ChildProcess("quad-autopilot", ap_cmd, os.path.join(self.run_dir, "autopilot.log"),
                                               cpu))
+            # background: the readers in SCHED_BATCH, so they do not preempt the lockstep pair
+            # (the children are started above, by this thread: they keep the normal policy)
             self.vehicle = MavClient(f"udpout:127.0.0.1:{ports['gcs']}", tlog=self.ap_tlog, name="vehicle",
-                                     signing_key=self._key)
+                                     signing_key=self._key, background=True)
             self.sim = MavClient(f"udpout:127.0.0.1:{ports['control']}", tlog=self.sim_tlog, name="sim",
-                                 signing_key=self._key)
+                                 signing_key=self._key, background=True)
             try:
                 self._wait_alive(self.sim, SIM_SYSTEM, "quad-sitl")
                 self._wait_alive(self.vehicle, AUTOPILOT_SYSTEM, "quad-autopilot")
@@ -245,7 +247,11 @@ class _Flight:
     def _teardown_processes(self) -> None:
         for client in (self.vehicle, self.sim):
             if client is not None:
+                drops = client.link.rx_drops()
                 client.close()
+                if drops or client.lost_frames:   # the tlogs then miss frames: said in the report
+                    self.notes.append(f"{client.name} link: {client.lost_frames} frames lost (sequence gaps), "
+                                      f"{drops or 0} datagrams dropped by the kernel (receive buffer full)")
         self.vehicle = self.sim = None
         for child in reversed(self.children):  # the autopilot first, then the simulator
             child.stop()

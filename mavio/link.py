@@ -339,6 +339,34 @@ class Link:
         self.clients[addr] = time.monotonic()
 
     # --- receiving -------------------------------------------------------------------------
+    def set_rcvbuf(self, size: int) -> int:
+        """Ask for a UDP receive buffer of ``size`` bytes (the kernel caps it at
+        net.core.rmem_max and doubles it for its bookkeeping); the size it gave, 0 off UDP."""
+        if self._sock is None:
+            return 0
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(size))
+        except OSError:
+            pass
+        return self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+    def rx_drops(self) -> int | None:
+        """Datagrams the kernel dropped for this UDP socket (its receive buffer full): the
+        ``drops`` column of /proc/net/udp for the socket's inode; None where it cannot be read."""
+        if self._sock is None:
+            return None
+        try:
+            inode = str(os.fstat(self._sock.fileno()).st_ino)
+            with open("/proc/net/udp") as fh:
+                next(fh)
+                for line in fh:
+                    cols = line.split()
+                    if len(cols) > 12 and cols[9] == inode:
+                        return int(cols[-1])
+        except (OSError, ValueError, StopIteration):
+            return None
+        return None
+
     def fileno(self) -> int:
         if self._sock is not None:
             return self._sock.fileno()
