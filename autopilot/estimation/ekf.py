@@ -505,16 +505,37 @@ class Ekf:
         self._t_range_ok = self._t_usec
         if not self._aligned:
             return False
-        r = m.quat_to_dcm(self._q)
-        H = self._H[1]
-        pred = m.range_model(H, r, float(self._kf.x[I_P + 2]))
-        if pred is None:
-            self.counters["range_invalid"] += 1
-            return False
-        R = self._Rm[1]
-        R[0, 0] = p.range_noise ** 2
-        ok = self._fuse("range", (distance,), (pred,), H, R, p.range_gate, "hagl_ratio")
+        kernels = ekf_kernels.KERNELS
+        step = kernels.get("range_update") if kernels is not None else None
+        if step is not None:
+            # the model, its row, the innovation and the fusion in one compiled call
+            # (ekf_kernels.range_update), the bookkeeping in _fused, as _fuse would
+            kf = self._kf
+            r_var = p.range_noise ** 2
+            qw, qx, qy, qz = self._q
+            front, ratio, s, y0 = step(kf.P, kf.x, self._H[1][0], qw, qx, qy, qz, float(distance), float(r_var),
+                                       p.range_gate * p.range_gate)
+            if not front:
+                self.counters["range_invalid"] += 1
+                return False
+            self._Rm[1][0, 0] = r_var
+            kf.y = np.array((y0,))
+            kf.S = np.array(((s,),))
+            ok = self._fused("range", "hagl_ratio", ratio)
+            r = None            # R(q) for the reset below (a rejected update leaves the attitude as it was)
+        else:
+            r = m.quat_to_dcm(self._q)
+            H = self._H[1]
+            pred = m.range_model(H, r, float(self._kf.x[I_P + 2]))
+            if pred is None:
+                self.counters["range_invalid"] += 1
+                return False
+            R = self._Rm[1]
+            R[0, 0] = p.range_noise ** 2
+            ok = self._fuse("range", (distance,), (pred,), H, R, p.range_gate, "hagl_ratio")
         if not ok and self._rejected_for("range") > p.reset_after_reject_s:
+            if r is None:
+                r = m.quat_to_dcm(self._q)
             # persistently inconsistent: trust the sensor, reset the height to it
             self._kf.x[I_P + 2] = -distance * r[2][2]
             self._reset_block((I_P + 2,), (p.range_noise ** 2,))
@@ -539,10 +560,14 @@ class Ekf:
             return False
         if not self._aligned:
             return False
-        r = m.quat_to_dcm(self._q)
+        kernels = ekf_kernels.KERNELS
+        step = kernels.get("flow_update") if kernels is not None else None
+        r = None if step is not None else m.quat_to_dcm(self._q)    # the kernel builds its own R(q)
         if p.range_min <= distance <= p.range_max:
             d = distance
         else:
+            if r is None:
+                r = m.quat_to_dcm(self._q)
             h = -float(self._kf.x[I_P + 2])
             d = h / r[2][2] if r[2][2] > 0.1 else -1.0
             if not p.range_min <= d <= p.range_max:
@@ -554,15 +579,29 @@ class Ekf:
         vbx, vby = wy * d, -wx * d
         H = self._H[2]
         x = self._kf.x
-        pred = m.body_velocity_model(H, r, (float(x[I_V]), float(x[I_V + 1]), float(x[I_V + 2])))
         R = self._Rm[2]
         sigma = max(p.flow_noise * d, p.flow_vel_noise_min)
-        R.fill(0.0)
-        R[0, 0] = R[1, 1] = sigma * sigma
-        ok = self._fuse("flow", (vbx, vby), pred, H, R, p.flow_gate, "vel_ratio")
+        if step is not None:
+            # R(q), the model, its rows, R, the innovation and the fusion in one compiled call
+            # (ekf_kernels.flow_update), the bookkeeping in _fused, as _fuse would
+            kf = self._kf
+            y = np.empty(2)
+            qw, qx, qy, qz = self._q
+            ratio, S = step(kf.P, x, H, R, y, qw, qx, qy, qz, float(vbx), float(vby), float(sigma * sigma),
+                            p.flow_gate * p.flow_gate)
+            kf.y = y
+            kf.S = S
+            ok = self._fused("flow", "vel_ratio", ratio)
+        else:
+            pred = m.body_velocity_model(H, r, (float(x[I_V]), float(x[I_V + 1]), float(x[I_V + 2])))
+            R.fill(0.0)
+            R[0, 0] = R[1, 1] = sigma * sigma
+            ok = self._fuse("flow", (vbx, vby), pred, H, R, p.flow_gate, "vel_ratio")
         if ok:
             self._t_flow_ok = self._t_usec
         elif self._rejected_for("flow") > p.reset_after_reject_s:
+            if r is None:
+                r = m.quat_to_dcm(self._q)      # (rejected: the attitude is as it was)
             # the horizontal velocity is inconsistent with the flow for a long time: reset it
             vn, ve, _ = m.rotate(r, vbx, vby, float(m.rotate_t(r, *x[I_V:I_V + 3].tolist())[2]))
             x[I_V] = vn

@@ -24,6 +24,9 @@ array, so the algebra itself was a small part of the time):
 * ``course(P, x, h, q_capture, q, rel_heading, r_var, g2)``: the arrow's course of
   ``Ekf._fuse_target_course`` after its speed check (the yaw at the capture, the model and its
   row, the wrapped innovation, ``fuse_scalar``, the attitude fold), statement for statement.
+* ``range_update(P, x, h, q, distance, r_var, g2)`` and ``flow_update(P, x, H, R, y, q, vb, var, g2)``:
+  ``Ekf.update_range`` / ``update_flow`` after their checks (R(q), the model and its rows, the
+  innovation, ``fuse_scalar`` / ``fuse_vector``), statement for statement.
 * ``fold(x, q)``: ``Ekf._fused``'s attitude-error fold (the updates that go through it).
 * ``mag(P, x, h, q, m, declination, noise2, g2)``: the whole magnetic-heading update of
   ``Ekf.update_mag`` after its checks (Euler angles of the attitude, the tilt-compensated
@@ -215,6 +218,69 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
         qw, qx, qy, qz = w / n, wx / n, wy / n, wz / n
         x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
     return 1, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
+
+
+def range_update(P, x, h, qw, qx, qy, qz, distance, r_var, g2):
+    """Ekf.update_range after its checks (AP8): R(q)'s third column (geometry.quat_to_dcm),
+    ekf_model.range_model (h, a 1 x N row, filled), the innovation of Ekf._fuse and
+    fuse_scalar, statement for statement; the fold and the bookkeeping stay in Ekf._fused.
+    Returns (in front, ratio, S, innovation): in front False (the body z axis does not meet the
+    floor) leaves everything untouched."""
+    r02 = 2 * (qx * qz + qw * qy)
+    r12 = 2 * (qy * qz - qw * qx)
+    c = 1 - 2 * (qx * qx + qy * qy)
+    if c < 0.1:
+        return False, 0.0, 0.0, 0.0
+    hh = -x[I_P + 2]
+    d = hh / c
+    for i in range(h.shape[0]):
+        h[i] = 0.0
+    h[I_P + 2] = -1.0 / c
+    h[I_TH + 0] = -hh * r12 / (c * c)
+    h[I_TH + 1] = hh * r02 / (c * c)
+    y = distance - d
+    ratio, s = fuse_scalar(P, x, h, r_var, y, g2)
+    return True, ratio, s, y
+
+
+def flow_update(P, x, H, R, y, qw, qx, qy, qz, vbx, vby, var, g2):
+    """Ekf.update_flow after its checks (AP8): R(q) (geometry.quat_to_dcm),
+    ekf_model.body_velocity_model (H, 2 x N, filled), R, the innovation y (filled) of
+    Ekf._fuse and fuse_kernel.fuse_vector, statement for statement; the fold and the
+    bookkeeping stay in Ekf._fused. Returns (ratio, S)."""
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    vn, ve, vd = x[I_V], x[I_V + 1], x[I_V + 2]
+    b0 = r00 * vn + r10 * ve + r20 * vd          # geometry.rotate_t's first two rows
+    b1 = r01 * vn + r11 * ve + r21 * vd
+    for i in range(H.shape[0]):
+        for j in range(H.shape[1]):
+            H[i, j] = 0.0
+    # row 0: R^T's first row (R's first column) and ekf_model._rt_cross_row
+    H[0, I_V + 0] = r00
+    H[0, I_V + 1] = r10
+    H[0, I_V + 2] = r20
+    H[0, I_TH + 0] = r10 * vd - r20 * ve
+    H[0, I_TH + 1] = -r00 * vd + r20 * vn
+    H[0, I_TH + 2] = r00 * ve - r10 * vn
+    H[1, I_V + 0] = r01
+    H[1, I_V + 1] = r11
+    H[1, I_V + 2] = r21
+    H[1, I_TH + 0] = r11 * vd - r21 * ve
+    H[1, I_TH + 1] = -r01 * vd + r21 * vn
+    H[1, I_TH + 2] = r01 * ve - r11 * vn
+    for i in range(R.shape[0]):
+        for j in range(R.shape[1]):
+            R[i, j] = 0.0
+    R[0, 0] = var
+    R[1, 1] = var
+    y[0] = vbx - b0
+    y[1] = vby - b1
+    return fuse_vector(P, x, H, R, y, g2)
 
 
 def fold(x, qw, qx, qy, qz):
@@ -448,6 +514,12 @@ def _warm_up(kernels) -> None:
     kernels["mag"](P, x, h, 1.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 0.0, 0.0025, 25.0)
     kernels["health"](P, 1.0, 0.0, 0.0, 0.0, True, 0.1, 1.0, 1.0)
     kernels["nominal"](x, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, -9.8, 0.004, 9.80665)
+    if kernels.get("range_update") is not None:
+        xr = x.copy()
+        xr[I_P + 2] = -1.0
+        kernels["range_update"](P.copy(), xr, np.zeros(N_STATES), 1.0, 0.0, 0.0, 0.0, 1.0, 0.0025, 25.0)
+        kernels["flow_update"](P.copy(), xr, np.zeros((2, N_STATES)), np.zeros((2, 2)), np.zeros(2), 1.0, 0.0, 0.0,
+                               0.0, 0.1, 0.0, 0.01, 25.0)
     if kernels.get("fold") is not None:
         kernels["fold"](x.copy(), 1.0, 0.0, 0.0, 0.0)
     if kernels.get("course") is not None:
@@ -463,7 +535,8 @@ def _warm_up(kernels) -> None:
 # the helpers first: mag() and health() call them through these module globals
 _KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
                                             "fuse_vector", "_los_row"),
-                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold"),
+                        entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold",
+                                 "range_update", "flow_update"),
                         sample=_warm_up, cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
