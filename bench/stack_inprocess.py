@@ -193,8 +193,18 @@ def _split_by_kind(ap) -> dict[str, list[int]]:
         def __getattr__(self, name):
             return getattr(self.record, name)
 
+    class FiledAfter(Filed):
+        """The work after the send, filed under the same sample's kind (AP8: the whole work)."""
+
+        def add(self, ns):
+            after[kind[0]].append(ns)
+            self.record.add(ns)
+
+    after: dict[str, list[int]] = {k: [] for k in samples}
     ap.sim.recv = recv_and_classify
     ap.compute_cpu = Filed(ap.compute_cpu)
+    ap.after_send_cpu = FiledAfter(ap.after_send_cpu)
+    samples["_after"] = after           # (printed beside each kind: its after-send and whole work)
     return samples
 
 
@@ -297,11 +307,19 @@ def main() -> None:
             print(f"  autopilot receive-to-send in CPU time: {stack.ap.compute_cpu.summary()}")
         if getattr(getattr(stack.ap, "after_send_cpu", None), "count", 0):
             print(f"  autopilot work after the send in CPU time: {stack.ap.after_send_cpu.summary()}")
+        after = (by_kind or {}).pop("_after", {})
         for kind, v in (by_kind or {}).items():
+            a = after.get(kind, [])
+            # each sample's whole work (receive to ready for the next): its receive-to-send + its after-send
+            whole = sorted(x + y for x, y in zip(v, a)) if len(a) == len(v) else []
             v.sort()
+            a.sort()
             if v:
                 print(f"  receive-to-send (CPU), datagrams with {kind}: {len(v) / stack.ticks * 100:.1f} % of the "
                       f"samples, p50 {v[len(v) // 2] / 1e3:.1f} us, mean {sum(v) / len(v) / 1e3:.1f} us")
+            if whole:
+                print(f"    after the send p50 {a[len(a) // 2] / 1e3:.1f} / mean {sum(a) / len(a) / 1e3:.1f} us; "
+                      f"the whole work p50 {whole[len(whole) // 2] / 1e3:.1f} / mean {sum(whole) / len(whole) / 1e3:.1f} us")
         if by_part:
             print("  the lone HIL_SENSOR sample by part before its send (CPU, timers included; the cascade "
                   "runs when flying, in flight its inner step):")
