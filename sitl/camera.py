@@ -258,8 +258,9 @@ class CameraRenderer(FailureMixin):
         # the 3x3 arrays filled in place: a fresh np.array from nested tuples costs ~10 us a frame
         # in the flight (cold); the same values, so the same products
         hg = self._hg
+        r = rotation_matrix(q)      # once a frame: the homography, the horizon and the arrow use it
         (hg[0, 0], hg[0, 1], hg[0, 2]), (hg[1, 0], hg[1, 1], hg[1, 2]), (hg[2, 0], hg[2, 1], hg[2, 2]) = \
-            ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0)
+            ground_to_image_homography(intr, q, (pn_w, pe_w, pd), 0.0, rotation=r)
         h_idx = self._img_cont_to_idx @ hg @ self._tex_idx_to_ground
         # nearest texel: the floor is 1-2 texels per pixel at flight height and carries no
         # green, so bilinear filtering bought looks only, at twice the cost of the whole frame
@@ -273,16 +274,18 @@ class CameraRenderer(FailureMixin):
             shift = self._shift                  # _translate(-x0, -y0), reused
             shift[0, 2] = -x0
             shift[1, 2] = -y0
-            frame[y0:y1, x0:x1] = cv2.warpPerspective(self.texture, shift @ h_idx, (x1 - x0, y1 - y0),
-                                                      flags=cv2.INTER_NEAREST, borderMode=border)
+            # straight into the buffer's window (OpenCV writes through the strided view): no
+            # window-sized temporary and no copy of it
+            cv2.warpPerspective(self.texture, shift @ h_idx, (x1 - x0, y1 - y0), dst=frame[y0:y1, x0:x1],
+                                flags=cv2.INTER_NEAREST, borderMode=border)
             dirty = roi
         yield
-        if self._paint_above_horizon(frame, q, pd) and roi is not None:
+        if self._paint_above_horizon(frame, q, pd, r) and roi is not None:
             dirty = (0, 0, W, H)
         if target_pos_ned is not None:
             check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
             check_finite("CameraRenderer.render target_heading", target_heading)
-            box = self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading)
+            box = self._draw_arrow(frame, (pn, pe, pd), q, target_pos_ned, target_heading, r)
             if box is not None and roi is not None:
                 dirty = (min(dirty[0], box[0]), min(dirty[1], box[1]), max(dirty[2], box[2]), max(dirty[3], box[3]))
         if roi is not None:
@@ -302,7 +305,8 @@ class CameraRenderer(FailureMixin):
                 cv2.subtract(frame, neg, dst=frame)
             else:
                 view = frame[y0:y1, x0:x1]
-                view[...] = cv2.subtract(cv2.add(view, pos), neg)
+                cv2.add(view, pos, dst=view)            # in place, as the whole frame's: no temporaries
+                cv2.subtract(view, neg, dst=view)
         return self._inject.apply(frame)
 
     def warm_up(self) -> None:
@@ -433,11 +437,11 @@ class CameraRenderer(FailureMixin):
                 return cv2.BORDER_WRAP
         return cv2.BORDER_REPLICATE
 
-    def _paint_above_horizon(self, frame: np.ndarray, q, pd: float) -> bool:
+    def _paint_above_horizon(self, frame: np.ndarray, q, pd: float, r=None) -> bool:
         """Where a pixel's ray does not go down to the floor, the warp means nothing: wall.
         True if something was painted."""
         intr = self.intr
-        r2 = rotation_matrix(q)[2]
+        r2 = (rotation_matrix(q) if r is None else r)[2]
         f, cx, cy = intr.f, intr.cx, intr.cy
         # NED-down component of the ray through (u, v): r2 . (-(v-cy)/f, (u-cx)/f, 1) = a u + b v + c
         a, b = r2[1] / f, -r2[0] / f
@@ -453,10 +457,12 @@ class CameraRenderer(FailureMixin):
             return True
         return False
 
-    def _draw_arrow(self, frame: np.ndarray, vpos, q, target_pos_ned, target_heading: float):
-        """The arrow blended into ``frame``; returns the (x0, y0, x1, y1) it drew in, or None."""
+    def _draw_arrow(self, frame: np.ndarray, vpos, q, target_pos_ned, target_heading: float, r=None):
+        """The arrow blended into ``frame``; returns the (x0, y0, x1, y1) it drew in, or None.
+        ``r``: rotation_matrix(q), when the caller has it."""
         intr = self.intr
-        r = rotation_matrix(q)
+        if r is None:
+            r = rotation_matrix(q)
         pn, pe, pd = vpos
         f, cx, cy = intr.f, intr.cx, intr.cy
         if _ARROW_KERNEL is not None:

@@ -102,11 +102,12 @@ def ground_point(ray_body, quaternion: Quaternion, height_agl: float) -> tuple[f
 
 
 def ground_to_image_homography(intr: CameraIntrinsics, quaternion: Quaternion, vehicle_pos_ned,
-                               ground_down: float = 0.0) -> Matrix3:
+                               ground_down: float = 0.0, *, rotation=None) -> Matrix3:
     """H with (u, v, 1) ~ H (n, e, 1) for points (n, e, ground_down) of the floor plane
-    (continuous pixel convention).  H = K P R^T T, T moving the vehicle to the origin."""
+    (continuous pixel convention).  H = K P R^T T, T moving the vehicle to the origin.
+    ``rotation``: rotation_matrix(quaternion) when the caller has it already."""
     pn, pe, pd = vehicle_pos_ned
-    r = rotation_matrix(quaternion)
+    r = rotation_matrix(quaternion) if rotation is None else rotation
     f, cx, cy = intr.f, intr.cx, intr.cy
     h = ground_down - pd   # depth of the floor below the camera, along NED down
     # Columns of R^T T: the body-frame images of (1,0,0), (0,1,0) and the offset (-pn, -pe, h).
