@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Callable
 
 from mavio import fastparse
@@ -209,6 +210,12 @@ class AutopilotLink:
         self.armed = bool(msg.mode & _ARMED)
 
 
+# --copies-batch: held copies go out, with the tick that finds them this old (wall seconds), even
+# when fewer than batch_ticks: a slow lockstep (a loaded machine, a debugger) does not delay a
+# ground station's live view by batch_ticks ticks of its slow pace (docs/sitl.md "The control link")
+HOLD_WALL_S = 0.02
+
+
 class ControlLink:
     """The simulation-control service for ground stations (any number of clients)."""
 
@@ -247,6 +254,7 @@ class ControlLink:
         # this VM); anything else the link sends, a stall, a closing send them first. 1: one a tick
         self.batch_ticks = 1
         self._held = 0                               # ticks packed into _batch, not written yet
+        self._held_since = 0.0                       # wall time the first of them was packed
         self.datagrams = 0                           # datagrams of copies written
         for mav in (self.mav, self.mav201):
             mav.send = _flush_first(self, mav.send)
@@ -346,6 +354,10 @@ class ControlLink:
         self._held += 1
         if self._held >= self.batch_ticks:
             self._write_held()
+        elif self._held == 1:
+            self._held_since = time.monotonic()
+        elif time.monotonic() - self._held_since >= HOLD_WALL_S:
+            self._write_held()      # a slow pair: no tick's copies held much longer than that
 
     def _write_held(self) -> None:
         buf = self._batch.buf

@@ -200,3 +200,28 @@ def test_a_held_datagram_goes_when_full_when_forced_or_before_other_output():
         assert not ctl.pending and ctl._held == 0
     finally:
         ctl.close()
+
+
+def test_held_copies_go_with_the_tick_that_finds_them_older_than_the_wall_bound():
+    import time
+
+    from sitl.link import HOLD_WALL_S
+
+    ctl, sink, *_ = _link(False)
+    try:
+        ctl.batch_ticks = 8
+        ticks = [t for t in _ticks(random.Random(5), 40) if t.truth is not None or t.frame is not None]
+        for out in ticks[:3]:                 # a fast pair: held, well within the bound
+            ctl.defer_tick(out)
+            ctl.flush()
+        assert sink.frames == []
+        time.sleep(HOLD_WALL_S * 1.5)         # a slow pair: the next tick finds them too old
+        ctl.defer_tick(ticks[3])
+        ctl.flush()
+        assert len(sink.frames) == 1 and ctl._held == 0
+        rx = mavlink.MAVLink(None)
+        frames = rx.parse_buffer(sink.frames[0])
+        times = {m.time_usec for m in frames if m.get_type() == "HIL_STATE_QUATERNION"}
+        assert times == {t.truth.time_usec for t in ticks[:4] if t.truth is not None}   # all four, in it
+    finally:
+        ctl.close()
