@@ -305,8 +305,7 @@ class CameraRenderer(FailureMixin):
                 cv2.subtract(frame, neg, dst=frame)
             else:
                 view = frame[y0:y1, x0:x1]
-                cv2.add(view, pos, dst=view)            # in place, as the whole frame's: no temporaries
-                cv2.subtract(view, neg, dst=view)
+                view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
 
     def warm_up(self) -> None:

@@ -1,0 +1,145 @@
+"""Where quad-sitl's camera frame goes: its stages in a flight, and its parts hot, by resolution.
+
+1. In the one-process flight (``stack_inprocess.InProcessStack``: the demo's figure-8, the real
+   Simulation and Autopilot over loopback UDP), every stage of every frame is timed
+   (``Simulation._camera_frame_stages`` wrapped: the time of each ``next()``), with ``--evict-mb``
+   of memory written between ticks (the flight's cold caches: another process and the other
+   ticks' work run in between). A tracked frame (the extractor's window) has six stages:
+     0 the pose (checks, the homography, the border mode), 1 the window's warp, 2 the horizon
+     and the arrow, 3 the noise and the greenness, 4 the threshold and contours, 5 the blob's
+     weights and moments, the features, the LANDING_TARGET fields;
+   a full frame (a miss, the climb) eleven.
+2. The parts hot (best of repeats, the caches warm): the window's render and search, the
+   whole frame's, on a tracked pose.
+
+Figures only. To compare trees, run it with each tree first on PYTHONPATH, alternated:
+``PYTHONPATH=/tmp/base8 python bench/bench_camera_frame.py`` (the tree's own bench/ is used).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+STAGES = ("pose", "warp", "horizon+arrow", "noise+green", "contours", "blob+moments+LT")
+
+
+def best_us(fn, n: int, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def flight_stages(width: int, height: int, seconds: float, evict_mb: float):
+    """{stage count of the frame: [per-stage lists of us]} over a flight, thread CPU time."""
+    from stack_inprocess import InProcessStack
+
+    stack = InProcessStack(seed=1, camera=(width, height))
+    sim = stack.sim
+    evict = np.zeros(max(1, int(evict_mb * (1 << 20) / 8))) if evict_mb > 0 else None
+    original = sim._camera_frame_stages
+    frames: dict[int, list[list[float]]] = collections.defaultdict(list)
+    clock = time.thread_time_ns
+
+    def timed(cap):
+        stages = original(cap)
+        spent = []
+        while True:
+            t0 = clock()
+            try:
+                next(stages)
+            except StopIteration as done:
+                spent.append((clock() - t0) / 1e3)
+                frames[len(spent)].append(spent)
+                return done.value
+            spent.append((clock() - t0) / 1e3)
+            yield
+
+    sim._camera_frame_stages = timed
+    tick = stack.tick
+
+    def evicting_tick():
+        if evict is not None:
+            evict[::8] += 1.0
+        tick()
+
+    stack.tick = evicting_tick
+    try:
+        stack.fly(seconds)
+    finally:
+        stack.close()
+    return frames
+
+
+def hot_parts(width: int, height: int) -> dict[str, float]:
+    from autopilot.vision import extractor
+    from autopilot.vision.extractor import TargetTracker
+    from autopilot.vision.pinhole import down_in_body
+    from sitl import camera
+    from sitl.camera import CameraConfig, CameraRenderer
+
+    extractor.use_compiled_moments()
+    camera.use_compiled_arrow()
+    cfg = CameraConfig(width=width, height=height)
+    cam = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(5))
+    q = (math.cos(0.15), math.sin(0.15), math.sin(0.05), 0.0)
+    n = math.sqrt(sum(c * c for c in q))
+    q = tuple(c / n for c in q)
+    pose = ((0.3, 0.2, -1.0), q, (0.35, 0.1, 0.0), 0.7)
+    down = down_in_body(q)
+    image = cam.render(*pose).copy()
+    tracker = TargetTracker()
+    tracker.full_search(image, intr=cam.intr, down_body=down)
+    win = tracker.window
+    window_image = cam.render(*pose, roi=win).copy()
+    k = max(1, (320 * 240) // (width * height))
+    return {
+        "window": f"{win[2] - win[0]}x{win[3] - win[1]}",
+        "render window": best_us(lambda: cam.render(*pose, roi=win), 1000 * k),
+        "search window": best_us(lambda: tracker.search_window(window_image, intr=cam.intr, down_body=down), 1000 * k),
+        "render full": best_us(lambda: cam.render(*pose), 100 * k),
+        "search full": best_us(lambda: TargetTracker().full_search(image, intr=cam.intr, down_body=down), 100 * k),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--resolutions", nargs="+", default=["320x240"], help="WxH each (e.g. 160x120 320x240 640x480)")
+    ap.add_argument("--seconds", type=float, default=8.0, help="simulated seconds of TRACK a flight")
+    ap.add_argument("--evict-mb", type=float, default=1.0, help="memory written between ticks [MB]")
+    ap.add_argument("--no-hot", action="store_true", help="skip the hot parts")
+    args = ap.parse_args()
+    import sitl
+
+    print(f"tree {os.path.dirname(os.path.dirname(os.path.abspath(sitl.__file__)))}, load {open('/proc/loadavg').read().split()[:3]}")
+    for res in args.resolutions:
+        width, height = (int(v) for v in res.lower().split("x"))
+        frames = flight_stages(width, height, args.seconds, args.evict_mb)
+        print(f"\n{width}x{height}: the flight's frames, thread CPU time (evict {args.evict_mb} MB a tick)")
+        for count, rows in sorted(frames.items(), key=lambda kv: -len(kv[1])):
+            arr = np.array(rows)
+            total = arr.sum(axis=1)
+            kind = {6: "tracked (window)", 1: "not drawn (no target possible)"}.get(count, f"{count} stages")
+            print(f"  {kind:32s} {len(rows):4d} frames: mean {total.mean():7.1f} us, p50 {np.median(total):7.1f} us")
+            if count == 6:
+                for i, name in enumerate(STAGES):
+                    print(f"    {i} {name:18s} mean {arr[:, i].mean():6.1f} p50 {np.median(arr[:, i]):6.1f} us")
+        if not args.no_hot:
+            parts = hot_parts(width, height)
+            print(f"  hot (best of 5), window {parts.pop('window')}: "
+                  + ", ".join(f"{k} {v:.1f} us" for k, v in parts.items()))
+
+
+if __name__ == "__main__":
+    main()
