@@ -19,7 +19,7 @@ attitude quaternion and intersected with the floor plane, which is exact.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from autopilot.geometry import Mat3 as Matrix3
 from autopilot.geometry import Quaternion, ray_to_floor, rotate, rotate_t, rotation_matrix
@@ -35,6 +35,8 @@ class CameraIntrinsics:
     width: int
     height: int
     hfov: float
+    # f, computed once (a camera frame asks for it a dozen times); not an argument, not compared
+    _f: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if isinstance(self.width, bool) or not isinstance(self.width, int) or self.width < 2:
@@ -43,11 +45,12 @@ class CameraIntrinsics:
             raise ValueError(f"CameraIntrinsics.height must be an integer >= 2, got {self.height!r}")
         if not (isinstance(self.hfov, (int, float)) and math.isfinite(self.hfov) and 0.0 < self.hfov < math.pi):
             raise ValueError(f"CameraIntrinsics.hfov must be in (0, pi) rad, got {self.hfov!r}")
+        object.__setattr__(self, "_f", (self.width / 2.0) / math.tan(self.hfov / 2.0))
 
     @property
     def f(self) -> float:
         """Focal length [px]: (W/2) / tan(hfov/2); 160 px for 320 px and 90 degrees."""
-        return (self.width / 2.0) / math.tan(self.hfov / 2.0)
+        return self._f
 
     @property
     def cx(self) -> float:
