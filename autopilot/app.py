@@ -87,6 +87,9 @@ _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
 _READ_AFTER_SEND = frozenset(SIM_DEFERRED) | {Pending}   # Pending: one of those, checked, not unpacked
 _SAMPLE_TYPES = (_HIL_SENSOR, ImuFrame)     # ImuFrame: a checked HIL_SENSOR's sample values (mavio.fastparse)
+# compared by identity on the sample path (a verdict and a mode are always members): an IntEnum
+# class attribute and its == cost ~0.15 us a test
+_RESET, _GAP, _STANDBY = Verdict.RESET, Verdict.GAP, Mode.STANDBY
 
 
 class _Named:
@@ -522,7 +525,7 @@ class Autopilot:
         if self.cpu_start is None:
             self.cpu_start = _cpu_s()
         dt = 0.004
-        if verdict == Verdict.RESET or verdict == Verdict.GAP:
+        if verdict is _RESET or verdict is _GAP:
             self.ekf.reset()
             self.cascade.reset()
             self._pending_flow.clear()
@@ -566,7 +569,7 @@ class Autopilot:
         # (docs/performance.md, RATE7's section).
         com = self.commander
         cascade = self.cascade
-        inner_only = (com.armed and com.mode != Mode.STANDBY and cascade.has_setpoint
+        inner_only = (com.armed and com.mode is not _STANDBY and cascade.has_setpoint
                       and not (self._pending_target and not (split and self._camera_after_send)))
         if not split:
             ekf.predict(t_usec, sample.gyro, sample.accel)
@@ -638,7 +641,7 @@ class Autopilot:
         if inner_only:
             # the commander, the navigator and the outer loops: the next sample's setpoint
             mode, armed, sp = self._decide(t, est, wall)
-            if armed and mode != Mode.STANDBY:
+            if armed and mode is not _STANDBY:
                 size = self._target_size_px if t - self._t_target < 0.1 else None
                 self._last_thrust = cascade.outer_step(dt_c, est, size, sp)
             # else: cut or idle from the next sample's send (read there, before it; the cascade resets)

@@ -64,6 +64,11 @@ class Verdict(IntEnum):
     OLD = 5       # out of order (older than the last sample): answered, not fed
 
 
+# the members as module constants, compared by identity on the sample path (a verdict is always a
+# member): an IntEnum class attribute and its == cost ~0.15 us a test, `is` on a global ~0.02
+_NEW, _RESET, _GAP = Verdict.NEW, Verdict.RESET, Verdict.GAP
+
+
 @dataclass(frozen=True, slots=True)
 class InputLimits:
     stale_s: float = 0.5
@@ -191,12 +196,12 @@ class InputGate:
             c["absurd"] += 1
             return Verdict.REJECT, None
         elif last is not None and t_usec - last > self.limits.max_dt_s * 1e6:
-            verdict = Verdict.GAP
+            verdict = _GAP
         else:
-            verdict = Verdict.NEW
+            verdict = _NEW
         # the clock moves on for every in-order sample, accepted or not
         self._run_first = None
-        if verdict == Verdict.RESET:
+        if verdict is _RESET:
             if last is not None:
                 # an unflagged restart's first samples were judged OLD: their time passed too
                 lead = 0 if run_start is None else t_usec - run_start
@@ -209,8 +214,9 @@ class InputGate:
         self.last_t_usec = t_usec
         self._last_had_reset = reset
         self.flight_usec = t_usec + self._offset_usec
-        if self._pending == Verdict.RESET or (self._pending == Verdict.GAP and verdict == Verdict.NEW):
-            verdict = self._pending             # the re-initialisation is still owed
+        pending = self._pending
+        if pending is not _NEW and (pending is _RESET or (pending is _GAP and verdict is _NEW)):
+            verdict = pending                   # the re-initialisation is still owed
         ax, ay, az = acc
         gx, gy, gz = gyro
         # _finite3 of both, in one expression (every sample): v - v is 0.0 for a finite v and NaN
@@ -224,7 +230,7 @@ class InputGate:
             c["absurd"] += 1
             self._owe(verdict)
             return Verdict.REJECT, None
-        self._pending = Verdict.NEW
+        self._pending = _NEW
         if mag is not None and fields_updated & MAG_BITS == MAG_BITS:
             mx, my, mz = mag
             if (mx - mx) + (my - my) + (mz - mz) != 0.0 or mx * mx + my * my + mz * mz > lim.mag_max * lim.mag_max \
@@ -233,11 +239,11 @@ class InputGate:
                 mag = None
         else:
             mag = None
-        if verdict == Verdict.RESET:
+        if verdict is _RESET:
             c["reset"] += 1
             if self.restarted_unflagged:
                 c["reboot"] += 1
-        elif verdict == Verdict.GAP:
+        elif verdict is _GAP:
             c["gap"] += 1
         c["imu_accepted"] += 1
         return verdict, ImuSample(t_usec, (gx, gy, gz), (ax, ay, az), mag)
