@@ -972,14 +972,20 @@ class Ekf:
         converged = (healthy and (self._t_usec - self._t_aligned) * 1e-6 >= p.conv_min_time_s
                      and std_tilt < p.conv_tilt_std and std_yaw < p.conv_yaw_std
                      and std_bg < p.conv_gyro_bias_std)
+        r = self._ratios
+        # positional, in the fields' order (t_usec, q, roll, pitch, yaw, rates, vel_ned, acc_ned, pos_ned,
+        # height, target_rel_ne, target_vel_ne, target_valid, target_rel_heading, target_age_s, gyro_bias,
+        # accel_bias, std_attitude, std_yaw, std_vel, std_height, std_target, test_ratios, healthy,
+        # converged, aligned): 26 keywords matched cost ~0.7 us a call (telemetry reads it at its rates)
         return NavEstimate(
-            t_usec=self._t_usec, q=q, roll=roll, pitch=pitch, yaw=yaw, rates=self._rates,
-            vel_ned=(x[I_V], x[I_V + 1], x[I_V + 2]), acc_ned=self._acc_ned,
-            pos_ned=(x[I_P], x[I_P + 1], x[I_P + 2]), height=-x[I_P + 2],
-            target_rel_ne=(x[I_R], x[I_R + 1]), target_vel_ne=(x[I_VT], x[I_VT + 1]),
-            target_valid=target_valid, target_rel_heading=self._target_rel_heading,
-            target_age_s=age, gyro_bias=(x[I_BG], x[I_BG + 1], x[I_BG + 2]),
-            accel_bias=(0.0, 0.0, x[I_BAZ]), std_attitude=std_tilt, std_yaw=std_yaw,
-            std_vel=std_vel, std_height=std_h, std_target=std_t,
-            test_ratios=TestRatios(**self._ratios), healthy=healthy, converged=converged,
-            aligned=self._aligned)
+            self._t_usec, q, roll, pitch, yaw, self._rates,
+            (x[I_V], x[I_V + 1], x[I_V + 2]), self._acc_ned,
+            (x[I_P], x[I_P + 1], x[I_P + 2]), -x[I_P + 2],
+            (x[I_R], x[I_R + 1]), (x[I_VT], x[I_VT + 1]),
+            target_valid, self._target_rel_heading,
+            age, (x[I_BG], x[I_BG + 1], x[I_BG + 2]),
+            (0.0, 0.0, x[I_BAZ]), std_tilt, std_yaw,
+            std_vel, std_h, std_t,
+            TestRatios(r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"], r["hagl_ratio"],
+                       r["tas_ratio"]),
+            healthy, converged, self._aligned)

@@ -1,6 +1,7 @@
 """ekf_kernels.course (the arrow's course fusion in one compiled call) against
 Ekf._fuse_target_course's Python form (ekf_model's model, Ekf._fuse with the fuse_scalar
-kernel, Ekf._fused's fold): bit for bit, accepted and gated out, over a flight's states."""
+kernel, Ekf._fused's fold): bit for bit, accepted and gated out, over a flight's states; and
+ekf_kernels.fold, and Ekf.output's positional NavEstimate."""
 import copy
 import dataclasses
 import math
@@ -93,3 +94,33 @@ def test_the_compiled_fold_is_the_python_one_bit_for_bit(monkeypatch):
     with pytest.raises(ValueError, match="no direction"):
         b._fused("flow", None, 0.1)
     assert np.array_equal(a._kf.x, b._kf.x)
+
+
+def test_output_is_the_keyword_built_estimate():
+    """Ekf.output builds NavEstimate positionally: field for field the keyword-built record."""
+    import dataclasses as dc
+
+    from autopilot.estimation.types import NavEstimate, TestRatios
+
+    ekf = Ekf(EkfParams())
+    sim = Sim(ekf, circle_scenario, seed=14)
+    for k in range(700):
+        sim.step()
+        if k % 50:
+            continue
+        out = ekf.output()
+        want = NavEstimate(**{f.name: getattr(out, f.name) for f in dc.fields(NavEstimate) if f.name != "test_ratios"},
+                           test_ratios=TestRatios(**ekf._ratios))
+        assert out == want
+        assert out.t_usec == ekf.t_usec and out.q == ekf._q and out.aligned == ekf.aligned
+        assert out.pos_ned == tuple(ekf._kf.x[m.I_P:m.I_P + 3].tolist())
+        assert out.gyro_bias == tuple(ekf._kf.x[m.I_BG:m.I_BG + 3].tolist())
+        assert out.target_vel_ne == tuple(ekf._kf.x[m.I_VT:m.I_VT + 2].tolist())
+        assert out.vel_ned == tuple(ekf._kf.x[m.I_V:m.I_V + 3].tolist()) and out.height == -ekf._kf.x[m.I_P + 2]
+        assert out.target_rel_ne == tuple(ekf._kf.x[m.I_R:m.I_R + 2].tolist())
+        assert out.accel_bias == (0.0, 0.0, ekf._kf.x[m.I_BAZ]) and out.rates == ekf._rates
+        roll, pitch, yaw, s_tilt, s_yaw, s_vel, s_h, s_t, _bg, healthy, age, valid = ekf._health()
+        assert (out.roll, out.pitch, out.yaw, out.std_attitude, out.std_yaw, out.std_vel, out.std_height,
+                out.std_target, out.healthy, out.target_valid) == (roll, pitch, yaw, s_tilt, s_yaw, s_vel, s_h, s_t,
+                                                                   healthy, valid)
+        assert out.target_age_s == age or (math.isinf(age) and math.isinf(out.target_age_s))
