@@ -34,6 +34,10 @@ class Mode(IntEnum):
     LAND = 4
 
 
+# the members as module constants, compared by identity on the per-sample path (the mode is
+# always a member): an IntEnum class attribute and its == cost ~0.15 us a test
+_STANDBY, _TAKEOFF, _LAND, _TRACK = Mode.STANDBY, Mode.TAKEOFF, Mode.LAND, Mode.TRACK
+
 PX4_MAIN_AUTO = 4
 # PX4 AUTO sub modes: READY 1, TAKEOFF 2, LOITER 3, LAND 6, FOLLOW_TARGET 8
 PX4_SUB_MODE = {Mode.STANDBY: 1, Mode.TAKEOFF: 2, Mode.HOLD: 3, Mode.LAND: 6, Mode.TRACK: 8}
@@ -227,7 +231,7 @@ class Commander:
     @property
     def in_air(self) -> bool:
         """Armed and flying (any mode but STANDBY)."""
-        return self.armed and self.mode != Mode.STANDBY
+        return self.armed and self.mode is not _STANDBY
 
     @property
     def landed_state(self) -> LandedState:
@@ -402,12 +406,13 @@ class Commander:
             return
 
         # completions reported by the navigator
-        if self.mode == Mode.TAKEOFF:
+        mode = self.mode
+        if mode is _TAKEOFF:
             if inp.takeoff_done:
                 self._enter(Mode.HOLD, f"take-off complete at {self.takeoff_height:.2f} m")
             elif t - self._mode_since >= cfg.takeoff_timeout:
                 self._enter(Mode.HOLD, "take-off timed out", Severity.WARNING)
-        elif self.mode == Mode.LAND and inp.touchdown:
+        elif mode is _LAND and inp.touchdown:
             self._set_armed(False, "touchdown")
             return
 
@@ -422,8 +427,8 @@ class Commander:
         if self._persisted("battery", low, t, cfg.fs_bat_tmo):
             self._failsafe_land("battery", f"battery low ({inp.battery_pct:.0f}%)")
 
-        # target lost in TRACK -> HOLD, then LAND after T2
-        if self.mode == Mode.TRACK:
+        # target lost in TRACK -> HOLD, then LAND after T2 (the mode as the failsafes above left it)
+        if self.mode is _TRACK:
             if inp.target_valid:
                 self._tgt_lost_since = None
             else:
