@@ -84,8 +84,12 @@ class DelayedCameraStack(InProcessStack):
             self._script()
 
 
-def flight(latency_ms: float, stamped: bool, seconds: float, seed: int) -> dict:
+def flight(latency_ms: float, stamped: bool, seconds: float, seed: int, servo_delay_s: float = 0.0) -> dict:
+    """One deterministic flight; ``servo_delay_s``: the actuator latency (SIM_SERVO_DELAY,
+    bench_servo_delay.py)."""
     stack = DelayedCameraStack(latency_ms, stamped, seed=seed)
+    if servo_delay_s:
+        stack.sim.params.set("SIM_SERVO_DELAY", servo_delay_s)
     try:
         t0 = time.perf_counter()
         stack.fly(seconds)
@@ -97,7 +101,7 @@ def flight(latency_ms: float, stamped: bool, seconds: float, seed: int) -> dict:
     return {"rms_m": math.sqrt(sum(e * e for e in err) / len(err)) if err else math.nan,
             "in_view_pct": 100.0 * stack.detected_track / max(stack.frames_track, 1),
             "accepted": c["target_accepted"], "rejected": c["target_rejected"], "late": c["target_late"],
-            "future": c["target_future"], "wall_s": wall}
+            "future": c["target_future"], "ticks": stack.sim.servo_delay_ticks, "wall_s": wall}
 
 
 def main() -> None:

@@ -28,17 +28,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from bench_sensors_camera import best_us  # noqa: E402  (the same best-of-repeats timer)
+
 STAGES = ("pose", "warp", "horizon+arrow", "noise+green", "contours", "blob+moments+LT")
-
-
-def best_us(fn, n: int, repeats: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best * 1e6
 
 
 def flight_stages(width: int, height: int, seconds: float, evict_mb: float):

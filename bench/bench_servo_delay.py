@@ -14,32 +14,20 @@ its ratio to no delay. Figures only.
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_camera_delay import DelayedCameraStack  # noqa: E402
+import bench_camera_delay  # noqa: E402
 
 
 def flight(delay_ms: float, seconds: float, seed: int, camera_latency_ms: float = 0.0) -> dict:
-    stack = DelayedCameraStack(camera_latency_ms, True, seed=seed)
-    stack.sim.params.set("SIM_SERVO_DELAY", delay_ms * 1e-3)
-    try:
-        t0 = time.perf_counter()
-        stack.fly(seconds)
-        wall = time.perf_counter() - t0
-    finally:
-        stack.close()
-    err = stack.track_err
-    return {"rms_m": math.sqrt(sum(e * e for e in err) / len(err)) if err else math.nan,
-            "in_view_pct": 100.0 * stack.detected_track / max(stack.frames_track, 1),
-            "ticks": stack.sim.servo_delay_ticks, "wall_s": wall}
+    """bench_camera_delay's deterministic flight (capture-stamped camera) with the actuator latency."""
+    return bench_camera_delay.flight(camera_latency_ms, True, seconds, seed, servo_delay_s=delay_ms * 1e-3)
 
 
 def main() -> None:

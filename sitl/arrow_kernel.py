@@ -26,6 +26,23 @@ from mavio.jit import njit
 __all__ = ["KERNEL", "KERNEL4", "OUTLINE", "warm"]
 
 
+def _blend(frame, row, col, q, target):
+    """One pixel of ``frame`` (uint8 BGR, in place) blended towards ``target`` (three float32)
+    with the coverage q / 255 (q: the block average, 1..255): p + (t - p) * cover, + 0.5,
+    clipped, truncated, in float32 as the numpy form computes it."""
+    cover = np.float32(q) * np.float32(1.0 / 255.0)
+    for k in range(3):
+        p = np.float32(frame[row, col, k])
+        blend = np.float32(target[k] - p) * cover
+        p = np.float32(p + blend)
+        p = np.float32(p + np.float32(0.5))
+        if p < np.float32(0.0):
+            p = np.float32(0.0)
+        elif p > np.float32(255.0):
+            p = np.float32(255.0)
+        frame[row, col, k] = np.uint8(int(p))   # truncates, as numpy's cast does
+
+
 def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
     """Blend (tb, tg, tr) into ``frame[y0:, x0:]`` (uint8 BGR, in place) with the coverage of
     each ss x ss block of ``mask`` (uint8, 255 = inside)."""
@@ -34,10 +51,6 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
     w = mw // ss
     area = ss * ss
     half = area // 2
-    inv255 = np.float32(1.0 / 255.0)
-    half32 = np.float32(0.5)
-    lo = np.float32(0.0)
-    hi = np.float32(255.0)
     target = (np.float32(tb), np.float32(tg), np.float32(tr))
     for r in range(h):
         for c in range(w):
@@ -53,17 +66,7 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
                 # no coverage: p + (t - p) * 0 + 0.5 truncates back to p, so the blend below
                 # would leave the pixel as it is (most of a turned arrow's box is empty)
                 continue
-            cover = np.float32(q) * inv255
-            for k in range(3):
-                p = np.float32(frame[y0 + r, x0 + c, k])
-                blend = np.float32(target[k] - p) * cover
-                p = np.float32(p + blend)
-                p = np.float32(p + half32)
-                if p < lo:
-                    p = lo
-                elif p > hi:
-                    p = hi
-                frame[y0 + r, x0 + c, k] = np.uint8(int(p))   # truncates, as numpy's cast does
+            _blend(frame, y0 + r, x0 + c, q, target)
 
 
 def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
@@ -75,10 +78,6 @@ def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
     w = words.shape[1]
     full = np.uint32(0xFFFFFFFF)
     one = np.uint32(1)
-    inv255 = np.float32(1.0 / 255.0)
-    half32 = np.float32(0.5)
-    lo = np.float32(0.0)
-    hi = np.float32(255.0)
     target = (np.float32(tb), np.float32(tg), np.float32(tr))
     for r in range(h):
         for c in range(w):
@@ -97,17 +96,7 @@ def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
             rem = s - q * 16
             if rem > 8 or (rem == 8 and (q & 1) == 1):
                 q += 1                      # round half to even, as cvRound
-            cover = np.float32(q) * inv255
-            for k in range(3):
-                p = np.float32(frame[y0 + r, x0 + c, k])
-                blend = np.float32(target[k] - p) * cover
-                p = np.float32(p + blend)
-                p = np.float32(p + half32)
-                if p < lo:
-                    p = lo
-                elif p > hi:
-                    p = hi
-                frame[y0 + r, x0 + c, k] = np.uint8(int(p))   # truncates, as numpy's cast does
+            _blend(frame, y0 + r, x0 + c, q, target)
 
 
 def _outline(poly, tn, te, td, ch, sh, length, pn, pe, pd, r00, r01, r02, r10, r11, r12, r20, r21, r22,
@@ -171,6 +160,8 @@ def _compile(fn):
     return None if jit is None else jit(fn)
 
 
+# the pixel blend first: the two coverage kernels call it through this module global
+_blend = _compile(_blend) or _blend
 KERNEL = _compile(_cover_and_blend)
 OUTLINE = _compile(_outline)
 KERNEL4 = _compile(_cover_and_blend4)

@@ -203,21 +203,8 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
     if not ratio <= 1.0:
         return 0, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
     # Ekf._fused: fold the attitude error into the quaternion (left-multiplied) and zero it
-    ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
-    if ex != 0.0 or ey != 0.0 or ez != 0.0:
-        aw, ax, ay, az = _rotvec_quat(ex, ey, ez)
-        w = aw * qw - ax * qx - ay * qy - az * qz
-        wx = aw * qx + ax * qw + ay * qz - az * qy
-        wy = aw * qy - ax * qz + ay * qw + az * qx
-        wz = aw * qz + ax * qy - ay * qx + az * qw
-        n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
-        if not n > 0.0 or not math.isfinite(n):
-            return 2, ratio, s, y, r_var, meas, yaw, w, wx, wy, wz
-        if w < 0.0:
-            n = -n
-        qw, qx, qy, qz = w / n, wx / n, wy / n, wz / n
-        x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
-    return 1, ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
+    code, qw, qx, qy, qz = fold(x, qw, qx, qy, qz)
+    return (2 if code == 2 else 1), ratio, s, y, r_var, meas, yaw, qw, qx, qy, qz
 
 
 def range_update(P, x, h, qw, qx, qy, qz, distance, r_var, g2):
@@ -324,21 +311,8 @@ def course(P, x, h, cw, cx, cy, cz, qw, qx, qy, qz, rel_heading, r_var, g2):
     ratio, s = fuse_scalar(P, x, h, r_var, y, g2)
     if not ratio <= 1.0:
         return 0, ratio, s, y, qw, qx, qy, qz
-    ex, ey, ez = x[I_TH], x[I_TH + 1], x[I_TH + 2]
-    if ex != 0.0 or ey != 0.0 or ez != 0.0:
-        aw, ax, ay, az = _rotvec_quat(ex, ey, ez)
-        w = aw * qw - ax * qx - ay * qy - az * qz
-        wx = aw * qx + ax * qw + ay * qz - az * qy
-        wy = aw * qy - ax * qz + ay * qw + az * qx
-        wz = aw * qz + ax * qy - ay * qx + az * qw
-        n = math.sqrt(w * w + wx * wx + wy * wy + wz * wz)
-        if not n > 0.0 or not math.isfinite(n):
-            return 2, ratio, s, y, w, wx, wy, wz
-        if w < 0.0:
-            n = -n
-        qw, qx, qy, qz = w / n, wx / n, wy / n, wz / n
-        x[I_TH] = x[I_TH + 1] = x[I_TH + 2] = 0.0
-    return 1, ratio, s, y, qw, qx, qy, qz
+    code, qw, qx, qy, qz = fold(x, qw, qx, qy, qz)
+    return (2 if code == 2 else 1), ratio, s, y, qw, qx, qy, qz
 
 
 def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
@@ -532,9 +506,9 @@ def _warm_up(kernels) -> None:
                        0.0, 0.01, 0.0, 0.0, 1.0, 1.6e-5, 1.6e-3, 25.0)
 
 
-# the helpers first: mag() and health() call them through these module globals
+# the helpers first: mag(), course() and health() call them through these module globals
 _KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
-                                            "fuse_vector", "_los_row"),
+                                            "fuse_vector", "_los_row", "fold"),
                         entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold",
                                  "range_update", "flow_update"),
                         sample=_warm_up, cache=True)

@@ -12,18 +12,11 @@ import pytest
 from autopilot.estimation import Ekf, EkfParams, ekf_kernels
 from autopilot.estimation import ekf_model as m
 
+from .test_aiding_kernels import _same      # the two filters' whole state, bit for bit
 from .test_ekf import Sim, circle_scenario
 
 KERNELS = ekf_kernels._compile()      # this module's own handle
 pytestmark = pytest.mark.skipif(KERNELS is None, reason="numba not available")
-
-
-def _same(a: Ekf, b: Ekf) -> None:
-    assert np.array_equal(a._kf.x, b._kf.x) and np.array_equal(a._kf.P, b._kf.P)
-    assert a._q == b._q and a.counters == b.counters and a._ratios == b._ratios
-    assert a._reject_since == b._reject_since
-    assert float(a._kf.S[0, 0]) == float(b._kf.S[0, 0]) and float(a._kf.y[0]) == float(b._kf.y[0])
-    assert np.array_equal(a._H[1], b._H[1]) and np.array_equal(a._Rm[1], b._Rm[1])
 
 
 def test_the_compiled_course_update_is_the_python_one_bit_for_bit(monkeypatch):

@@ -16,6 +16,7 @@ import pytest
 from groundstation.client import LAZY_TYPES, MavClient
 from mavio import signing as msigning
 from mavio.link import Link, mavlink
+from mavio.ports import free_udp_port
 from mavio.tlog import TlogWriter, read_tlog
 
 
@@ -167,7 +168,7 @@ def test_background_reader_is_sched_batch_and_the_caller_is_not():
 
 
 def test_receive_buffer_and_kernel_drops_are_counted():
-    link = Link(f"udpin:127.0.0.1:{_free_port()}", system=255, component=190)
+    link = Link(f"udpin:127.0.0.1:{free_udp_port()}", system=255, component=190)
     try:
         assert link.rx_drops() == 0
         given = link.set_rcvbuf(4096)        # small: the kernel's minimum-ish
@@ -185,11 +186,3 @@ def test_receive_buffer_and_kernel_drops_are_counted():
         assert link.set_rcvbuf(1 << 20) > given
     finally:
         link.close()
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port

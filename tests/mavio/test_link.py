@@ -7,15 +7,8 @@ import time
 import pytest
 
 from mavio.link import LinkError, PortInUseError, open_link, parse_url
+from mavio.ports import free_udp_port
 from mavio.tlog import TlogWriter, read_tlog
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _recv_types(link, want, timeout=1.0):
@@ -41,7 +34,7 @@ def test_parse_url_forms():
 
 
 def test_taken_port_is_refused_even_against_reuseaddr_peers():
-    port = _free_port()
+    port = free_udp_port()
     first = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1)
     try:
         with pytest.raises(PortInUseError, match=str(port)):
@@ -57,7 +50,7 @@ def test_taken_port_is_refused_even_against_reuseaddr_peers():
 
 
 def test_udpin_serves_only_clients_that_sent_valid_frames_and_forgets_silent_ones():
-    port = _free_port()
+    port = free_udp_port()
     server = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1, client_timeout=0.3)
     client = open_link(f"udpout:127.0.0.1:{port}", system=255, component=190)
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -77,7 +70,7 @@ def test_udpin_serves_only_clients_that_sent_valid_frames_and_forgets_silent_one
 
 
 def test_single_client_mode_follows_the_latest_sender():
-    port = _free_port()
+    port = free_udp_port()
     server = open_link(f"udpin:127.0.0.1:{port}", system=200, component=1, max_clients=1)
     a = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
     b = open_link(f"udpout:127.0.0.1:{port}", system=1, component=1)
@@ -93,7 +86,7 @@ def test_single_client_mode_follows_the_latest_sender():
 
 
 def test_hostile_bytes_never_raise_and_are_counted():
-    port = _free_port()
+    port = free_udp_port()
     server = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1)
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -120,7 +113,7 @@ def test_hostile_bytes_never_raise_and_are_counted():
 
 def test_tlog_has_every_frame_in_order_with_big_endian_stamps(tmp_path):
     path = tmp_path / "x.tlog"
-    port = _free_port()
+    port = free_udp_port()
     tlog = TlogWriter(str(path))
     server = open_link(f"udpin:127.0.0.1:{port}", system=1, component=1)
     client = open_link(f"udpout:127.0.0.1:{port}", system=255, component=190, tlog=tlog)
