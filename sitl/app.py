@@ -156,6 +156,10 @@ class Runner:
         self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
         self._t_wake: float | None = None
         self._sent = None                        # lockstep: the latest sample sent (a resend's)
+        # free-running: the pacer of the current autopilot, and the slips of the ones before it
+        self.pacer: FreeRunPacer | None = None
+        self.slips = 0
+        self.slipped_s = 0.0
         self._ready: deque = deque()             # samples built ahead of the echo, not yet sent
         # the pipelined lockstep (an actuator latency): the next tick's compute, all ticks and those
         # with a frame, and how often the echo had come before it was done (printed on exit)
@@ -437,11 +441,14 @@ class Runner:
         while not self.stop:
             if not ap.heard:
                 self._wait_for_autopilot()
-                pacer = None
+                if pacer is not None:            # its slips stay in the books
+                    self.slips += pacer.slips
+                    self.slipped_s += pacer.slipped_s
+                pacer = self.pacer = None
                 continue
             now = clock()
             if pacer is None:
-                pacer = FreeRunPacer(self.speed, now, sim.time_s)
+                pacer = self.pacer = FreeRunPacer(self.speed, now, sim.time_s)
                 self._last_echo_wall = now
             wait = pacer.wait_time(sim.time_s, now)
             if wait > 0.0:
@@ -449,12 +456,18 @@ class Runner:
                 self._autopilot_messages()
                 self._poll_control()
                 continue
+            t0 = perf_counter()
             out = sim.sample()
+            t1 = perf_counter()
             ap.send_tick(out)
             if self.ctl.has_clients or self.saver is not None:
                 self._send_control(out)
             self._autopilot_messages()
+            t2 = perf_counter()
             sim.advance(ap.controls, ap.armed)
+            self.cost_physics += perf_counter() - t2
+            self.cost_link += t2 - t1
+            self.cost_sample += t1 - t0
             self._tick += 1
             if self._tick % CONTROL_POLL_TICKS == 0:
                 self._poll_control()
@@ -733,6 +746,12 @@ def main(argv: list[str] | None = None) -> int:
         sim_s = sim.time_s
         _log(f"stopped at {sim_s:.3f} s simulated in {wall:.1f} s wall since the autopilot came "
              f"({sim_s / wall:.1f}x real time), {runner.lockstep.resends} resends")
+        if args.speed is not None:
+            p = runner.pacer
+            slips = runner.slips + (p.slips if p is not None else 0)
+            slipped = runner.slipped_s + (p.slipped_s if p is not None else 0.0)
+            _log(f"free-running pacer: {slips} slips, {slipped:.3f} s of wall time given up (the clock fell "
+                 f"behind by more than its catch-up and went on from there: docs/sitl.md)")
         _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB; "
              f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came "
              f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)")

@@ -92,7 +92,7 @@ class FreeRunPacer:
     Gazebo and ArduPilot's SITL slip the same way (a real-time factor below 1), never burst.
     """
 
-    __slots__ = ("speed", "max_lag", "_wall0", "_sim0")
+    __slots__ = ("speed", "max_lag", "_wall0", "_sim0", "slips", "slipped_s")
 
     def __init__(self, speed: float, wall_start: float, sim_start: float = 0.0, max_catch_up: float = 0.02):
         if not speed > 0.0:
@@ -103,6 +103,8 @@ class FreeRunPacer:
         self.max_lag = float(max_catch_up) / self.speed      # in wall seconds
         self._wall0 = wall_start
         self._sim0 = sim_start
+        self.slips = 0            # re-basings, and the wall seconds they gave up (the clock's lost time)
+        self.slipped_s = 0.0
 
     def due(self, sim_time: float) -> float:
         """Wall time at which simulated time ``sim_time`` [s] is due."""
@@ -113,5 +115,7 @@ class FreeRunPacer:
         wait = self.due(sim_time) - now
         if wait < -self.max_lag:
             self._wall0, self._sim0 = now, sim_time
+            self.slips += 1
+            self.slipped_s -= wait
             return 0.0
         return wait

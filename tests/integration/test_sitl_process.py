@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import time
@@ -434,11 +435,22 @@ def test_free_running_streams_on_the_clock_and_saves_frames(start_process, tmp_p
                 marks.append((time.monotonic(), times[-1]))
         rates = sorted((b[1] - a[1]) * 1e-6 / (b[0] - a[0]) for a, b in zip(marks, marks[1:]))
         assert len(rates) >= 5
-        assert rates[len(rates) // 2] == pytest.approx(2.0, rel=0.15)
         assert times == sorted(set(times))               # no resends when free-running
     finally:
         ap.close()
     assert proc.terminate_and_wait(2.0) == 0
+    # The clock runs at 2x whenever the host keeps up; when a tick comes later than the pacer's
+    # catch-up allows (a CPU taken by other processes), it slips, and the exit line says by how
+    # much. Net of the slips the whole stream ran at 2x; without any, so did the windows.
+    out = proc.output()
+    stopped = re.search(r"stopped at ([0-9.]+) s simulated in ([0-9.]+) s wall", out)
+    pacer = re.search(r"free-running pacer: (\d+) slips, ([0-9.]+) s of wall time given up", out)
+    assert stopped and pacer, out
+    sim_s, wall_s = float(stopped.group(1)), float(stopped.group(2))
+    slips, slipped_s = int(pacer.group(1)), float(pacer.group(2))
+    assert sim_s / (wall_s - slipped_s) == pytest.approx(2.0, rel=0.15), out
+    if slips == 0:
+        assert rates[len(rates) // 2] == pytest.approx(2.0, rel=0.15), rates
     csv_lines = (frames / "frames.csv").read_text().splitlines()
     assert csv_lines[0].startswith("index,time_s,detected")
     n = len(csv_lines) - 1

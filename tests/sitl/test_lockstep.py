@@ -51,8 +51,12 @@ def test_free_run_pacer_maps_sim_time_to_wall_time_and_rebases_when_far_behind()
     assert p.wait_time(1.0, now=100.2) == pytest.approx(0.3)
     assert p.wait_time(1.0, now=100.505) == pytest.approx(-0.005)   # 10 ms of sim time late: catch up
     assert p.due(2.0) == pytest.approx(101.0)                       # (not re-based)
+    assert (p.slips, p.slipped_s) == (0, 0.0)
     assert p.wait_time(1.0, now=100.52) == 0.0                      # 40 ms of sim time late: re-based at now
     assert p.due(2.0) == pytest.approx(101.02)
+    assert p.slips == 1 and p.slipped_s == pytest.approx(0.02)      # the 20 ms of wall time given up
+    assert p.wait_time(1.5, now=100.80) == 0.0                      # 0.03 s of wall time late again
+    assert p.slips == 2 and p.slipped_s == pytest.approx(0.05)
     with pytest.raises(ValueError):
         FreeRunPacer(0.0, 0.0)
     with pytest.raises(ValueError):
