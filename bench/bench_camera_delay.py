@@ -19,15 +19,17 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+if not os.environ.get("PYTHONPATH"):     # a PYTHONPATH names the tree to measure (stack_inprocess.py)
+    sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from stack_inprocess import InProcessStack  # noqa: E402
+from stack_inprocess import InProcessStack, measured_tree  # noqa: E402
 
 
 class DelayedCameraStack(InProcessStack):
@@ -111,6 +113,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds of TRACK")
     ap.add_argument("--seed", type=int, nargs="+", default=[1])
     args = ap.parse_args()
+    print(f"measuring the tree of {measured_tree()}")
     print(f"{'delay':>9} {'mode':>5} {'seed':>4} {'RMS m':>8} {'in view %':>9} {'accepted':>8} {'rejected':>8} "
           f"{'late':>5} {'future':>6}")
     for latency in args.latency_ms:

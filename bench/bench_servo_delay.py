@@ -14,12 +14,14 @@ its ratio to no delay. Figures only.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+if not os.environ.get("PYTHONPATH"):     # a PYTHONPATH names the tree to measure (stack_inprocess.py)
+    sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import bench_camera_delay  # noqa: E402
@@ -37,6 +39,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=25.0, help="simulated seconds of TRACK")
     ap.add_argument("--camera-latency-ms", type=float, default=0.0)
     args = ap.parse_args()
+    print(f"measuring the tree of {bench_camera_delay.measured_tree()}")
     print(f"{'delay':>8} {'ticks':>5} {'seed':>4} {'RMS m':>8} {'in view %':>9}")
     means = {}
     for delay in args.delay_ms:

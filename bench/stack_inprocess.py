@@ -23,9 +23,20 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+if not os.environ.get("PYTHONPATH"):
+    # this tree's code; a PYTHONPATH names the tree to measure (an A/B: PYTHONPATH=/tmp/base
+    # python bench/stack_inprocess.py): inserting this tree first would measure this one instead
+    sys.path.insert(0, str(ROOT))
 
 NAN = math.nan
+
+
+def measured_tree() -> str:
+    """The tree whose sitl and autopilot this process imports (printed first, for A/Bs)."""
+    import autopilot
+    import sitl
+
+    return f"sitl {Path(sitl.__file__).resolve().parent.parent}, autopilot {Path(autopilot.__file__).resolve().parent.parent}"
 
 
 from mavio.ports import free_udp_ports as _free_ports  # noqa: E402  # loopback UDP ports free now
@@ -277,6 +288,7 @@ def main() -> None:
     ap.add_argument("--parts", action="store_true",
                     help="the lone HIL_SENSOR sample's receive-to-send split by part (wraps eight calls)")
     args = ap.parse_args()
+    print(f"measuring the tree of {measured_tree()}")
     stack = InProcessStack(signed=args.signed, evict_mb=args.evict_mb)
     by_kind = _split_by_kind(stack.ap) if args.by_kind else None
     by_part = _split_by_part(stack.ap) if args.parts else None
