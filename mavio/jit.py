@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["njit", "NO_NUMBA_ENV", "KernelSet"]
+__all__ = ["njit", "NO_NUMBA_ENV", "KernelSet", "entry_point"]
 
 NO_NUMBA_ENV = "QUADTRACK_NO_NUMBA"
 
@@ -72,3 +72,14 @@ class KernelSet:
             return False
         self._sample(kernels)
         return True
+
+
+def entry_point(dispatcher):
+    """numba's compiled entry point of a dispatcher that has exactly one signature (a call then
+    skips the dispatcher's type resolution of its arguments: ~0.2-1 us on the lockstep's hot
+    calls), else the dispatcher itself (several signatures, none yet, or a plain function
+    without numba). Call it after the first call has compiled the signature."""
+    overloads = getattr(dispatcher, "overloads", None)
+    if overloads is not None and len(overloads) == 1:
+        return next(iter(overloads.values())).entry_point
+    return dispatcher

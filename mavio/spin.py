@@ -47,6 +47,8 @@ import os
 import select
 import time
 
+from mavio.args import number_arg
+
 __all__ = ["SpinWait"]
 
 _sched_yield = getattr(os, "sched_yield", None) or (lambda: None)
@@ -232,14 +234,5 @@ class SpinWait:
         self._contended = 0
 
 
-def parse_spin_us(text: str) -> float:
-    """argparse type of both programs' ``--spin-us``: a cap in microseconds, 0..10000 (0: block)."""
-    import argparse
-    import math
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--spin-us needs a number of microseconds, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 10000.0):
-        raise argparse.ArgumentTypeError(f"--spin-us must be in [0, 10000], got {text!r}")
-    return v
+# argparse type of both programs' ``--spin-us``: a cap in microseconds, 0..10000 (0: block)
+parse_spin_us = number_arg("--spin-us", 0.0, 10000.0, unit="us")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import os
 import select
 import signal
@@ -21,6 +20,7 @@ from collections import deque
 from pathlib import Path
 from time import perf_counter, perf_counter_ns
 
+from mavio.args import number_arg
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait, parse_spin_us
@@ -491,36 +491,6 @@ def _peak_rss_mb() -> float:
     return peak_rss_mb()     # this program's own (ru_maxrss keeps a parent's across exec)
 
 
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--speed needs a number > 0, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 < v <= 1000.0):
-        raise argparse.ArgumentTypeError(f"--speed must be in (0, 1000], got {text!r}")
-    return v
-
-
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--physics-rate needs a number in Hz, got {text!r}") from None
-    if not (math.isfinite(v) and 100.0 <= v <= 20000.0):
-        raise argparse.ArgumentTypeError(f"--physics-rate must be in [100, 20000] Hz, got {text!r}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed needs a whole number, got {text!r}") from None
-    if not 0 <= v <= 16777216:
-        raise argparse.ArgumentTypeError(f"--seed must be in [0, 16777216], got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="quad-sitl", description="quadtrack simulator: the world, over MAVLink.")
     ap.add_argument("--vehicle", metavar="FILE", help="vehicle file (default: the packaged plus100g.toml)")
@@ -531,27 +501,27 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"simulation-control link for ground stations (default {DEFAULT_CONTROL})")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="lockstep with the autopilot (the default)")
-    mode.add_argument("--speed", type=_speed, metavar="N", help="free-running at N x wall time (1 = real time)")
-    ap.add_argument("--seed", type=_seed, default=None, help="seed of every noise generator (default SIM_SEED = 0)")
+    mode.add_argument("--speed", type=number_arg("--speed", 0.0, 1000.0, open_low=True), metavar="N", help="free-running at N x wall time (1 = real time)")
+    ap.add_argument("--seed", type=number_arg("--seed", 0, 16777216, whole=True), default=None, help="seed of every noise generator (default SIM_SEED = 0)")
     ap.add_argument("--save-frames", metavar="DIR", help="write frame_000123.png per frame and frames.csv")
-    ap.add_argument("--physics-rate", type=_rate, metavar="HZ", help="physics rate (default: the world file's)")
+    ap.add_argument("--physics-rate", type=number_arg("--physics-rate", 100.0, 20000.0, unit="Hz"), metavar="HZ", help="physics rate (default: the world file's)")
     ap.add_argument("--spin-us", type=parse_spin_us, default=os.environ.get(SPIN_ENV, str(DEFAULT_SPIN_US)), metavar="US",
                     help="lockstep: spin for the echo at most this long before blocking; the budget adapts "
                          "to the hand-off times and backs off when spinning does not pay (mavio.spin; default "
                          f"{DEFAULT_SPIN_US:g}, or ${SPIN_ENV})")
-    ap.add_argument("--camera-latency-ms", type=_latency, metavar="MS", default=os.environ.get(CAMERA_LATENCY_ENV),
+    ap.add_argument("--camera-latency-ms", type=number_arg("--camera-latency-ms", 0.0, 200.0, unit="ms"), metavar="MS", default=os.environ.get(CAMERA_LATENCY_ENV),
                     help="the camera's latency, capture to LANDING_TARGET (stamped with the capture time): sets "
                          "SIM_CAM_LAT_MS at start (default: the vehicle file's [camera] latency_ms, or "
                          f"${CAMERA_LATENCY_ENV}); lockstep renders the frame meanwhile, while waiting for the echo")
     ap.add_argument("--camera-sync", action="store_true", default=os.environ.get(CAMERA_SYNC_ENV, "") == "1",
                     help="lockstep: no camera work while waiting for the echo, each frame finished at its publish "
                          f"tick (the same flight; for comparison; or ${CAMERA_SYNC_ENV}=1)")
-    ap.add_argument("--servo-delay", type=_servo_delay, metavar="S", default=os.environ.get(SERVO_DELAY_ENV),
+    ap.add_argument("--servo-delay", type=number_arg("--servo-delay", 0.0, 0.1, unit="s"), metavar="S", default=os.environ.get(SERVO_DELAY_ENV),
                     help="the actuator latency: a command drives the motors this many seconds (whole IMU periods) "
                          "after the sample it answers; sets SIM_SERVO_DELAY at start (default: the vehicle file's "
                          f"[esc] delay_s, or ${SERVO_DELAY_ENV}); lockstep with >= one period computes the next "
                          "tick while the autopilot computes")
-    ap.add_argument("--copies-batch", type=_copies_batch, default=os.environ.get(COPIES_BATCH_ENV, "1"), metavar="N",
+    ap.add_argument("--copies-batch", type=number_arg("--copies-batch", 1, 32, unit="ticks", whole=True), default=os.environ.get(COPIES_BATCH_ENV, "1"), metavar="N",
                     help="lockstep: the ground stations' truth and frame copies of up to N ticks in one datagram "
                          "(fewer wake-ups of the ground stations; anything else the control link sends, a stall "
                          f"or the exit send them first; default 1: one datagram a tick, or ${COPIES_BATCH_ENV})")
@@ -566,52 +536,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "HIGHRES_IMU, ATTITUDE_QUATERNION, OPTICAL_FLOW_RAD, DISTANCE_SENSOR, takes "
                          "SET_ATTITUDE_TARGET and closes the attitude and rate loops (free-running; "
                          "docs/hardware.md)")
-    ap.add_argument("--board-heading", type=_heading, default=0.0, metavar="DEG",
+    ap.add_argument("--board-heading", type=number_arg("--board-heading", -180.0, 180.0, unit="degrees"), default=0.0, metavar="DEG",
                     help="--board: the board's heading minus the true heading (its declination setting)")
     ap.add_argument("--camera-out", metavar="URL",
                     help="--board: send each frame's LANDING_TARGET there as the camera node (system 1, "
                          "component 100) would, e.g. udpout:127.0.0.1:14580")
     return ap
-
-
-def _latency(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--camera-latency-ms needs milliseconds, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 200.0):
-        raise argparse.ArgumentTypeError(f"--camera-latency-ms must be in [0, 200], got {text!r}")
-    return v
-
-
-def _servo_delay(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--servo-delay needs seconds, got {text!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 0.1):
-        raise argparse.ArgumentTypeError(f"--servo-delay must be in [0, 0.1] s, got {text!r}")
-    return v
-
-
-def _copies_batch(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--copies-batch needs a whole number of ticks, got {text!r}") from None
-    if not 1 <= v <= 32:
-        raise argparse.ArgumentTypeError(f"--copies-batch must be in [1, 32], got {text!r}")
-    return v
-
-
-def _heading(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--board-heading needs degrees, got {text!r}") from None
-    if not (math.isfinite(v) and -180.0 <= v <= 180.0):
-        raise argparse.ArgumentTypeError(f"--board-heading must be in [-180, 180] degrees, got {text!r}")
-    return v
 
 
 def main(argv: list[str] | None = None) -> int:

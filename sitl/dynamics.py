@@ -101,6 +101,8 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from mavio.jit import entry_point
+
 __all__ = [
     "RotorConfig", "AirframeConfig", "Multirotor", "GRAVITY",
     "hover_omega", "command_for_omega", "omega_for_command",
@@ -450,9 +452,7 @@ class Multirotor:
                    float(voltage_ratio))
             # numba's compiled entry point for the one signature used here skips the
             # dispatcher's type resolution of 12 arguments on every later call
-            overloads = getattr(kernel, "overloads", None)
-            if overloads is not None and len(overloads) == 1:
-                self._kentry = next(iter(overloads.values())).entry_point
+            self._kentry = entry_point(kernel)
         else:
             entry(st, w, cmd, sc, self._kc[0], self._kc[1], int(steps), float(dt), float(wn), float(we), float(wd),
                   float(voltage_ratio))

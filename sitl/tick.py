@@ -13,21 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavio.jit import entry_point
 from sitl import tick_kernel as tk
 from sitl.sensors.failure import Failure
 
 __all__ = ["CompiledTick"]
 
 _NONE = Failure.NONE
-
-
-def _entry(dispatcher):
-    """numba's compiled entry point of a dispatcher with one signature (skips the per-call type
-    resolution of its arguments), else the dispatcher itself (a plain function without numba)."""
-    overloads = getattr(dispatcher, "overloads", None)
-    if overloads is not None and len(overloads) == 1:
-        return next(iter(overloads.values())).entry_point
-    return dispatcher
 
 
 class CompiledTick:
@@ -87,7 +79,7 @@ class CompiledTick:
             st, w, self._raw, n, bool(armed), self._cmd, self._scales, self._kc, self._arms, self.substeps,
             self.physics_dt, float(wn), float(we), float(wd), B, self._BC, self._ocv, self.imu_dt)
         if self._period_fast is False:
-            self._period_fast = _entry(self._period)
+            self._period_fast = entry_point(self._period)
         if status != tk.OK:
             return False
         dyn.kernel_unpack()
@@ -124,7 +116,7 @@ class CompiledTick:
         status = (self._sense_fast or self._sense)(st, self.imu_dt, I, self._IC, ibuf, ii, self._MV, M, mbuf, mi,
                                                    self._O)
         if self._sense_fast is False:
-            self._sense_fast = _entry(self._sense)
+            self._sense_fast = entry_point(self._sense)
         if status != tk.OK:
             imu._sync()
             mag._sync()

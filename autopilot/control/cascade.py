@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 import struct
 
+from mavio.jit import entry_point
+
 from . import kernels as _k
 from .altitude import AltitudeControl
 from .attitude import AttitudeControl
@@ -93,16 +95,6 @@ def _finite_inner(dt, q4, rates) -> bool:
     qw, qx, qy, qz = q4
     p, q, r = rates
     return (qw - qw) + (qx - qx) + (qy - qy) + (qz - qz) + (p - p) + (q - q) + (r - r) == 0.0
-
-
-def _entry(dispatcher):
-    """numba's compiled entry point of a dispatcher with one signature (it skips the per-call
-    type resolution of the nine arguments: the inner step runs before the send), else the
-    dispatcher itself (sitl/tick.py does the same)."""
-    overloads = getattr(dispatcher, "overloads", None)
-    if overloads is not None and len(overloads) == 1:
-        return next(iter(overloads.values())).entry_point
-    return dispatcher
 
 
 class Cascade:
@@ -300,7 +292,7 @@ class Cascade:
         entry = self._k_inner_entry
         if entry is None:
             self._k_inner(self._S, self._G, self._C, rf, pf, yf, pairs, self._IN, OUT)
-            self._k_inner_entry = _entry(self._k_inner)
+            self._k_inner_entry = entry_point(self._k_inner)   # the inner step runs before the send
         else:
             entry(self._S, self._G, self._C, rf, pf, yf, pairs, self._IN, OUT)
         motors = tuple(OUT[_k.O_MOTORS:].tolist())
