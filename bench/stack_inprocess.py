@@ -224,17 +224,29 @@ _PARTS = (("sim", "recv", "receive + decode"), ("gate", "imu", "input gate"),
           ("commander", "update", "commander"), ("navigator", "setpoint", "navigator"),
           ("cascade", "command", "cascade"), ("cascade", "inner_step", "cascade inner step"),
           ("sim", "send_actuators", "send"))
+# the camera sample's (run whole before its send): its own parts, nested ones said so ("of it")
+_CAMERA_PARTS = (("pending", "message", "LANDING_TARGET unpack"), ("gate", "target", "camera: input gate"),
+                 ("ekf", "predict", "predict (state + covariance)"), ("ekf", "predict_covariance", "  of it: covariance"),
+                 ("ekf", "update_target", "update_target"), ("ekf", "_fused", "  of it: _fused (line of sight)"),
+                 ("ekf", "_fuse_target_course", "  of it: the course"), ("ekf", "_attitude_at", "  of it: the history"),
+                 ("ap", "_fuse_camera", "_fuse_camera"), ("ap", "_decide", "commander + navigator"))
 
 
-def _split_by_part(ap) -> dict[str, list[int]]:
-    """Wraps the lone sample's parts (each call timed in thread CPU, ~0.3-0.5 us of timer a part
-    included): each sample whose datagram was the HIL_SENSOR alone files its parts' times and
-    its receive-to-send. Scratch-grade: the wrappers cost what they measure, so read the split."""
+def _split_by_part(ap) -> dict[str, dict[str, list[int]]]:
+    """Wraps the lone and the camera samples' parts (each call timed in thread CPU, ~0.3-0.5 us of
+    timer a part included): each sample whose datagram was the HIL_SENSOR alone, or carried a
+    LANDING_TARGET, files its parts' times before its send and its receive-to-send, by kind.
+    Scratch-grade: the wrappers cost what they measure, so read the split."""
+    from mavio import fastparse
+
     tt = time.thread_time_ns
-    parts: dict[str, list[int]] = {label: [] for _, _, label in _PARTS}
-    parts["receive-to-send"] = []
+    labels = {"HIL_SENSOR alone": [label for _, _, label in _PARTS],
+              "a camera frame": [label for _, _, label in _PARTS + _CAMERA_PARTS]}
+    parts: dict[str, dict[str, list[int]]] = {k: {label: [] for label in v} for k, v in labels.items()}
+    for v in parts.values():
+        v["receive-to-send"] = []
     current: dict[str, int] = {}
-    lone = [False]
+    kind = [None]
     sent = [False]      # after the send (the commander, navigator, outer loops in flight): not filed
 
     def timed(obj, name, label):
@@ -244,27 +256,37 @@ def _split_by_part(ap) -> dict[str, list[int]]:
             t0 = tt()
             r = f(*a, **k)
             if label == "receive + decode":
-                lone[0] = len(r) == 1 and r[0].get_type() == "HIL_SENSOR"
+                names = [m.get_type() for m in r]
+                kind[0] = ("HIL_SENSOR alone" if names == ["HIL_SENSOR"] else
+                           "a camera frame" if "LANDING_TARGET" in names else None)
                 sent[0] = False
             if not sent[0]:
                 current[label] = current.get(label, 0) + tt() - t0
             return r
         setattr(obj, name, call)
+        return f
 
-    for owner, name, label in _PARTS:
-        timed(ap if owner == "ap" else getattr(ap, owner), name, label)
+    owners = {"ap": ap, "pending": fastparse.Pending}
+    restore = []
+    for owner, name, label in _PARTS + _CAMERA_PARTS:
+        obj = owners[owner] if owner in owners else getattr(ap, owner)
+        if hasattr(obj, name):
+            f = timed(obj, name, label)
+            if isinstance(obj, type):
+                restore.append((obj, name, f))
 
     class Parted:
-        """The autopilot's receive-to-send record; a lone sample's parts filed with it."""
+        """The autopilot's receive-to-send record; a lone or camera sample's parts filed with it."""
 
         def __init__(self, record):
             self.record = record
 
         def add(self, ns):
-            if lone[0]:
+            filed = parts.get(kind[0])
+            if filed is not None:
                 for label, v in current.items():
-                    parts[label].append(v)
-                parts["receive-to-send"].append(ns)
+                    filed.setdefault(label, []).append(v)
+                filed["receive-to-send"].append(ns)
             current.clear()
             sent[0] = True
             self.record.add(ns)
@@ -273,6 +295,7 @@ def _split_by_part(ap) -> dict[str, list[int]]:
             return getattr(self.record, name)
 
     ap.compute_cpu = Parted(ap.compute_cpu)
+    parts["_restore"] = restore        # the class attributes wrapped (put back at the end)
     return parts
 
 
@@ -286,7 +309,8 @@ def main() -> None:
     ap.add_argument("--by-kind", action="store_true",
                     help="the autopilot's receive-to-send split by what its datagram carried (wraps two calls)")
     ap.add_argument("--parts", action="store_true",
-                    help="the lone HIL_SENSOR sample's receive-to-send split by part (wraps eight calls)")
+                    help="the lone HIL_SENSOR sample's and the camera sample's receive-to-send split by part "
+                         "(wraps ~20 calls; the camera's nested parts said so)")
     args = ap.parse_args()
     print(f"measuring the tree of {measured_tree()}")
     stack = InProcessStack(signed=args.signed, evict_mb=args.evict_mb)
@@ -332,14 +356,20 @@ def main() -> None:
             if whole:
                 print(f"    after the send p50 {a[len(a) // 2] / 1e3:.1f} / mean {sum(a) / len(a) / 1e3:.1f} us; "
                       f"the whole work p50 {whole[len(whole) // 2] / 1e3:.1f} / mean {sum(whole) / len(whole) / 1e3:.1f} us")
-        if by_part:
-            print("  the lone HIL_SENSOR sample by part before its send (CPU, timers included; the cascade "
-                  "runs when flying, in flight its inner step):")
-        for label, v in (by_part or {}).items():
-            v.sort()
-            if v:
-                print(f"    {label:18s} p50 {v[len(v) // 2] / 1e3:5.1f} us, mean {sum(v) / len(v) / 1e3:5.1f} us "
-                      f"({len(v)} samples)")
+        restore = (by_part or {}).pop("_restore", [])
+        for obj, name, f in restore:
+            setattr(obj, name, f)
+        for kind, filed in (by_part or {}).items():
+            if not filed["receive-to-send"]:
+                continue
+            print(f"  the {'lone HIL_SENSOR' if kind == 'HIL_SENSOR alone' else 'camera'} sample by part before its "
+                  "send (CPU, timers included; the cascade runs when flying, in flight its inner step"
+                  + ("; a camera sample runs whole" if kind != "HIL_SENSOR alone" else "") + "):")
+            for label, v in filed.items():
+                v.sort()
+                if v:
+                    print(f"    {label:30s} p50 {v[len(v) // 2] / 1e3:5.1f} us, mean {sum(v) / len(v) / 1e3:5.1f} us "
+                          f"({len(v)} samples)")
     finally:
         stack.close()
 
