@@ -37,7 +37,7 @@ from autopilot.services.ftp import nak_payload
 from autopilot.services.offboard import OffboardLink
 from autopilot.services.param_service import ParamService
 from autopilot.services.sim_link import SIM_DEFERRED, SimLink
-from mavio.fastparse import ImuFrame, Pending
+from mavio.fastparse import ImuFrame, Pending, TargetFrame
 from autopilot.services.telemetry import (FAST, MSG, STREAM_PARAMS, StreamScheduler, Telemetry, TelemetryClock,
                                           statustext_chunks)
 from autopilot.timing import LatencyHistogram
@@ -85,7 +85,8 @@ IMU_SILENCE_TERMINATE = 4.0
 _HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 # the aiding frames a lockstep sample reads after its send when they precede its HIL_SENSOR
 # (range, flow, battery: their fusion is after the send already; not the camera's, fused before)
-_READ_AFTER_SEND = frozenset(SIM_DEFERRED) | {Pending}   # Pending: one of those, checked, not unpacked
+# (Pending: one of those, checked, not unpacked; TargetFrame: the camera's, checked and unpacked)
+_READ_AFTER_SEND = frozenset(SIM_DEFERRED) | {Pending, TargetFrame}
 _SAMPLE_TYPES = (_HIL_SENSOR, ImuFrame)     # ImuFrame: a checked HIL_SENSOR's sample values (mavio.fastparse)
 # compared by identity on the sample path (a verdict and a mode are always members): an IntEnum
 # class attribute and its == cost ~0.15 us a test
@@ -444,6 +445,11 @@ class Autopilot:
                 if self.gate.wants("HIL_SENSOR"):
                     self._on_imu(msg.time_usec, msg.accel, msg.gyro, msg.mag, msg.fields_updated, wall)
                 return
+            if type(msg) is TargetFrame:
+                # the camera's LANDING_TARGET as the sim link decodes it: its values, no message object
+                if self.gate.wants("LANDING_TARGET"):
+                    self._on_target(msg)
+                return
             if type(msg) is Pending:
                 msg = msg.message()
             self._on_sim_message(msg, wall)
@@ -474,14 +480,7 @@ class Autopilot:
                 if dist is not None:
                     self._pending_range = dist
         elif kind == "LANDING_TARGET":
-            s = gate.target(msg.time_usec, msg.angle_x, msg.angle_y, msg.distance, msg.size_x, msg.size_y,
-                            msg.q, msg.position_valid, msg.frame)
-            if s is not None:
-                # its capture time on the IMU's clock: the simulator stamps a frame with it (lockstep
-                # or free-running, one clock); a camera node's clock is its own (no TIMESYNC): None,
-                # its arrival (the sample it is fused at), less PLND_LAG
-                stamp = msg.time_usec if self.profile == "sitl" and msg.time_usec else None
-                self._pending_target.append((stamp, s))
+            self._on_target(msg)
         elif kind == "BATTERY_STATUS":
             b = gate.battery(msg.voltages[0], msg.battery_remaining)
             if b is not None:
@@ -494,6 +493,18 @@ class Autopilot:
             self._on_imu(msg.time_boot_ms * 1000, (msg.xacc * g, msg.yacc * g, msg.zacc * g),
                          (msg.xgyro * 1e-3, msg.ygyro * 1e-3, msg.zgyro * 1e-3),
                          (msg.xmag * 1e-3, msg.ymag * 1e-3, msg.zmag * 1e-3), 0x1FF, wall)
+
+    def _on_target(self, msg) -> None:
+        """A camera measurement (LANDING_TARGET, or the sim link's TargetFrame of it: the same
+        fields), gated, held for the next sample's fusion."""
+        s = self.gate.target(msg.time_usec, msg.angle_x, msg.angle_y, msg.distance, msg.size_x, msg.size_y,
+                             msg.q, msg.position_valid, msg.frame)
+        if s is not None:
+            # its capture time on the IMU's clock: the simulator stamps a frame with it (lockstep
+            # or free-running, one clock); a camera node's clock is its own (no TIMESYNC): None,
+            # its arrival (the sample it is fused at), less PLND_LAG
+            stamp = msg.time_usec if self.profile == "sitl" and msg.time_usec else None
+            self._pending_target.append((stamp, s))
 
     def _on_imu(self, t_usec: int, acc, gyro, mag, fields_updated: int, wall: float) -> None:
         gate = self.gate

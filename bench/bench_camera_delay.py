@@ -47,7 +47,10 @@ class DelayedCameraStack(InProcessStack):
     def _drop_stamps(self) -> None:
         """The autopilot reads LANDING_TARGET's time_usec as 0 (unstamped: fused as now)."""
         ap = self.ap
-        original = ap._on_sim_message
+        # the camera's measurement is read by _on_target (the sim link's TargetFrame, APCAM9), in
+        # older trees by _on_sim_message (the message): the one the tree has is wrapped
+        name = "_on_target" if hasattr(ap, "_on_target") else "_on_sim_message"
+        original = getattr(ap, name)
 
         class _Unstamped:
             __slots__ = ("_msg",)
@@ -58,12 +61,12 @@ class DelayedCameraStack(InProcessStack):
             def __getattr__(self, name):
                 return 0 if name == "time_usec" else getattr(self._msg, name)
 
-        def on_sim_message(msg, wall):
+        def on_sim_message(msg, *wall):
             if msg.get_type() == "LANDING_TARGET":
                 msg = _Unstamped(msg)
-            original(msg, wall)
+            original(msg, *wall)
 
-        ap._on_sim_message = on_sim_message
+        setattr(ap, name, on_sim_message)
 
     def tick(self) -> None:
         sim, link = self.sim, self.link

@@ -24,7 +24,8 @@ from __future__ import annotations
 
 from mavio.link import mavlink
 
-__all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "ActuatorFrame", "install", "decoder_of"]
+__all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "ActuatorFrame", "TargetFrame", "install",
+           "decoder_of"]
 
 try:  # pymavlink's own fast CRC when fastcrc is installed (a dependency of this project)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -37,6 +38,8 @@ _SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _HEADER_LEN = mavlink.HEADER_LEN_V2
 _ACTUATORS = mavlink.MAVLink_hil_actuator_controls_message
 _ACTUATORS_ID = int(_ACTUATORS.id)
+_TARGET = mavlink.MAVLink_landing_target_message
+_TARGET_ID = int(_TARGET.id)
 
 
 class FrameRejected(mavlink.MAVError):
@@ -60,11 +63,12 @@ class FrameDecoder:
     def __init__(self, msg_class, *, deferred: bool = False, record: bool = False):
         self.msg_class = msg_class
         self._deferred = deferred       # return a Pending frame: checked now, unpacked on .message()
-        # HIL_SENSOR only: return an ImuFrame (the sample's floats straight from the frame's bytes)
+        # HIL_SENSOR, HIL_ACTUATOR_CONTROLS, LANDING_TARGET: return its record (ImuFrame, ActuatorFrame,
+        # TargetFrame: the values straight from the frame's bytes)
         self._record = record
-        if record and msg_class not in (mavlink.MAVLink_hil_sensor_message, _ACTUATORS):
-            raise ValueError(f"a record is HIL_SENSOR's (ImuFrame) or HIL_ACTUATOR_CONTROLS' (ActuatorFrame), "
-                             f"not {msg_class.msgname}'s")
+        if record and msg_class not in (mavlink.MAVLink_hil_sensor_message, _ACTUATORS, _TARGET):
+            raise ValueError(f"a record is HIL_SENSOR's (ImuFrame), HIL_ACTUATOR_CONTROLS' (ActuatorFrame) or "
+                             f"LANDING_TARGET's (TargetFrame), not {msg_class.msgname}'s")
         self.msg_id = int(msg_class.id)
         self._extra = bytes((int(msg_class.crc_extra),))     # the CRC extra, the byte _crc appends
         self._unpacker = msg_class.unpacker
@@ -131,6 +135,11 @@ class FrameDecoder:
             if self.msg_id == _ACTUATORS_ID:   # wire order: time_usec, flags, controls[16], mode
                 return ActuatorFrame(t[0], t[2:18], t[18], t[1],
                                      (self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component)))
+            if self.msg_id == _TARGET_ID:
+                # wire order: time_usec, angle_x, angle_y, distance, size_x, size_y, target_num, frame,
+                # x, y, z, q[4], type, position_valid
+                return TargetFrame(t[0], t[1], t[2], t[3], t[4], t[5], t[11:15], t[16], t[7],
+                                   (self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component)))
             return ImuFrame(t[0], t[1:4], t[4:7], t[7:10], t[14],
                             (self, (frame, end, crc, sig_ok, flags, mlen, src_system, src_component)))
         if self._deferred:
@@ -276,6 +285,39 @@ class ActuatorFrame:
     message = ImuFrame.message
 
 
+class TargetFrame:
+    """A checked LANDING_TARGET frame (``install(..., records=...)``) as the autopilot's camera
+    sample reads it: ``time_usec``, ``angle_x``, ``angle_y``, ``distance``, ``size_x``, ``size_y``,
+    ``q`` (a tuple of 4 where the message has a list), ``position_valid`` and ``frame``, unpacked
+    from the frame's bytes by the message's own ``struct`` (the same values the message carries),
+    without its object; ``message()`` builds the message an eager decode gives (the same
+    contents). Not a message (``get_type()`` names it)."""
+
+    __slots__ = ("time_usec", "angle_x", "angle_y", "distance", "size_x", "size_y", "q", "position_valid",
+                 "frame", "_checked", "_link_addr")
+
+    def __init__(self, time_usec: int, angle_x: float, angle_y: float, distance: float, size_x: float,
+                 size_y: float, q: tuple, position_valid: int, frame: int, checked: tuple):
+        self.time_usec = time_usec
+        self.angle_x = angle_x
+        self.angle_y = angle_y
+        self.distance = distance
+        self.size_x = size_x
+        self.size_y = size_y
+        self.q = q
+        self.position_valid = position_valid
+        self.frame = frame
+        self._checked = checked         # (decoder, the checked frame's fields): message() builds from it
+        self._link_addr = None
+
+    @staticmethod
+    def get_type() -> str:
+        return "LANDING_TARGET"
+
+    get_msgbuf = ImuFrame.get_msgbuf
+    message = ImuFrame.message
+
+
 class _Dispatch:
     """``mav.decode`` replaced: the chosen ids through their decoder, the rest as before."""
 
@@ -306,8 +348,9 @@ def install(mav, *msg_classes, deferred=(), records=()) -> None:
     raises :class:`FrameRejected` (a ``MAVError``: the link drops and counts it as before).
     Those also in ``deferred`` come back as :class:`Pending` frames (checked, not unpacked:
     the autopilot unpacks its aiding frames after the command went out); HIL_SENSOR in
-    ``records`` comes back as an :class:`ImuFrame` (checked, its sample's values unpacked), and
-    HIL_ACTUATOR_CONTROLS as an :class:`ActuatorFrame` (the simulator's echo)."""
+    ``records`` comes back as an :class:`ImuFrame` (checked, its sample's values unpacked),
+    HIL_ACTUATOR_CONTROLS as an :class:`ActuatorFrame` (the simulator's echo), and LANDING_TARGET
+    as a :class:`TargetFrame` (the autopilot's camera sample; a record before a deferral)."""
     dispatch = mav.__dict__.get("decode")
     if not isinstance(dispatch, _Dispatch):
         dispatch = _Dispatch(mav, mav.decode)

@@ -107,9 +107,10 @@ class SimLink:
         self._controls = [0.0] * 16
         self._framer = ActuatorFramer(self.link.mav)
         # the simulator's stream decoded directly (the same checks and messages; mavio.fastparse);
-        # its HIL_SENSOR as the sample's values (fastparse.ImuFrame: no message object)
+        # its HIL_SENSOR and LANDING_TARGET as their values (fastparse.ImuFrame, TargetFrame: no
+        # message object; the camera's is read before the sample's send, so unpacking it later pays nothing)
         fastparse.install(self.link.mav, *SIM_STREAM, deferred=SIM_DEFERRED if lockstep else (),
-                          records=(mavlink.MAVLink_hil_sensor_message,))
+                          records=(mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_landing_target_message))
         # a datagram of the HIL_SENSOR alone (3 of 4 samples) decoded whole, without the framing loop
         self.link.lone_decoder = fastparse.decoder_of(self.link.mav, mavlink.MAVLink_hil_sensor_message).lone
 

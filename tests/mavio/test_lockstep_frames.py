@@ -1,5 +1,5 @@
 """The lockstep sample path's own frames: HIL_SENSOR decoded into ``mavio.fastparse.ImuFrame``
-(the sample's values straight from the frame's bytes) against pymavlink's ``MAVLink.decode``
+and LANDING_TARGET into ``TargetFrame`` (the values straight from the frame's bytes) against pymavlink's ``MAVLink.decode``
 (the same values, refusals and counters on random, zero-truncated, corrupted, unsigned, wrongly
 signed and replayed frames), and ``autopilot.services.sim_link.ActuatorFramer`` against
 pymavlink's ``hil_actuator_controls_send`` (the same bytes, sequence, counters and signing
@@ -12,7 +12,7 @@ import types
 import pytest
 
 from autopilot.services.sim_link import ActuatorFramer
-from mavio.fastparse import FrameDecoder, ImuFrame
+from mavio.fastparse import FrameDecoder, ImuFrame, TargetFrame
 from mavio.link import mavlink
 from mavio.signing import enable_signing
 
@@ -67,7 +67,7 @@ def test_imu_frame_refusals():
     outcomes = _refusals(FrameDecoder(_HIL, record=True), lambda mav: mav.hil_sensor_send(4000, *[0.5] * 13, 0x1FFF, 0))
     assert [type(o) for o in outcomes] == [type(None), type(None), ImuFrame, type(None)]
     with pytest.raises(ValueError):
-        FrameDecoder(mavlink.MAVLink_heartbeat_message, record=True)             # HIL_SENSOR's only
+        FrameDecoder(mavlink.MAVLink_heartbeat_message, record=True)             # not a record's message
 
 
 class _Sink:
@@ -227,3 +227,54 @@ def test_recv_without_drain_leaves_the_rest_queued():
         link.close()
         peer.close()
         stranger.close()
+
+
+_TARGET = mavlink.MAVLink_landing_target_message
+
+
+def _target_frames(mav, sink, rng, n):
+    for k in range(n):
+        # zeros (the trailing ones are truncated on the wire), NaN and inf (the gate's to refuse)
+        v = [rng.choice((0.0, rng.uniform(-3, 3), float("nan"), float("inf"))) if k % 5 == 0
+             else rng.choice((0.0, rng.uniform(-1, 1))) for _ in range(8)]
+        q = [rng.choice((0.0, rng.uniform(-1, 1))) for _ in range(4)]
+        mav.landing_target_send(rng.randrange(2**63), rng.randrange(256), rng.choice((0, 12, 8)), *v[:5], *v[5:8], q,
+                                rng.choice((0, 2)), rng.choice((0, 1)))
+    return sink.frames
+
+
+@pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
+def test_target_frame_holds_what_the_message_holds(key):
+    rng = random.Random(13)
+    enc, sink = _encoder(key)
+    frames = _target_frames(enc, sink, rng, 400)
+    rec = FrameDecoder(_TARGET, record=True)
+    ref, fast = _receiver(key), _receiver(key)
+    refused = 0
+    for frame in frames:
+        for a, b in _decoded_variants(frame, rng, _TARGET.id, ref, fast, rec):
+            if a is None:
+                refused += 1
+                assert b is None
+                continue
+            assert type(b) is TargetFrame and b.get_type() == "LANDING_TARGET"
+            assert (b.time_usec, b.position_valid, b.frame) == (a.time_usec, a.position_valid, a.frame)
+            assert all(_same_nan(x, y) for x, y in zip((b.angle_x, b.angle_y, b.distance, b.size_x, b.size_y),
+                                                       (a.angle_x, a.angle_y, a.distance, a.size_x, a.size_y),
+                                                       strict=True))
+            assert type(b.q) is tuple and all(_same_nan(x, y) for x, y in zip(b.q, a.q, strict=True))
+            assert bytes(b.get_msgbuf()) == bytes(a.get_msgbuf())
+            b._link_addr = ("127.0.0.1", 1)          # what mavio.link sets reaches the message
+            m = b.message()
+            assert m._link_addr == ("127.0.0.1", 1)
+            if all(x == x for x in (a.angle_x, a.angle_y, a.distance, a.size_x, a.size_y, a.x, a.y, a.z)):
+                _same(a, m)               # (NaN != NaN: the message's == cannot say it)
+            assert _counters(ref) == _counters(fast)
+    assert refused > 100
+
+
+def test_target_frame_refusals():
+    outcomes = _refusals(FrameDecoder(_TARGET, record=True),
+                         lambda mav: mav.landing_target_send(4000, 0, 12, 0.1, -0.2, 1.1, 0.05, 0.04, 0.1, 0.2, 1.0,
+                                                             [1.0, 0.0, 0.0, 0.0], 2, 1))
+    assert [type(o) for o in outcomes] == [type(None), type(None), TargetFrame, type(None)]
