@@ -8,9 +8,11 @@ at ``--rate`` datagrams a wall second (a 20x flight sends ~800-1000 a second). E
 measures the reader thread's own CPU (its /proc schedstat run time) and wake-ups (its
 timeslices) per datagram, with the high-rate types checked and unpacked on demand (``lazy``,
 the default now) and with every frame decoded by pymavlink (``eager``, as before), the two
-alternated in the same process. Prints both and the ratio.
+alternated in the same process. Prints both and the ratio. ``--drain-ms D``: instead, woken per
+datagram (``lazy``) against a reader draining on a wall period of D ms (``drained``, quad-gcs
+run's background readers since WAKE9), both lazy.
 
-    python bench/bench_gcs_reader.py --datagrams 3000 --rounds 3 [--batch 1] [--unsigned]
+    python bench/bench_gcs_reader.py --datagrams 3000 --rounds 3 [--batch 1] [--unsigned] [--drain-ms 10]
 """
 from __future__ import annotations
 
@@ -55,7 +57,8 @@ def _schedstat(tid: int) -> tuple[float, int]:
     return int(run_ns) / 1e3, int(slices)
 
 
-def one_round(lazy: bool, datagrams: int, batch: int, rate: float, signed: bool, seed: int) -> dict:
+def one_round(lazy: bool, datagrams: int, batch: int, rate: float, signed: bool, seed: int,
+              drain_s: float = 0.0) -> dict:
     rng = random.Random(seed)
     key = msigning.new_key() if signed else None
     server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -63,7 +66,8 @@ def one_round(lazy: bool, datagrams: int, batch: int, rate: float, signed: bool,
     server.settimeout(3.0)
     tmp = tempfile.mkdtemp(prefix="gcsreader")
     tlog = TlogWriter(os.path.join(tmp, "sim.tlog"))
-    client = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", tlog=tlog, name="sim", signing_key=key)
+    client = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", tlog=tlog, name="sim", signing_key=key,
+                       drain_period=drain_s)
     if not lazy:
         del client.link.mav.decode            # pymavlink's decode for every frame, as before
     try:
@@ -122,18 +126,26 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=1, help="ticks of copies a datagram (quad-sitl --copies-batch)")
     ap.add_argument("--rate", type=float, default=1000.0, help="datagrams a wall second")
     ap.add_argument("--unsigned", action="store_true")
+    ap.add_argument("--drain-ms", type=float, default=None,
+                    help="compare per-datagram wake-ups with a reader draining on this wall period")
     a = ap.parse_args()
     print(f"quad-gcs reader, {a.datagrams} datagrams of {a.batch} tick(s) of copies at {a.rate:g}/s, "
           f"{'unsigned' if a.unsigned else 'signed'}; load {open('/proc/loadavg').read().split()[0]}")
-    res = {"eager": [], "lazy": []}
+    base = "eager" if a.drain_ms is None else "drained"
+    res = {base: [], "lazy": []}
     for r in range(a.rounds):
-        order = ("eager", "lazy") if r % 2 == 0 else ("lazy", "eager")
+        order = (base, "lazy") if r % 2 == 0 else ("lazy", base)
         for name in order:
-            x = one_round(name == "lazy", a.datagrams, a.batch, a.rate, not a.unsigned, seed=r)
+            x = one_round(name != "eager", a.datagrams, a.batch, a.rate, not a.unsigned, seed=r,
+                          drain_s=(a.drain_ms or 0.0) / 1000.0 if name == "drained" else 0.0)
             res[name].append(x)
-            print(f"  round {r} {name:5s}: {x['us_per_datagram']:6.1f} us CPU a datagram, "
+            print(f"  round {r} {name:7s}: {x['us_per_datagram']:6.1f} us CPU a datagram, "
                   f"{x['wakeups_per_datagram']:.2f} wake-ups a datagram, {x['frames']} frames, {x['lost']} lost")
     med = {n: statistics.median(x["us_per_datagram"] for x in v) for n, v in res.items()}
+    if base == "drained":
+        print(f"median: woken per datagram {med['lazy']:.1f} us, drained every {a.drain_ms:g} ms "
+              f"{med['drained']:.1f} us a datagram; ratio drained / per datagram {med['drained'] / med['lazy']:.2f}")
+        return
     print(f"median: eager {med['eager']:.1f} us, lazy {med['lazy']:.1f} us a datagram "
           f"({med['lazy'] / a.batch:.1f} us a tick); ratio lazy / eager {med['lazy'] / med['eager']:.2f}")
 

@@ -52,13 +52,15 @@ def _load(directory: str, program: str):
     return np.array(rows, dtype=np.int64).reshape(-1, 3), names
 
 
-def decompose(sitl: np.ndarray, ap: np.ndarray, stall_us: float = 5000.0) -> np.ndarray:
-    """Rows of (tick, then PARTS) in us, one per tick whose six events were all found."""
+def decompose(sitl: np.ndarray, ap: np.ndarray, stall_us: float = 5000.0, events: bool = False):
+    """Rows of (tick, then PARTS) in us, one per tick whose six events were all found (``events``:
+    also each such tick's (sample sent, autopilot's wait entered, sample read, command sent,
+    quad-sitl's wait entered, command read) on the shared clock, ns)."""
     def col(a, kind):
         return a[a[:, 0] == kind][:, 1]
     s_send, s_enter, s_ready = col(sitl, 4), col(sitl, 1), col(sitl, 2)
     a_send, a_enter, a_ready = col(ap, 4), col(ap, 1), col(ap, 2)
-    rows = []
+    rows, marks = [], []
     for s0, s1 in zip(s_send[:-1], s_send[1:]):
         j = bisect.bisect_right(a_ready, s0)
         if j >= len(a_ready):
@@ -76,8 +78,12 @@ def decompose(sitl: np.ndarray, ap: np.ndarray, stall_us: float = 5000.0) -> np.
         s_wait = s_enter[bisect.bisect_right(s_enter, s_rx) - 1]
         rows.append((s1 - s0, max(0, a_wait - s0), a_rx - max(s0, a_wait), a_tx - a_rx,
                      max(0, s_wait - a_tx), s_rx - max(a_tx, s_wait), s1 - s_rx))
+        marks.append((s0, a_wait, a_rx, a_tx, s_wait, s_rx))
     out = np.array(rows, dtype=float).reshape(-1, 7) / 1000.0
-    return out[out[:, 0] < stall_us]
+    keep = out[:, 0] < stall_us
+    if events:
+        return out[keep], np.array(marks, dtype=np.int64).reshape(-1, 6)[keep]
+    return out[keep]
 
 
 def post_send(events: np.ndarray, names: dict) -> tuple[np.ndarray, dict]:
@@ -102,6 +108,106 @@ def post_send(events: np.ndarray, names: dict) -> tuple[np.ndarray, dict]:
     return np.array(windows), {k: v / n / 1000.0 for k, v in per_call.items()}
 
 
+CAUSES = ("blocked (the receiver's spin missed, backed off or timed out: a select wake-up)",
+          "a quad-gcs reader on a CPU meanwhile", "the receiver's CPU taken by another task (a yield > 10 us)",
+          "none of these")
+
+
+def _outcomes(events: np.ndarray) -> dict:
+    """Wait return time -> (outcome code, longest yield [ns], CPU) from the tracer's kinds 5, 6."""
+    codes = {int(t): int(d) for k, t, d in events[events[:, 0] == 5]}
+    cpus = {int(t): int(d) for k, t, d in events[events[:, 0] == 6]}
+    return {t: (d >> 32, d & 0xFFFFFFFF, cpus.get(t, -1)) for t, d in codes.items()}
+
+
+def _readers(gcs: np.ndarray | None):
+    """quad-gcs's readers' times on a CPU: sorted starts, ends, CPUs."""
+    if gcs is None or not len(gcs):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    busy = gcs[gcs[:, 0] == 7]
+    where = gcs[gcs[:, 0] == 8]
+    order = np.argsort(busy[:, 1])
+    busy = busy[order]
+    cpu = dict(zip(where[:, 1].tolist(), (where[:, 2] % 1024).tolist()))
+    return busy[:, 1], busy[:, 1] + busy[:, 2], np.array([cpu.get(int(t), -1) for t in busy[:, 1]])
+
+
+def _overlap(starts, ends, cpus, a: int, b: int) -> tuple[int, int]:
+    """ns of [a, b] during which a reader was on a CPU, and its CPU (the longest overlap's)."""
+    i = bisect.bisect_left(starts, b)
+    best, where, j = 0, -1, i - 1
+    while j >= 0 and starts[j] > a - 50_000_000:
+        o = min(b, ends[j]) - max(a, starts[j])
+        if o > best:
+            best, where = o, int(cpus[j])
+        j -= 1
+    return best, where
+
+
+def attribute(sitl: np.ndarray, ap: np.ndarray, gcs: np.ndarray | None, tail_us: float = 10.0) -> dict:
+    """The two hand-offs of each tick of ``decompose`` (the same ticks, the same figures) with the
+    receiver's wait outcome, longest yield and CPU, the sender's CPU (its previous wait's), and
+    quad-gcs's readers on a CPU meanwhile; per direction rows of (hand-off us, cause: the first of
+    CAUSES that applies to one over ``tail_us``, else -1, outcome code, longest yield us, receiver's
+    CPU, sender's CPU, a reader's us on a CPU during it, that reader's CPU)."""
+    s_out, a_out = _outcomes(sitl), _outcomes(ap)
+    starts, ends, rcpus = _readers(gcs)
+    _, marks = decompose(sitl, ap, events=True)
+    out = {}
+    for name, (t_send, t_in, t_rx), rcv_out, snd_out, snd_prev in (
+            ("quad-sitl -> autopilot", (0, 1, 2), a_out, s_out, 5), ("autopilot -> quad-sitl", (3, 4, 5), s_out, a_out, 2)):
+        rows = []
+        for i, mk in enumerate(marks):
+            start = max(int(mk[t_send]), int(mk[t_in]))
+            rx = int(mk[t_rx])
+            h = (rx - start) / 1000.0
+            code, longest, rcpu = rcv_out.get(rx, (6, 0, -1))
+            prev = int(marks[i - 1][snd_prev]) if snd_prev == 5 and i > 0 else int(mk[snd_prev])
+            scpu = snd_out.get(prev, (6, 0, -1))[2] if (snd_prev == 2 or i > 0) else -1
+            busy, gcpu = _overlap(starts, ends, rcpus, start, rx)
+            if h <= tail_us:
+                cause = -1
+            elif code in (1, 2, 3, 5):
+                cause = 0
+            elif busy > 1000:
+                cause = 1
+            elif longest > 10_000:
+                cause = 2
+            else:
+                cause = 3
+            rows.append((h, cause, code, longest / 1000.0, rcpu, scpu, busy / 1000.0, gcpu))
+        out[name] = np.array(rows, dtype=float).reshape(-1, 8)
+    return out
+
+
+def report_tails(att: dict, tail_us: float = 10.0) -> dict:
+    figures = {}
+    for name, rows in att.items():
+        if not len(rows):
+            continue
+        h = rows[:, 0]
+        tail = h > tail_us
+        same = np.mean(rows[:, 4] == rows[:, 5]) * 100.0
+        print(f"    hand-off {name}: {len(h)}, mean {h.mean():.1f}, p50 {np.median(h):.1f}, p90 "
+              f"{np.percentile(h, 90):.1f} us; over {tail_us:g} us: {tail.mean() * 100:.1f} % of them, "
+              f"{h[tail].sum() / len(h):.1f} us a tick; sender and receiver on one CPU {same:.0f} %")
+        for c, cause in enumerate(CAUSES):
+            sel = rows[:, 1] == c
+            if sel.any():
+                print(f"      {cause:78s} {sel.mean() * 100:5.1f} % of hand-offs, {h[sel].sum() / len(h):5.1f} us a tick"
+                      f" (mean {h[sel].mean():6.1f} us)")
+            figures[(name, c)] = h[sel].sum() / len(h)
+        codes = rows[:, 2].astype(int)
+        print("      the receiver's waits: " + ", ".join(
+            f"{k} {np.mean(codes == i) * 100:.1f} % (mean {h[codes == i].mean():.1f} us)"
+            for i, k in enumerate(("hit", "miss", "block", "contended", "work", "timeout")) if np.any(codes == i)))
+        gcs_busy = rows[:, 6] > 1.0
+        print(f"      a reader on a CPU during the hand-off: {gcs_busy.mean() * 100:.1f} % of them (mean "
+              f"{h[gcs_busy].mean() if gcs_busy.any() else 0:.1f} us), of the tails {np.mean(gcs_busy[tail]) * 100 if tail.any() else 0:.0f} %;"
+              f" on the receiver's CPU {np.mean((rows[:, 7] == rows[:, 4]) & gcs_busy) * 100:.1f} %")
+    return figures
+
+
 def traced_flight(duration: float, tree: str | None) -> dict:
     trace = tempfile.mkdtemp(prefix="timeline-")
     path = [str(HERE / "timeline")] + ([tree] if tree else [])
@@ -109,7 +215,9 @@ def traced_flight(duration: float, tree: str | None) -> dict:
     res = bench_stack.flight(duration, tempfile.mkdtemp(prefix="timeline-run-"), env=env)
     sitl, sitl_names = _load(trace, "quad-sitl")
     ap, ap_names = _load(trace, "quad-autopilot")
+    gcs, _ = _load(trace, "quad-gcs")
     res["trace"] = (sitl, sitl_names, ap, ap_names)
+    res["gcs_trace"] = gcs
     return res
 
 
@@ -135,6 +243,13 @@ def report(label: str, res: dict) -> dict:
         for name in sorted(per_call, key=lambda k: -per_call[k])[:8]:
             print(f"      {name:34s} {per_call[name]:6.1f} us")
     means["tick"] = tick.mean()
+    gcs = res.get("gcs_trace")
+    if gcs is not None and len(gcs):
+        n = np.sum(gcs[:, 0] == 7)
+        busy = gcs[gcs[:, 0] == 7][:, 2].sum() / 1e3
+        print(f"    quad-gcs readers: {n} wake-ups with data, {busy / max(n, 1):.1f} us from each to its next wait (wall) "
+              f"({busy / max(len(rows), 1):.1f} us a tick)")
+    means.update(report_tails(attribute(sitl, ap, gcs)))
     return means
 
 

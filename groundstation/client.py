@@ -118,6 +118,9 @@ LAZY_TYPES = (mavlink.MAVLink_hil_state_quaternion_message, mavlink.MAVLink_loca
               mavlink.MAVLink_camera_image_captured_message)
 
 
+_sched_yield = getattr(os, "sched_yield", None) or (lambda: None)
+
+
 def _yield_to_others() -> None:
     """This thread (Linux: the calling thread only; not the process, nor its children) in
     SCHED_BATCH: the kernel does not let its wake-ups preempt a running task, so a reader woken
@@ -136,6 +139,29 @@ def _yield_to_others() -> None:
 # datagrams, ~1 s of a flight's copies and telemetry at 20x real time (a 212 KB default ~200).
 RCVBUF_BYTES = 1 << 20
 
+# A background reader (quad-gcs run's) wakes on this wall period and drains what is queued, rather
+# than once per datagram: woken by each of ~600-900 datagrams a wall second, its runs (~57 us of CPU
+# each, mostly the wake-up) held the CPU a spinning lockstep program had yielded to it when that
+# program's message came (the hand-offs' tails, docs/performance.md, WAKE9). On the period it
+# wakes ~1/10 as often, and its senders' sendto wakes nobody. It yields between datagrams, so a
+# program that yielded to it gets its CPU back within one datagram's work. The wait for a reply
+# (COMMAND_ACK, PARAM_VALUE) grows by at most one period; the tlog gets the same frames in the same
+# order. $QUADTRACK_GCS_DRAIN_MS overrides it (0: woken per datagram, as before).
+DRAIN_PERIOD_S = 0.01
+
+
+def _drain_period() -> float:
+    text = os.environ.get("QUADTRACK_GCS_DRAIN_MS")
+    if text is None:
+        return DRAIN_PERIOD_S
+    try:
+        value = float(text)
+    except ValueError:
+        raise GcsError(f"QUADTRACK_GCS_DRAIN_MS={text!r}: expected milliseconds, 0..100") from None
+    if not 0.0 <= value <= 100.0:
+        raise GcsError(f"QUADTRACK_GCS_DRAIN_MS={text!r}: expected milliseconds, 0..100")
+    return value / 1000.0
+
 
 class MavClient:
     """Ground-station side of one MAVLink link."""
@@ -143,9 +169,16 @@ class MavClient:
     HEARTBEAT_PERIOD = 1.0
 
     def __init__(self, url: str, *, tlog=None, name: str = "vehicle", signing_key=None,
-                 background: bool = False):
+                 background: bool = False, drain_period: float | None = None):
         self.url = url
         self.name = name
+        # the reader's wake-ups: per datagram (0), or a drain every drain_period s (DRAIN_PERIOD_S)
+        if drain_period is None:
+            drain_period = _drain_period() if background else 0.0
+        if not 0.0 <= drain_period <= 0.1:
+            raise GcsError(f"drain period {drain_period!r} s: expected 0..0.1 s")
+        self.drain_period = float(drain_period)
+        self.wakeups = 0            # the reader's runs that found something to read
         try:
             self.link = open_link(url, system=GCS_SYSTEM, component=GCS_COMPONENT, tlog=tlog)
         except LinkError as exc:
@@ -187,19 +220,47 @@ class MavClient:
         if self.background:
             _yield_to_others()
         while not self._stop.is_set():
-            try:
-                msgs = self.link.recv(timeout=0.05)
-            except Exception:  # a closed socket during shutdown
+            if self.drain_period > 0.0:
+                self._stop.wait(self.drain_period)    # a timed sleep (close() ends it at once)
                 if self._stop.is_set():
-                    break
-                msgs = []
-            for msg in msgs:
-                self._handle(msg)
+                    break                             # close() reads what is left, in order
+                self._drain()
+            else:
+                try:
+                    msgs = self.link.recv(timeout=0.05)
+                except Exception:  # a closed socket during shutdown
+                    if self._stop.is_set():
+                        break
+                    msgs = []
+                if msgs:
+                    self.wakeups += 1
+                for msg in msgs:
+                    self._handle(msg)
             if time.monotonic() >= self._next_heartbeat and not self._stop.is_set():
                 try:
                     self._send_heartbeat()
                 except Exception:
                     pass
+
+    def _drain(self) -> None:
+        """Everything queued, a datagram at a time (its frames in order), yielding the CPU
+        between datagrams to whoever waits for it (a lockstep program that yielded to us)."""
+        recv = self.link.recv
+        first = True
+        while not self._stop.is_set():
+            try:
+                msgs = recv(drain=False)
+            except Exception:  # a closed socket during shutdown
+                return
+            if not msgs:
+                return
+            if first:
+                self.wakeups += 1
+                first = False
+            else:
+                _sched_yield()
+            for msg in msgs:
+                self._handle(msg)
 
     def _handle(self, msg) -> None:
         mtype = msg.get_type()

@@ -6,6 +6,12 @@ quad-autopilot) records, on the monotonic clock both programs share (``perf_coun
 * each ``mavio.spin.SpinWait.wait``'s entry and return (kinds 1, 2 = data, 3 = timed out),
 * each lockstep send (kind 4: quad-sitl's HIL_SENSOR, quad-autopilot's HIL_ACTUATOR_CONTROLS),
 * named calls (kind >= 10; their names in the file's ``#`` lines): start time and duration,
+* each wait's outcome (kind 5 at its return: the duration field is ``code * 2**32 + the longest
+  sched_yield of the wait in ns``, code 0 hit, 1 miss, 2 block, 3 contended, 4 work, 5 timeout)
+  and the CPU it returned on (kind 6, the CPU in the duration field),
+* in quad-gcs (``groundstation.client``'s readers): each reader's time on a CPU, from its wait's
+  return to its next wait (kind 7: start, duration; kind 8 at the same start: the CPU, and the
+  link's file descriptor times 1024 added),
 
 into ``DIR/<program>-<pid>.txt`` at exit. The wrappers cost ~0.3 us a call. The modules are
 patched as they are first imported (a meta-path finder), so nothing of the programs changes.
@@ -68,20 +74,94 @@ if _DIR:
 
         setattr(cls, method, wrapper)
 
+    try:
+        import ctypes
+
+        _getcpu = ctypes.CDLL(None, use_errno=True).sched_getcpu
+    except (OSError, AttributeError):
+        def _getcpu():
+            return -1
+    _OUTCOMES = ("hit", "miss", "block", "contended", "work", "timeout")
+    _longest = [0]
+
+    def _timed_yield(_y=getattr(os, "sched_yield", lambda: None)):
+        t = _ns()
+        _y()
+        d = _ns() - t
+        if d > _longest[0]:
+            _longest[0] = d
+
     def _patch_spin(module) -> None:
         orig = module.SpinWait.wait
 
         def wait(self, timeout, work=None, _orig=orig):
+            if self._yield is not _timed_yield:
+                self._yield = _timed_yield
+            stats = self.stats
+            before = [stats[k] for k in _OUTCOMES]
+            _longest[0] = 0
             _events.append((1, _ns(), 0))
             ready = _orig(self, timeout, work) if work is not None else _orig(self, timeout)
-            _events.append((2 if ready else 3, _ns(), 0))
+            t = _ns()
+            _events.append((2 if ready else 3, t, 0))
+            # contended first: a contended spin also counts a miss (it then blocked)
+            code = 3 if stats["contended"] != before[3] else next(
+                (i for i, k in enumerate(_OUTCOMES) if stats[k] != before[i]), 6)
+            _events.append((5, t, (code << 32) + _longest[0]))
+            _events.append((6, t, _getcpu()))
             return ready
 
         module.SpinWait.wait = wait
 
+    def _patch_reader(module) -> None:
+        """quad-gcs's readers: each one's time on a CPU (its wait's return -> its next wait)."""
+        link = module.Link
+        orig_wait, orig_recv = link.wait, link.recv
+        since = {}
+
+        def wait(self, timeout, _orig=orig_wait):
+            fd = self.fileno()
+            t = _ns()
+            start = since.pop(fd, None)
+            if start is not None:
+                _events.append((7, start[0], t - start[0]))
+                _events.append((8, start[0], start[1] + 1024 * fd))
+            ready = _orig(self, timeout)
+            if ready:
+                since[fd] = (_ns(), _getcpu())
+            return ready
+
+        link.wait = wait
+
+    def _patch_drain(module) -> None:
+        """quad-gcs's readers on a wall period: each drain's time on a CPU (kinds 7, 8 as above)."""
+        client = getattr(module, "MavClient", None)
+        orig = getattr(client, "_drain", None)
+        if orig is None:
+            return
+
+        def drain(self, _orig=orig):
+            t, cpu = _ns(), _getcpu()
+            n = self.wakeups
+            out = _orig(self)
+            if self.wakeups != n:
+                _events.append((7, t, _ns() - t))
+                _events.append((8, t, cpu + 1024 * self.link.fileno()))
+            return out
+
+        client._drain = drain
+
     def _patch(name: str, module) -> None:
         if name == "mavio.spin":
             _patch_spin(module)
+            return
+        if name == "mavio.link":
+            if _prog == "quad-gcs":
+                _patch_reader(module)
+            return
+        if name == "groundstation.client":
+            if _prog == "quad-gcs":
+                _patch_drain(module)
             return
         for cls_name, method, kind in _TARGETS[name]:
             cls = getattr(module, cls_name, None)
@@ -90,7 +170,7 @@ if _DIR:
 
     class _Finder(importlib.abc.MetaPathFinder):
         def find_spec(self, name, path, target=None):
-            if name != "mavio.spin" and name not in _TARGETS:
+            if name not in ("mavio.spin", "mavio.link", "groundstation.client") and name not in _TARGETS:
                 return None
             spec = importlib.machinery.PathFinder.find_spec(name, path)
             if spec is None or spec.loader is None:

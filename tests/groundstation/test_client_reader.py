@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import random
 import socket
+import threading
 import time
 
 import pytest
@@ -73,14 +74,15 @@ def _fields(m):
     return {k: v for k, v in d.items() if k != "mavpackettype"}
 
 
+@pytest.mark.parametrize("drain", [0.0, 0.01], ids=["per-datagram", "drained-10ms"])
 @pytest.mark.parametrize("signed", [False, True])
-def test_lazy_frames_record_and_show_what_an_eager_decode_gives(tmp_path, signed):
+def test_lazy_frames_record_and_show_what_an_eager_decode_gives(tmp_path, signed, drain):
     rng = random.Random(7 if signed else 8)
     key = msigning.new_key() if signed else None
     server = _server()
     port = server.getsockname()[1]
     tlog = TlogWriter(str(tmp_path / "c.tlog"))
-    client = MavClient(f"udpout:127.0.0.1:{port}", tlog=tlog, name="t", signing_key=key)
+    client = MavClient(f"udpout:127.0.0.1:{port}", tlog=tlog, name="t", signing_key=key, drain_period=drain)
     try:
         addr = _client_addr(server)
         sender = Link(f"udpout:127.0.0.1:{addr[1]}", system=200, component=1)
@@ -186,3 +188,91 @@ def test_receive_buffer_and_kernel_drops_are_counted():
         assert link.set_rcvbuf(1 << 20) > given
     finally:
         link.close()
+
+
+def test_background_reader_drains_on_its_period_not_per_datagram(tmp_path):
+    """quad-gcs run's readers (background) wake on a wall period and read everything queued, in
+    order: far fewer wake-ups than datagrams, the same frames in the tlog, nothing left behind
+    by close() (what came after the last drain is read then)."""
+    server = _server()
+    tlog = TlogWriter(str(tmp_path / "d.tlog"))
+    client = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", tlog=tlog, name="d", background=True,
+                       drain_period=0.02)
+    try:
+        assert client.drain_period == 0.02
+        addr = _client_addr(server)
+        enc = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+        sent = []
+        t0 = time.monotonic()
+        for i in range(200):        # one datagram a ~1 ms, as a lockstep flight's telemetry comes
+            frame = bytes(mavlink.MAVLink_attitude_message(i, 0.001 * i, 0, 0, 0, 0, 0).pack(enc))
+            server.sendto(frame, addr)
+            sent.append(frame)
+            time.sleep(0.001)
+        elapsed = time.monotonic() - t0
+        wakeups = client.wakeups
+        # per period at most one wake-up that found data (plus the first and a partial last)
+        assert 1 <= wakeups <= elapsed / 0.02 + 3
+        last = bytes(mavlink.MAVLink_attitude_message(999, 0, 0, 0, 0, 0, 0).pack(enc))
+        server.sendto(last, addr)
+        sent.append(last)
+    finally:
+        client.close()                  # at once: the last datagram is read by close()
+        tlog.close()
+        server.close()
+    recorded = [bytes(m.get_msgbuf()) for _, m in read_tlog(str(tmp_path / "d.tlog")) if m.get_srcSystem() == 200]
+    assert recorded == sent
+    assert client.received_frames == len(sent) and client.lost_frames == 0
+
+
+def test_drained_reader_answers_commands_within_its_period():
+    """A command's COMMAND_ACK waits at most one drain period more: a vehicle answering at once is
+    heard well inside the command's 1 s timeout, ten commands in a row."""
+    server = _server()
+    client = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", name="c", background=True,
+                       drain_period=0.01)
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    dec = mavlink.MAVLink(None)
+    try:
+        addr = _client_addr(server)
+        waits = []
+        for _ in range(10):
+            t0 = time.monotonic()
+            result = {}
+            th = threading.Thread(target=lambda: result.setdefault("r", client.command(400, (1, 0), retries=0)))
+            th.start()
+            while True:          # the vehicle: answer the COMMAND_LONG
+                data, _ = server.recvfrom(4096)
+                msgs = [m for m in (dec.parse_buffer(data) or []) if m.get_type() == "COMMAND_LONG"]
+                if msgs:
+                    break
+            server.sendto(bytes(mavlink.MAVLink_command_ack_message(400, 0).pack(enc)), addr)
+            th.join(2.0)
+            waits.append(time.monotonic() - t0)
+            assert result.get("r") == mavlink.MAV_RESULT_ACCEPTED
+        assert sorted(waits)[5] < 0.5
+    finally:
+        client.close()
+        server.close()
+
+
+def test_drain_period_from_the_environment(monkeypatch):
+    from groundstation import client as gclient
+
+    monkeypatch.setenv("QUADTRACK_GCS_DRAIN_MS", "0")
+    assert gclient._drain_period() == 0.0
+    monkeypatch.setenv("QUADTRACK_GCS_DRAIN_MS", "5")
+    assert gclient._drain_period() == 0.005
+    for bad in ("fast", "-1", "1000"):
+        monkeypatch.setenv("QUADTRACK_GCS_DRAIN_MS", bad)
+        with pytest.raises(gclient.GcsError, match="QUADTRACK_GCS_DRAIN_MS"):
+            gclient._drain_period()
+    monkeypatch.delenv("QUADTRACK_GCS_DRAIN_MS")
+    assert gclient._drain_period() == gclient.DRAIN_PERIOD_S
+    server = _server()
+    fg = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", name="fg")
+    try:
+        assert fg.drain_period == 0.0          # an interactive command reads per datagram, as before
+    finally:
+        fg.close()
+        server.close()
