@@ -20,6 +20,8 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from . import ekf_model as m
+from mavio.jit import entry_point
+
 from . import ekf_kernels, fuse_kernel
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 from .types import EkfParams, FlightEstimate, NavEstimate, TestRatios
@@ -83,6 +85,7 @@ class Ekf:
         # the ground while the rangefinder has no valid reading
         self.landed = False
         self._flight = FlightEstimate()     # reused by flight_estimate() every sample
+        self._k_target = None               # ekf_kernels.target_update's compiled entry point (after its first call)
         ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
         if ekf_kernels.KERNELS is not None:
             fuse_kernel.warm()
@@ -773,6 +776,8 @@ class Ekf:
         n = 3 if depth is not None else 2
         H = self._H[n]
         kernels = ekf_kernels.KERNELS
+        if kernels is not None and "target_update" in kernels:
+            return self._update_target_compiled(kernels, q, tau, u1, u2, depth, n, H, r, los_dir)
         los = kernels.get("los") if kernels is not None else None
         if los is not None:
             # the model, its H and the fusion in one compiled call (ekf_kernels.los), the
@@ -808,6 +813,79 @@ class Ekf:
             self._reject_since["target"] = None
             self._init_target(m.quat_to_dcm(q) if r is None else r, los_dir, depth, tau)
         return ok
+
+    def _update_target_compiled(self, kernels, q, tau: float, u1: float, u2: float, depth, n: int, H, r,
+                                los_dir) -> bool:
+        """update_target after its checks with ``ekf_kernels.target_update``: the line of sight,
+        its fold and the arrow's course in one compiled call (the numerics of the ``los`` /
+        ``_fused`` / ``_fuse_target_course`` calls, in their order), then their bookkeeping here,
+        statement for statement as those do it (tests/autopilot/test_target_kernel.py)."""
+        p = self.params
+        kf = self._kf
+        R = self._Rm[n]
+        y = np.empty(n)
+        depth_var = (p.target_depth_rel_noise * depth) ** 2 if depth is not None else 0.0
+        rel_heading = self._target_rel_heading
+        head_var = p.target_heading_noise ** 2
+        g2 = p.target_gate * p.target_gate
+        qw, qx, qy, qz = self._q
+        entry = self._k_target
+        if entry is None:
+            entry = kernels["target_update"]
+        out = entry(kf.P, kf.x, H, R, y, self._H[1][0], q[0], q[1], q[2], q[3], qw, qx, qy, qz, tau, u1, u2,
+                    depth if depth is not None else 0.0, p.target_angle_noise ** 2, depth_var, g2,
+                    rel_heading is not None, 0.0 if rel_heading is None else rel_heading,
+                    p.target_heading_min_speed, head_var)
+        if self._k_target is None:
+            self._k_target = entry_point(kernels["target_update"])   # one signature: no type resolution
+        front, ratio, S, code = out[0], out[1], out[2], out[3]
+        if not front:
+            self.counters["target_invalid"] += 1
+            return False
+        kf.y = y
+        kf.S = S
+        # _fused's bookkeeping (its fold done by the kernel)
+        self._ratios["pos_horiz_ratio"] = ratio
+        if not ratio <= 1.0:  # also catches NaN
+            self.counters["target_rejected"] += 1
+            if self._reject_since["target"] is None:
+                self._reject_since["target"] = self._t_usec
+            if self._rejected_for("target") > p.reset_after_reject_s:
+                self._reject_since["target"] = None
+                self._init_target(m.quat_to_dcm(q) if r is None else r, los_dir, depth, tau)
+            return False
+        self._reject_since["target"] = None
+        self.counters["target_accepted"] += 1
+        if code == 2:
+            raise ValueError(f"quaternion {out[4:8]!r} has no direction")
+        if code:
+            self._q = out[4:8]
+        if depth is not None:
+            self._ratios["pos_vert_ratio"] = float(y[2]) ** 2 / (p.target_gate ** 2 * float(S[2, 2]))
+        self._t_target = self._t_usec
+        if tau:
+            self.counters["target_delayed"] += 1
+            self.target_delay_sum_s += tau
+            self.target_delay_max_s = max(self.target_delay_max_s, tau)
+        c_code = out[8]
+        if c_code == -2:
+            self._fuse_target_course(rel_heading, q)   # at the speed threshold: Python's hypot decides
+        elif c_code >= 0:
+            # _fuse_target_course's bookkeeping
+            self._Rm[1][0, 0] = head_var
+            kf.y = np.array((out[11],))
+            kf.S = np.array(((out[10],),))
+            if c_code:
+                self._reject_since["target_heading"] = None
+                self.counters["target_heading_accepted"] += 1
+                if c_code == 2:
+                    raise ValueError(f"quaternion {out[12:16]!r} has no direction")
+                self._q = out[12:16]
+            else:
+                self.counters["target_heading_rejected"] += 1
+                if self._reject_since["target_heading"] is None:
+                    self._reject_since["target_heading"] = self._t_usec
+        return True
 
     def _fuse_line_of_sight(self, H, r, tau: float, u1: float, u2: float, depth, n: int):
         """update_target's model and fusion in the numpy form (the reference of ekf_kernels.los):

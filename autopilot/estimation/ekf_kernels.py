@@ -24,6 +24,9 @@ array, so the algebra itself was a small part of the time):
 * ``course(P, x, h, q_capture, q, rel_heading, r_var, g2)``: the arrow's course of
   ``Ekf._fuse_target_course`` after its speed check (the yaw at the capture, the model and its
   row, the wrapped innovation, ``fuse_scalar``, the attitude fold), statement for statement.
+* ``target_update(P, x, H, R, y, h, q_capture, q, tau, u1, u2, depth, ..., with_course, rel_heading, ...)``:
+  ``los``, the fold and the course of ``Ekf.update_target`` in one call (APCAM9), statement for
+  statement as the three calls in that order; the bookkeeping stays in ``update_target``.
 * ``range_update(P, x, h, q, distance, r_var, g2)`` and ``flow_update(P, x, H, R, y, q, vb, var, g2)``:
   ``Ekf.update_range`` / ``update_flow`` after their checks (R(q), the model and its rows, the
   innovation, ``fuse_scalar`` / ``fuse_vector``), statement for statement.
@@ -476,6 +479,34 @@ def los(P, x, H, R, y, qw, qx, qy, qz, tau, u1, u2, depth, ang_var, depth_var, g
     return True, ratio, S
 
 
+def target_update(P, x, H, R, y, h, cw, cx, cy, cz, qw, qx, qy, qz, tau, u1, u2, depth, ang_var, depth_var, g2,
+                  with_course, rel_heading, min_speed, head_var):
+    """Ekf.update_target's numerics after its checks, in one call (APCAM9): ``los`` at the
+    capture's attitude c, then (accepted) Ekf._fused's fold of the attitude error into the
+    filter's attitude q, then (``with_course``: an arrow heading seen) Ekf._fuse_target_course:
+    its speed check on the updated target velocity and ``course`` (model, row h, fusion, fold),
+    the same statements as those calls in that order. Returns (in front, ratio, S, fold code,
+    q after the fold (4), course code, course ratio, course S, course innovation, q after the
+    course (4)); the fold code as ``fold``'s (2: no direction, nothing after it runs); the course
+    code as ``course``'s, or -1 not tried (rejected line of sight, no heading, too slow), -2 the
+    speed within 1e-9 of ``min_speed`` (the caller decides it with Python's ``math.hypot``, whose
+    rounding this one is not promised to share, and runs the course itself)."""
+    front, ratio, S = los(P, x, H, R, y, cw, cx, cy, cz, tau, u1, u2, depth, ang_var, depth_var, g2)
+    if not front or not ratio <= 1.0:
+        return front, ratio, S, 0, qw, qx, qy, qz, -1, 0.0, 0.0, 0.0, qw, qx, qy, qz
+    code, qw, qx, qy, qz = fold(x, qw, qx, qy, qz)
+    if code == 2 or not with_course:
+        return front, ratio, S, code, qw, qx, qy, qz, -1, 0.0, 0.0, 0.0, qw, qx, qy, qz
+    speed = math.hypot(x[I_VT], x[I_VT + 1])
+    if abs(speed - min_speed) <= 1e-9 * min_speed:
+        return front, ratio, S, code, qw, qx, qy, qz, -2, 0.0, 0.0, 0.0, qw, qx, qy, qz
+    if speed < min_speed:
+        return front, ratio, S, code, qw, qx, qy, qz, -1, 0.0, 0.0, 0.0, qw, qx, qy, qz
+    c_code, c_ratio, c_s, c_y, rw, rx, ry, rz = course(P, x, h, cw, cx, cy, cz, qw, qx, qy, qz, rel_heading,
+                                                       head_var, g2)
+    return front, ratio, S, code, qw, qx, qy, qz, c_code, c_ratio, c_s, c_y, rw, rx, ry, rz
+
+
 def _warm_up(kernels) -> None:
     # each kernel once with small arguments of the flight's types (warm(): the cache loaded at start-up)
     P = np.eye(N_STATES)
@@ -504,13 +535,19 @@ def _warm_up(kernels) -> None:
     for n in (2, 3) if kernels.get("los") is not None else ():
         kernels["los"](P.copy(), x.copy(), np.zeros((n, N_STATES)), np.zeros((n, n)), np.zeros(n), 1.0, 0.0, 0.0,
                        0.0, 0.01, 0.0, 0.0, 1.0, 1.6e-5, 1.6e-3, 25.0)
+    for n in (2, 3) if kernels.get("target_update") is not None else ():
+        xt = x.copy()
+        xt[I_VT] = 0.5
+        kernels["target_update"](P.copy(), xt, np.zeros((n, N_STATES)), np.zeros((n, n)), np.zeros(n),
+                                 np.zeros(N_STATES), 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 1.0,
+                                 1.6e-5, 1.6e-3, 25.0, True, 0.1, 0.2, 0.04)
 
 
 # the helpers first: mag(), course() and health() call them through these module globals
 _KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
-                                            "fuse_vector", "_los_row", "fold"),
+                                            "fuse_vector", "_los_row", "fold", "los", "course"),
                         entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold",
-                                 "range_update", "flow_update"),
+                                 "range_update", "flow_update", "target_update"),
                         sample=_warm_up, cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None

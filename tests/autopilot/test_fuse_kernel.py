@@ -100,7 +100,7 @@ def test_the_compiled_line_of_sight_update_is_the_python_one(monkeypatch, with_d
     from tests.autopilot.test_target_delay import _aligned_ekf, _seen
 
     compiled = ekf_kernels._compile()
-    without = {k: v for k, v in compiled.items() if k != "los"}
+    without = {k: v for k, v in compiled.items() if k not in ("los", "target_update")}
     rng = np.random.default_rng(5)
     base, sim = _aligned_ekf()
     seen = _seen(sim)
