@@ -437,8 +437,8 @@ class Autopilot:
         self.gate.gate_as_of(self._early_clock, early, lambda msg: self._handle_sim_message(msg, wall))
 
     def _handle_sim_message(self, msg, wall: float) -> None:
-        """One simulator message (a checked ``Pending`` frame unpacked first); a failure is
-        counted and said once, never the end of the program."""
+        """One simulator message (a checked ``Pending`` frame's fields unpacked first); a failure
+        is counted and said once, never the end of the program."""
         try:
             if type(msg) is ImuFrame:
                 # the lockstep's HIL_SENSOR as the sim link decodes it: its values, no message object
@@ -451,7 +451,7 @@ class Autopilot:
                     self._on_target(msg)
                 return
             if type(msg) is Pending:
-                msg = msg.message()
+                msg = msg.fields()      # its values by the message's names, without the message object
             self._on_sim_message(msg, wall)
         except Exception as exc:
             self._internal_error("sensor path", msg, exc)

@@ -22,6 +22,8 @@ pymavlink's ``decode``. It does what ``MAVLink.decode`` does, in the same order:
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 from mavio.link import mavlink
 
 __all__ = ["FrameDecoder", "FrameRejected", "Pending", "ImuFrame", "ActuatorFrame", "TargetFrame", "install",
@@ -58,7 +60,7 @@ class FrameDecoder:
     the pymavlink ``MAVLink`` object ``mav`` (its signing state and counters)."""
 
     __slots__ = ("msg_class", "msg_id", "_extra", "_unpacker", "_size", "_layout", "_strings", "_deferred",
-                 "_record")
+                 "_record", "_fields_of")
 
     def __init__(self, msg_class, *, deferred: bool = False, record: bool = False):
         self.msg_class = msg_class
@@ -82,6 +84,7 @@ class FrameDecoder:
             self._layout = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
         fmt = msg_class.unpacker.format
         self._strings = "s" in (fmt.decode() if isinstance(fmt, bytes) else fmt)
+        self._fields_of = _fields_class(msg_class)    # Pending.fields(): the values without the message object
 
     def decode(self, mav, frame: bytearray):
         n = len(frame)
@@ -159,14 +162,14 @@ class FrameDecoder:
             return None
         return self.decode(mav, data)
 
-    def _message(self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component):
-        """The checked frame's payload unpacked into its message object."""
-        msg_id = self.msg_id
+    def _values(self, frame, end, mlen) -> list:
+        """The checked frame's field values in declaration order, as ``_message`` gives them to
+        the message class (arrays as lists, strings stripped of their NUL padding)."""
         size = self._size
-        payload = bytes(frame[_HEADER_LEN:end])
-        if len(payload) < size:
-            payload += bytes(size - len(payload))
-        t = self._unpacker.unpack(payload[:size])
+        if mlen >= size:      # the first size bytes of the payload, as payload[:size] is
+            t = self._unpacker.unpack_from(frame, _HEADER_LEN)
+        else:                 # a zero-truncated payload, padded first
+            t = self._unpacker.unpack(bytes(frame[_HEADER_LEN:end]) + bytes(size - mlen))
         layout = self._layout
         if layout is None:
             values = list(t)
@@ -181,6 +184,12 @@ class FrameDecoder:
             for i, v in enumerate(values):
                 if isinstance(v, bytes):
                     values[i] = v.rstrip(b"\x00")
+        return values
+
+    def _message(self, frame, end, crc, sig_ok, flags, mlen, src_system, src_component):
+        """The checked frame's payload unpacked into its message object."""
+        msg_id = self.msg_id
+        values = self._values(frame, end, mlen)
         try:
             m = self.msg_class(*values)
         except Exception as exc:
@@ -220,6 +229,26 @@ class Pending:
         if self._link_addr is not None:
             m._link_addr = self._link_addr
         return m
+
+    def fields(self):
+        """The message's fields (its values, ``message()``'s, by the same names, with its
+        ``get_type()``) in a light record: no message object, header or payload copies. What a
+        reader of the values needs (the autopilot's deferred range, flow and battery frames);
+        a string field stays the NUL-stripped bytes the message class would decode."""
+        frame, end, _crc, _sig_ok, _flags, mlen, _src_system, _src_component = self._checked
+        return self.decoder._fields_of._make(self.decoder._values(frame, end, mlen))
+
+
+def _fields_class(msg_class):
+    """``Pending.fields()``'s record of ``msg_class``: a named tuple of its fields in declaration
+    order (pymavlink's names) with the message's ``get_type()``."""
+    name = msg_class.msgname
+
+    def get_type(_self=None) -> str:
+        return name
+
+    base = namedtuple(f"{name}_fields", msg_class.fieldnames)
+    return type(base.__name__, (base,), {"__slots__": (), "get_type": get_type})
 
 
 class ImuFrame:

@@ -148,10 +148,18 @@ def _random_frames(mav, sink, rng, n):
     return sink.frames
 
 
+def _same_nan_deep(x, y) -> bool:
+    """x and y the same value (NaN the same as NaN; lists element by element, of the same type)."""
+    if isinstance(x, list):
+        return type(y) is list and len(x) == len(y) and all(_same_nan_deep(u, v) for u, v in zip(x, y))
+    return type(x) is type(y) and (x == y or (x != x and y != y))
+
+
 @pytest.mark.parametrize("deferred", [False, True], ids=["eager", "deferred"])
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])
 def test_same_messages_and_refusals_as_pymavlink(key, deferred):
-    # deferred: every check (and its counters) at decode, a Pending frame unpacked by message()
+    # deferred: every check (and its counters) at decode, a Pending frame unpacked by message() (and
+    # its values alone by fields())
     rng = random.Random(7)
     enc, sink = _encoder(key)
     frames = _random_frames(enc, sink, rng, 500)
@@ -182,6 +190,10 @@ def test_same_messages_and_refusals_as_pymavlink(key, deferred):
                 if deferred:
                     assert type(b) is Pending and b.get_type() == a.get_type()
                     assert bytes(b.get_msgbuf()) == bytes(a.get_msgbuf())
+                    light = b.fields()                   # the values alone: the message's, by its names
+                    assert light.get_type() == a.get_type() and light._fields == tuple(a.get_fieldnames())
+                    assert all(_same_nan_deep(getattr(a, name), v) for name, v in zip(light._fields, light)
+                               if type(v) is not bytes)  # (a string: the bytes the message class decodes)
                     b._link_addr = ("127.0.0.1", 1)      # what mavio.link sets reaches the message
                     b = b.message()
                     assert b._link_addr == ("127.0.0.1", 1)
