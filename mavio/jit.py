@@ -37,14 +37,19 @@ class KernelSet:
     compiled from the Python functions taken here, at import, so a second ``compile()`` never
     wraps a dispatcher. ``sample(kernels)`` calls each kernel once with small arguments of the
     flight's types, so that ``warm()`` loads (or compiles) them now, not at the first sample.
+    ``entry_points=True``: after ``enable()`` the module's ``KERNELS`` holds each kernel's
+    compiled entry point (``entry_point``: no type resolution a call), for kernels whose callers
+    pass the one signature ``sample`` compiles (their own buffers): another type is not compiled
+    then but converted or misread, so a test or a caller with other types holds ``compile()``'s.
     """
 
-    def __init__(self, module_globals: dict, helpers, entries, sample, **options):
+    def __init__(self, module_globals: dict, helpers, entries, sample, entry_points: bool = False, **options):
         self._globals = module_globals
         self._helpers = tuple(helpers)
         self._entries = tuple(entries)
         self._python = {name: module_globals[name] for name in self._helpers + self._entries}
         self._sample = sample
+        self._entry_points = entry_points
         self._options = options
 
     def compile(self):
@@ -63,7 +68,11 @@ class KernelSet:
         False when numba is not there (or QUADTRACK_NO_NUMBA is set): the Python forms stay."""
         if self._globals["KERNELS"] is None:
             self._globals["KERNELS"] = self.compile()
-        return self.warm()
+        if not self.warm():
+            return False
+        if self._entry_points:
+            self._globals["KERNELS"] = {name: entry_point(d) for name, d in self._globals["KERNELS"].items()}
+        return True
 
     def warm(self) -> bool:
         """Load the enabled kernels now (at start-up, not at the first sample); False when off."""

@@ -477,7 +477,8 @@ def _warm_up(kernels) -> None:
 # other two: they are helpers of it as well as entries)
 _KERNEL_SET = KernelSet(globals(), helpers=("pid_update", "_min", "_max", "_quat_mul", "altitude_update",
                                             "horizontal_update", "horizontal_reset", "outer_step", "inner_step"),
-                        entries=("outer_step", "inner_step", "cascade_step"), sample=_warm_up, cache=True)
+                        entries=("outer_step", "inner_step", "cascade_step"), sample=_warm_up, entry_points=True,
+                        cache=True)      # enable(): the entry points (the cascade's own buffers, one signature)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
 enable = _KERNEL_SET.enable         # the compiled cascade from now on; False without numba

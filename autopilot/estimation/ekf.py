@@ -20,8 +20,6 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from . import ekf_model as m
-from mavio.jit import entry_point
-
 from . import ekf_kernels, fuse_kernel
 from .ekf_model import I_BAZ, I_BG, I_P, I_R, I_TH, I_V, I_VT, N_STATES
 from .types import EkfParams, FlightEstimate, NavEstimate, TestRatios
@@ -85,7 +83,6 @@ class Ekf:
         # the ground while the rangefinder has no valid reading
         self.landed = False
         self._flight = FlightEstimate()     # reused by flight_estimate() every sample
-        self._k_target = None               # ekf_kernels.target_update's compiled entry point (after its first call)
         ekf_kernels.warm()  # the compiled kernels (when enabled), loaded now rather than at the first sample
         if ekf_kernels.KERNELS is not None:
             fuse_kernel.warm()
@@ -829,15 +826,11 @@ class Ekf:
         head_var = p.target_heading_noise ** 2
         g2 = p.target_gate * p.target_gate
         qw, qx, qy, qz = self._q
-        entry = self._k_target
-        if entry is None:
-            entry = kernels["target_update"]
-        out = entry(kf.P, kf.x, H, R, y, self._H[1][0], q[0], q[1], q[2], q[3], qw, qx, qy, qz, tau, u1, u2,
-                    depth if depth is not None else 0.0, p.target_angle_noise ** 2, depth_var, g2,
-                    rel_heading is not None, 0.0 if rel_heading is None else rel_heading,
-                    p.target_heading_min_speed, head_var)
-        if self._k_target is None:
-            self._k_target = entry_point(kernels["target_update"])   # one signature: no type resolution
+        out = kernels["target_update"](kf.P, kf.x, H, R, y, self._H[1][0], q[0], q[1], q[2], q[3], qw, qx, qy, qz,
+                                       tau, u1, u2, depth if depth is not None else 0.0, p.target_angle_noise ** 2,
+                                       depth_var, g2, rel_heading is not None,
+                                       0.0 if rel_heading is None else rel_heading, p.target_heading_min_speed,
+                                       head_var)
         front, ratio, S, code = out[0], out[1], out[2], out[3]
         if not front:
             self.counters["target_invalid"] += 1

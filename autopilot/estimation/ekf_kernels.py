@@ -548,7 +548,9 @@ _KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wra
                                             "fuse_vector", "_los_row", "fold", "los", "course"),
                         entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold",
                                  "range_update", "flow_update", "target_update"),
-                        sample=_warm_up, cache=True)
+                        sample=_warm_up, entry_points=True, cache=True)
+# enable(): KERNELS holds the entry points (the filter passes its own buffers, one signature each; a
+# flight's calls compile no other: APCAM9); tests that call kernels with other types hold _compile()'s
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
 enable = _KERNEL_SET.enable         # the compiled kernels from now on; False without numba

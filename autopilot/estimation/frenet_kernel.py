@@ -136,7 +136,9 @@ def _warm_up(kernels) -> None:
     kernels["reference_step"](S, C, 0.004, 1.0, 0.01, OUT)
 
 
-_KERNEL_SET = KernelSet(globals(), helpers=(), entries=("reference_step",), sample=_warm_up, cache=True)
+# enable(): the entry point (the navigator's own buffers and floats, one signature)
+_KERNEL_SET = KernelSet(globals(), helpers=(), entries=("reference_step",), sample=_warm_up, entry_points=True,
+                        cache=True)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None
 enable = _KERNEL_SET.enable         # the compiled reference from now on; False without numba
