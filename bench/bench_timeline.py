@@ -2,6 +2,7 @@
 assertions.
 
     python bench/bench_timeline.py [--duration 20] [--runs 1] [--base-tree DIR]
+        [--base-env NAME=VALUE ...] [--now-env NAME=VALUE ...]
 
 Each program's own figures (quad-sitl's critical path, the autopilot's receive-to-send) miss
 the time one program is still busy with its post-send work (ground-station copies,
@@ -12,7 +13,10 @@ monotonic clock they share, and named calls) and splits every tick (quad-sitl's 
 sent -> its next one) into: the autopilot still busy after the sample was sent, the hand-off
 to it, its receive-to-send, quad-sitl still busy after the command was sent, the hand-off
 back, quad-sitl's echo-to-sample. Then each program's post-send window (send -> next wait) by
-call. With ``--base-tree`` the flights alternate with that tree's (A/B in the same minutes).
+call, and each hand-off over 10 us by cause (the pair on one CPU; a quad-gcs reader on a CPU
+meanwhile; the receiver blocked: its spin missed, was contended or backed off; its CPU taken by
+another task during a yield; none of these). With ``--base-tree`` (or ``--base-env`` alone: this
+tree with another setting) the flights alternate with the base's, the order swapped every round.
 The tracer's wrappers cost ~0.3 us a call: compare the parts, not the RTF, with bench_stack.
 """
 from __future__ import annotations
@@ -108,9 +112,10 @@ def post_send(events: np.ndarray, names: dict) -> tuple[np.ndarray, dict]:
     return np.array(windows), {k: v / n / 1000.0 for k, v in per_call.items()}
 
 
-CAUSES = ("blocked (the receiver's spin missed, backed off or timed out: a select wake-up)",
-          "a quad-gcs reader on a CPU meanwhile", "the receiver's CPU taken by another task (a yield > 10 us)",
-          "none of these")
+CAUSES = ("the pair on one CPU (the sender's last wait returned on the receiver's CPU)",
+          "a quad-gcs reader on a CPU meanwhile",
+          "blocked (the receiver's spin missed, was contended or backed off: a select wake-up)",
+          "the receiver's CPU taken by another task (a yield > 10 us)", "none of these")
 
 
 def _outcomes(events: np.ndarray) -> dict:
@@ -121,10 +126,27 @@ def _outcomes(events: np.ndarray) -> dict:
 
 
 def _readers(gcs: np.ndarray | None):
-    """quad-gcs's readers' times on a CPU: sorted starts, ends, CPUs."""
+    """quad-gcs's readers' times on a CPU: sorted starts, ends, CPUs (a drain's runs between its
+    yields each on their own: the yields, kind 9, are gaps)."""
     if gcs is None or not len(gcs):
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
     busy = gcs[gcs[:, 0] == 7]
+    gaps = gcs[gcs[:, 0] == 9]
+    if len(gaps):
+        cuts = []
+        gaps = gaps[np.argsort(gaps[:, 1])]
+        for _, t, d in busy:
+            lo, hi = np.searchsorted(gaps[:, 1], [t, t + d])
+            edge = t
+            for _, g, gd in gaps[lo:hi]:
+                cuts.append((7, edge, g - edge, t))
+                edge = g + gd
+            cuts.append((7, edge, t + d - edge, t))
+        where = gcs[gcs[:, 0] == 8]
+        cpu = dict(zip(where[:, 1].tolist(), (where[:, 2] % 1024).tolist()))
+        cuts = np.array(cuts, dtype=np.int64).reshape(-1, 4)
+        cuts = cuts[np.argsort(cuts[:, 1])]
+        return cuts[:, 1], cuts[:, 1] + cuts[:, 2], np.array([cpu.get(int(t), -1) for t in cuts[:, 3]])
     where = gcs[gcs[:, 0] == 8]
     order = np.argsort(busy[:, 1])
     busy = busy[order]
@@ -167,14 +189,16 @@ def attribute(sitl: np.ndarray, ap: np.ndarray, gcs: np.ndarray | None, tail_us:
             busy, gcpu = _overlap(starts, ends, rcpus, start, rx)
             if h <= tail_us:
                 cause = -1
-            elif code in (1, 2, 3, 5):
+            elif rcpu >= 0 and rcpu == scpu:
                 cause = 0
             elif busy > 1000:
                 cause = 1
-            elif longest > 10_000:
+            elif code in (1, 2, 3, 5):
                 cause = 2
-            else:
+            elif longest > 10_000:
                 cause = 3
+            else:
+                cause = 4
             rows.append((h, cause, code, longest / 1000.0, rcpu, scpu, busy / 1000.0, gcpu))
         out[name] = np.array(rows, dtype=float).reshape(-1, 8)
     return out
@@ -194,7 +218,7 @@ def report_tails(att: dict, tail_us: float = 10.0) -> dict:
         for c, cause in enumerate(CAUSES):
             sel = rows[:, 1] == c
             if sel.any():
-                print(f"      {cause:78s} {sel.mean() * 100:5.1f} % of hand-offs, {h[sel].sum() / len(h):5.1f} us a tick"
+                print(f"      {cause:82s} {sel.mean() * 100:5.1f} % of hand-offs, {h[sel].sum() / len(h):5.1f} us a tick"
                       f" (mean {h[sel].mean():6.1f} us)")
             figures[(name, c)] = h[sel].sum() / len(h)
         codes = rows[:, 2].astype(int)
@@ -208,10 +232,10 @@ def report_tails(att: dict, tail_us: float = 10.0) -> dict:
     return figures
 
 
-def traced_flight(duration: float, tree: str | None) -> dict:
+def traced_flight(duration: float, tree: str | None, extra_env: dict | None = None) -> dict:
     trace = tempfile.mkdtemp(prefix="timeline-")
     path = [str(HERE / "timeline")] + ([tree] if tree else [])
-    env = {"QUADTRACK_TIMELINE": trace, "PYTHONPATH": os.pathsep.join(path)}
+    env = dict(extra_env or {}, QUADTRACK_TIMELINE=trace, PYTHONPATH=os.pathsep.join(path))
     res = bench_stack.flight(duration, tempfile.mkdtemp(prefix="timeline-run-"), env=env)
     sitl, sitl_names = _load(trace, "quad-sitl")
     ap, ap_names = _load(trace, "quad-autopilot")
@@ -246,9 +270,9 @@ def report(label: str, res: dict) -> dict:
     gcs = res.get("gcs_trace")
     if gcs is not None and len(gcs):
         n = np.sum(gcs[:, 0] == 7)
-        busy = gcs[gcs[:, 0] == 7][:, 2].sum() / 1e3
-        print(f"    quad-gcs readers: {n} wake-ups with data, {busy / max(n, 1):.1f} us from each to its next wait (wall) "
-              f"({busy / max(len(rows), 1):.1f} us a tick)")
+        busy = (gcs[gcs[:, 0] == 7][:, 2].sum() - gcs[gcs[:, 0] == 9][:, 2].sum()) / 1e3
+        print(f"    quad-gcs readers: {n} wake-ups with data, {busy / max(n, 1):.1f} us each from its wake-up to its next "
+              f"wait, yields left out (wall; {busy / max(len(rows), 1):.1f} us a tick)")
     means.update(report_tails(attribute(sitl, ap, gcs)))
     return means
 
@@ -258,27 +282,45 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="tracking seconds of each flight")
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--base-tree", metavar="DIR", help="alternate with this tree's flights (A/B)")
+    ap.add_argument("--base-env", metavar="NAME=VALUE", action="append", default=[],
+                    help="the base flights' environment (with no --base-tree: this tree's, an A/B of a setting)")
+    ap.add_argument("--now-env", metavar="NAME=VALUE", action="append", default=[])
     args = ap.parse_args()
+    envs = {k: dict(x.split("=", 1) for x in v) for k, v in (("base", args.base_env), ("now", args.now_env))}
+    ab = bool(args.base_tree or args.base_env)
     print(f"[timeline] the demo flight, {args.duration:g} s of tracking, {args.runs} run(s)"
-          + (f", alternated with {args.base_tree}" if args.base_tree else ""))
+          + (f", alternated with {args.base_tree or 'this tree'} {args.base_env or ''}" if ab else "")
+          + (f", now with {args.now_env}" if args.now_env else ""))
     results = collections.defaultdict(list)
     for i in range(args.runs):
-        arms = [("base", args.base_tree)] if args.base_tree else []
-        for label, tree in arms + [("now", None)]:
-            results[label].append(report(f"{label} {i + 1}", traced_flight(args.duration, tree)))
+        arms = [("base", args.base_tree)] if ab else []
+        if i % 2:
+            arms = [("now", None)] + arms       # the order alternates round by round
+        else:
+            arms = arms + [("now", None)]
+        for label, tree in arms:
+            print(f"\n  ({label} {i + 1}: load {open('/proc/loadavg').read().split()[0]})")
+            results[label].append(report(f"{label} {i + 1}", traced_flight(args.duration, tree, envs[label])))
     now = [r for r in results["now"] if r]
     if now:
         def avg(key):
             return float(np.mean([r[key] for r in now]))
         print(f"\ntimeline: tick mean {avg('tick'):.1f} us; busy after the send {avg(PARTS[0]) + avg(PARTS[3]):.1f} us "
               f"(autopilot {avg(PARTS[0]):.1f}, quad-sitl {avg(PARTS[3]):.1f}); hand-offs {avg(PARTS[1]) + avg(PARTS[4]):.1f} us")
-    if args.base_tree:
+    if ab:
         print("\n  mean over the runs, base -> now [us]:")
         for key in ("tick",) + PARTS:
             b = [r[key] for r in results["base"] if r]
             n = [r[key] for r in results["now"] if r]
             if b and n:
                 print(f"    {key:38s} {np.mean(b):6.1f} -> {np.mean(n):6.1f}")
+        print("  the hand-offs' tails by cause, us a tick, base -> now:")
+        for direction in ("quad-sitl -> autopilot", "autopilot -> quad-sitl"):
+            for c, cause in enumerate(CAUSES):
+                b = [r.get((direction, c), 0.0) for r in results["base"] if r]
+                n = [r.get((direction, c), 0.0) for r in results["now"] if r]
+                if b and n:
+                    print(f"    {direction:24s} {cause[:60]:60s} {np.mean(b):5.1f} -> {np.mean(n):5.1f}")
 
 
 if __name__ == "__main__":

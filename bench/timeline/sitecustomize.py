@@ -11,7 +11,8 @@ quad-autopilot) records, on the monotonic clock both programs share (``perf_coun
   and the CPU it returned on (kind 6, the CPU in the duration field),
 * in quad-gcs (``groundstation.client``'s readers): each reader's time on a CPU, from its wait's
   return to its next wait (kind 7: start, duration; kind 8 at the same start: the CPU, and the
-  link's file descriptor times 1024 added),
+  link's file descriptor times 1024 added; kind 9: a drain's sched_yield between two datagrams,
+  start and duration, a gap in that run),
 
 into ``DIR/<program>-<pid>.txt`` at exit. The wrappers cost ~0.3 us a call. The modules are
 patched as they are first imported (a meta-path finder), so nothing of the programs changes.
@@ -150,6 +151,14 @@ if _DIR:
             return out
 
         client._drain = drain
+        orig_yield = module._sched_yield
+
+        def timed_yield(_y=orig_yield):
+            t = _ns()
+            _y()
+            _events.append((9, t, _ns() - t))     # off the CPU (the reader yielded): a gap in its run
+
+        module._sched_yield = timed_yield
 
     def _patch(name: str, module) -> None:
         if name == "mavio.spin":
