@@ -8,7 +8,10 @@
      0 the pose (checks, the homography, the border mode), 1 the window's warp, 2 the horizon
      and the arrow, 3 the noise and the greenness, 4 the threshold and contours, 5 the blob's
      weights and moments, the features, the LANDING_TARGET fields;
-   a full frame (a miss, the climb) eleven.
+   a full frame (a miss, the climb) eleven. With the compiled window frame (sitl.frame_kernel,
+   FRAME9) a tracked frame has three: 0 the pose and the arrow's mask, 1 the window pass (warp,
+   arrow, noise, greenness and mask) and the contours, 2 the blob's weights and moments, the
+   features, the LANDING_TARGET fields.
 2. The parts hot (best of repeats, the caches warm): the window's render and search, the
    whole frame's, on a tracked pose.
 
@@ -31,6 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_sensors_camera import best_us  # noqa: E402  (the same best-of-repeats timer)
 
 STAGES = ("pose", "warp", "horizon+arrow", "noise+green", "contours", "blob+moments+LT")
+STAGES_COMPILED = ("pose+arrow mask", "pass+contours", "blob+moments+LT")
 
 
 def flight_stages(width: int, height: int, seconds: float, evict_mb: float):
@@ -94,12 +98,23 @@ def hot_parts(width: int, height: int) -> dict[str, float]:
     tracker = TargetTracker()
     tracker.full_search(image, intr=cam.intr, down_body=down)
     win = tracker.window
-    window_image = cam.render(*pose, roi=win).copy()
+    # the flight's form: the compiled window frame where this tree has it (its pass measures the
+    # greenness the search then takes)
+    fused = getattr(cam, "use_frame_kernel", lambda: False)()
+    threshold = {"green_threshold": tracker.cfg.min_greenness} if fused else {}
+    window_image = cam.render(*pose, roi=win, **threshold).copy()
+    green = getattr(cam, "window_green", None)
+    kw = {"green": green} if green is not None else {}
     k = max(1, (320 * 240) // (width * height))
+
+    def search_window():
+        tracker.window = win
+        return extractor.run_stages(tracker.search_window_stages(window_image, intr=cam.intr, down_body=down, **kw))
+
     return {
-        "window": f"{win[2] - win[0]}x{win[3] - win[1]}",
-        "render window": best_us(lambda: cam.render(*pose, roi=win), 1000 * k),
-        "search window": best_us(lambda: tracker.search_window(window_image, intr=cam.intr, down_body=down), 1000 * k),
+        "window": f"{win[2] - win[0]}x{win[3] - win[1]}" + (" (compiled)" if fused else ""),
+        "render window": best_us(lambda: cam.render(*pose, roi=win, **threshold), 1000 * k),
+        "search window": best_us(search_window, 1000 * k),
         "render full": best_us(lambda: cam.render(*pose), 100 * k),
         "search full": best_us(lambda: TargetTracker().full_search(image, intr=cam.intr, down_body=down), 100 * k),
     }
@@ -122,10 +137,11 @@ def main() -> None:
         for count, rows in sorted(frames.items(), key=lambda kv: -len(kv[1])):
             arr = np.array(rows)
             total = arr.sum(axis=1)
-            kind = {6: "tracked (window)", 1: "not drawn (no target possible)"}.get(count, f"{count} stages")
+            kind = {6: "tracked (window)", 3: "tracked (window, compiled)",
+                    1: "not drawn (no target possible)"}.get(count, f"{count} stages")
             print(f"  {kind:32s} {len(rows):4d} frames: mean {total.mean():7.1f} us, p50 {np.median(total):7.1f} us")
-            if count == 6:
-                for i, name in enumerate(STAGES):
+            if count in (6, 3):
+                for i, name in enumerate(STAGES if count == 6 else STAGES_COMPILED):
                     print(f"    {i} {name:18s} mean {arr[:, i].mean():6.1f} p50 {np.median(arr[:, i]):6.1f} us")
         if not args.no_hot:
             parts = hot_parts(width, height)

@@ -171,6 +171,13 @@ class CameraRenderer(FailureMixin):
         self._hg = np.zeros((3, 3))                    # render's homography, filled in place
         self._shift = _translate(0.0, 0.0)            # render's window shift, filled in place
         self._green_bound_cache: tuple | None = None   # (texture, noise scale, bound)
+        # the window frame in two compiled calls (sitl.frame_kernel; use_frame_kernel()), and
+        # what its pass measured: (greenness, binary mask) of the last window frame drawn so
+        self._frame_kernel = None
+        self._pose_out: np.ndarray | None = None
+        self._palette: tuple | None = None    # (texture, frame_kernel.palette_texture(texture))
+        self._tex_g = np.ascontiguousarray(self._tex_idx_to_ground.ravel())
+        self.window_green: tuple[np.ndarray, np.ndarray] | None = None
 
     def _make_noise(self, count: int):
         std = self.cfg.noise_std
@@ -182,6 +189,34 @@ class CameraRenderer(FailureMixin):
             n = self._rng.normal(0.0, std, size=shape)
             pairs.append((np.clip(n, 0, 255).round().astype(np.uint8), np.clip(-n, 0, 255).round().astype(np.uint8)))
         return pairs
+
+    def use_frame_kernel(self, enable: bool = True) -> bool:
+        """Draw window frames (``render_stages`` with a ``roi``) with the compiled pose and window
+        pass (``sitl.frame_kernel``; numba) from now on; True when in use. It needs the compiled
+        arrow outline (``use_compiled_arrow``). Per renderer, opt-in: quad-sitl's Simulation turns
+        it on; a renderer made elsewhere draws with OpenCV, the reference."""
+        self._frame_kernel = None
+        if enable and _ARROW_KERNEL is not None:
+            from sitl import frame_kernel    # here: importing it loads numba
+
+            # each noise pattern as one signed int8 array, pos - neg (at every sample one of the
+            # two is 0), so the pass reads one pattern, not two: half the memory, which on the
+            # flight's cold caches is most of the noise's cost. A noise too large for int8
+            # (a std of tens of levels) keeps the OpenCV path.
+            signed = [np.subtract(pos, neg, dtype=np.int16) for pos, neg in self._noise]
+            if all(int(np.abs(n).max(initial=0)) <= 127 for n in signed) and frame_kernel.enable():
+                self._noise_signed = [n.astype(np.int8) for n in signed]
+                # numba's entry points of the one signature the warm-up compiled: a call then skips
+                # the dispatcher's typing of its 19 and 23 arguments (~10-20 us a frame cold)
+                from mavio.jit import entry_point
+
+                kernels = frame_kernel.KERNELS
+                self._frame_kernel = {"pose": entry_point(kernels["pose"]), "window": entry_point(kernels["window"])}
+                self._pose_out = np.zeros(frame_kernel.N_POSE)
+                self._palette = (self.texture, frame_kernel.palette_texture(self.texture))
+                self._cols = np.zeros(self.intr.width, np.int32)    # the pass's scratch
+                self._rows = np.zeros(self.intr.width, np.int32)
+        return self._frame_kernel is not None
 
     @property
     def failure(self) -> Failure:
@@ -203,14 +238,16 @@ class CameraRenderer(FailureMixin):
         return [(tn + L * (x * ch - y * sh), te + L * (x * sh + y * ch), td) for x, y in ARROW_POLYGON]
 
     def render(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
-               roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None) -> np.ndarray | None:
+               roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None,
+               green_threshold: int | None = None) -> np.ndarray | None:
         """One frame (H, W, 3) uint8 BGR; None while the camera is stopped: ``render_stages``
         run through at once."""
         return run_stages(self.render_stages(vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading,
-                                             roi=roi, _noise_index=_noise_index))
+                                             roi=roi, _noise_index=_noise_index, green_threshold=green_threshold))
 
     def render_stages(self, vehicle_pos_ned, vehicle_q, target_pos_ned=None, target_heading: float = 0.0, *,
-                      roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None):
+                      roi: tuple[int, int, int, int] | None = None, _noise_index: int | None = None,
+                      green_threshold: int | None = None):
         """``render`` in stages: a generator that yields (nothing) between the frame's parts (the
         homography, the warp, the horizon and the arrow, the noise; each a few tens of
         microseconds) and returns the frame (``StopIteration.value``; ``run_stages``). quad-sitl
@@ -228,7 +265,15 @@ class CameraRenderer(FailureMixin):
         are the same (398 of 399 random views identical, the other within 3e-4 px). The SITL
         renders the extractor's tracking window this way (docs/performance.md): the pixels
         nobody reads cost nothing.
+
+        With ``use_frame_kernel()`` a window frame is two compiled calls (the pose; one pass
+        that warps, blends the arrow, adds the noise and measures the greenness: docs/sitl.md);
+        its floor texels follow OpenCV's arithmetic but for about 1 pixel in 15000-20000, the rest
+        is the same. ``green_threshold`` given, the pass leaves in ``window_green`` the window's
+        greenness and its binary mask at that threshold (what the extractor would compute from
+        these pixels: ``TargetTracker.search_window_stages(green=)``); None otherwise.
         """
+        self.window_green = None
         pn, pe, pd = vehicle_pos_ned
         check_finite("CameraRenderer.render vehicle_pos_ned", pn, pe, pd)
         q = check_quaternion(vehicle_q)
@@ -247,6 +292,12 @@ class CameraRenderer(FailureMixin):
             last = self._inject.apply(None)
             return None if last is None else last.copy()
         self._skipped = None
+        if roi is not None and self._frame_kernel is not None:
+            frame = yield from self._window_stages(pn, pe, pd, q, target_pos_ned, target_heading, roi, _noise_index,
+                                                   green_threshold)
+            if frame is not None:
+                return self._inject.apply(frame)
+            # the horizon in view (or a degenerate map): the OpenCV path below draws the frame
         intr = self.intr
         W, H = intr.width, intr.height
         # Floor: the texture repeats, so the vehicle can be moved by whole periods, into the
@@ -307,6 +358,65 @@ class CameraRenderer(FailureMixin):
                 view = frame[y0:y1, x0:x1]
                 view[...] = cv2.subtract(cv2.add(view, pos), neg)
         return self._inject.apply(frame)
+
+    def _window_stages(self, pn, pe, pd, q, target_pos_ned, target_heading, roi, noise_index, green_threshold):
+        """``render_stages``' window frame with ``sitl.frame_kernel``: the pose and the arrow's
+        mask, then the pass; the frame, or None (nothing drawn, nothing drawn from the noise
+        stream) when the pose kernel leaves the frame to the OpenCV path."""
+        noisy = bool(self._noise) and self.noise_scale > 0.0
+        if noisy and self.noise_scale != 1.0:
+            return None     # a scaled noise (SIM_NOISE_SCALE): the OpenCV path
+        palette = self._palette
+        if palette is None or palette[0] is not self.texture:
+            from sitl import frame_kernel
+
+            # the texture as palette indices (once per texture: SIM_FLOOR_TEX swaps it)
+            palette = self._palette = (self.texture, frame_kernel.palette_texture(self.texture))
+        if palette[1] is None:
+            return None     # a texture of more than 256 colours: the OpenCV path
+        codes, colours = palette[1]
+        kernels = self._frame_kernel
+        intr = self.intr
+        W, H = intr.width, intr.height
+        x0, y0, x1, y1 = roi
+        out = self._pose_out
+        n_rows, n_cols = self.texture.shape[:2]
+        status = kernels["pose"](q[0], q[1], q[2], q[3], float(pn), float(pe), float(pd), self._period, intr.f,
+                                 intr.cx, intr.cy, W, H, self._tex_g, n_rows, n_cols, x0, y0, out)
+        if status != _POSE_OK:
+            return None
+        words, ax0, ay0 = _NO_WORDS, 0, 0
+        dirty = roi
+        if target_pos_ned is not None:
+            check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
+            check_finite("CameraRenderer.render target_heading", target_heading)
+            tn, te, td = target_pos_ned
+            r = out[:9].tolist()
+            drawn, ax0, ay0, ax1, ay1 = _ARROW_KERNEL[0](
+                _ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading), math.sin(target_heading),
+                self.target_length, float(pn), float(pe), float(pd), *r, intr.f, intr.cx, intr.cy, W, H,
+                _SUPERSAMPLE, self._arrow_pts)
+            if drawn:
+                mask = np.zeros(((ay1 - ay0) * _SUPERSAMPLE, (ax1 - ax0) * _SUPERSAMPLE), np.uint8)
+                cv2.fillPoly(mask, [self._arrow_pts], 255, lineType=cv2.LINE_8, shift=8)
+                words = mask.view(np.uint32)
+                dirty = (min(x0, ax0), min(y0, ay0), max(x1, ax1), max(y1, ay1))
+        yield
+        frame = self._window_frame(H, W)
+        noise = _NO_NOISE
+        if noisy:
+            index = int(self._rng.integers(len(self._noise))) if noise_index is None else noise_index
+            noise = self._noise_signed[index]
+        green = np.empty((y1 - y0, x1 - x0), np.uint8)
+        binary = np.empty((y1 - y0, x1 - x0), np.uint8)
+        kernels["window"](codes, colours, out[_P_M:_P_M + 9], bool(out[_P_WRAP]),
+                          frame, x0, y0, x1, y1, words, ax0, ay0, *TARGET_BGR, noise, noisy,
+                          255 if green_threshold is None else int(green_threshold), green, binary,
+                          self._cols, self._rows)
+        self._dirty = dirty
+        if green_threshold is not None:
+            self.window_green = (green, binary)
+        return frame
 
     def warm_up(self) -> None:
         """Run once each OpenCV and numpy path a frame takes (the warp in both border modes, the
@@ -521,6 +631,9 @@ class CameraRenderer(FailureMixin):
 
 
 _ARROW_POLYGON = np.array(ARROW_POLYGON, np.float64)
+_NO_WORDS = np.zeros((0, 0), np.uint32)      # the window pass's "no arrow"
+_NO_NOISE = np.zeros((1, 1, 3), np.int8)     # and its "no noise"
+_POSE_OK, _P_M, _P_WRAP = 0, 9, 18            # sitl.frame_kernel's POSE_OK, P_M, P_WRAP (it loads numba)
 _ARROW_KERNEL = None    # (arrow_kernel.OUTLINE, arrow_kernel.KERNEL, arrow_kernel.KERNEL4) once use_compiled_arrow() is called
 
 

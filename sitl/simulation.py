@@ -430,6 +430,10 @@ class Simulation:
             from sitl import camera
 
             camera.use_compiled_arrow()
+            # and the tracking window's frame in two compiled calls (sitl.frame_kernel: the pose,
+            # then one pass that draws and measures it; its floor texels OpenCV's but for ~1
+            # pixel in 15000-20000, docs/sensors-and-camera.md)
+            self.camera.use_frame_kernel()
             # and the first call of each OpenCV path a frame and its search take (milliseconds
             # of lazy initialisation): now, not on the first frame drawn, which since frames of
             # an empty view are not drawn comes at take-off, on the critical path
@@ -748,10 +752,12 @@ class Simulation:
         if window is not None:
             # only the extractor's tracking window is rendered (the features are those of the
             # whole frame: the window search reads nothing else); a miss renders everything
-            image = yield from cam.render_stages(*pose, roi=window)
+            image = yield from cam.render_stages(*pose, roi=window, green_threshold=tracker.cfg.min_greenness)
             if image is None:
                 return None  # camera stopped: no frame at all
-            features = yield from tracker.search_window_stages(image, intr=self.intrinsics, down_body=down)
+            # the window's greenness and mask, when the compiled pass measured them as it drew
+            features = yield from tracker.search_window_stages(image, intr=self.intrinsics, down_body=down,
+                                                               green=cam.window_green)
         if features is None:
             image = yield from cam.render_stages(*pose)
             if image is None:

@@ -116,7 +116,7 @@ def _extract(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_bod
     return run_stages(_extract_stages(image_bgr, window, cfg, intr, down_body))
 
 
-def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_body):
+def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, down_body, green=None):
     """Steps 1-6 on the image or on ``window`` = (x0, y0, x1, y1) of it, as a generator that
     yields between its parts (the greenness; the threshold and contours; the weights and
     moments) so a caller can do them one at a time in idle moments (quad-sitl, while it waits
@@ -127,6 +127,11 @@ def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, d
     window touches one of its inner edges (it may go on outside; only a full search can tell).
     Inside the window the computation is the full one on the same pixels, so a blob found
     complete gives exactly the features a full search of the image gives for that blob.
+
+    ``green`` = (greenness, binary mask) of the window, when whoever drew the image measured
+    them from its pixels as it drew them (quad-sitl's compiled window pass: ``greenness`` of
+    the window and its threshold at ``cfg.min_greenness``, the same arrays): steps 1 and 2's
+    per-pixel work is then not done again.
     """
     H, W = image_bgr.shape[:2]
     if window is None:
@@ -135,9 +140,15 @@ def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, d
     else:
         wx0, wy0, wx1, wy1 = window
         view = image_bgr[wy0:wy1, wx0:wx1]
-    g = greenness(view)
-    yield
-    _, mask = cv2.threshold(g, cfg.min_greenness, 255, cv2.THRESH_BINARY)
+    if green is None:
+        g = greenness(view)
+        yield
+        _, mask = cv2.threshold(g, cfg.min_greenness, 255, cv2.THRESH_BINARY)
+    else:
+        g, mask = green
+        if g.shape != view.shape[:2] or mask.shape != view.shape[:2]:
+            raise ValueError(f"extract_target: the greenness given is {g.shape} / {mask.shape}, the window "
+                             f"{view.shape[:2]}")
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return None, True
@@ -222,14 +233,16 @@ class TargetTracker:
         return run_stages(self.search_window_stages(image_bgr, intr=intr, down_body=down_body))
 
     def search_window_stages(self, image_bgr: np.ndarray, *, intr: CameraIntrinsics | None = None,
-                             down_body=None):
+                             down_body=None, green=None):
         """``search_window`` as a generator of stages (``_extract_stages``); returns its result.
-        The tracker's state moves at the last stage, so searches must not interleave."""
+        The tracker's state moves at the last stage, so searches must not interleave.
+        ``green``: the window's (greenness, binary mask) measured as the image was drawn
+        (``_extract_stages``), or None."""
         H, W = image_bgr.shape[:2]
         if self.window is None or self.window[2] > W or self.window[3] > H:
             return None
         self.window_searches += 1
-        feat, complete = yield from _extract_stages(image_bgr, self.window, self.cfg, intr, down_body)
+        feat, complete = yield from _extract_stages(image_bgr, self.window, self.cfg, intr, down_body, green)
         if feat is None or not complete:
             return None
         self._follow(feat, W, H)

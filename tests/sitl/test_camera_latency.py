@@ -92,7 +92,9 @@ def test_the_stages_run_whenever_give_the_same_flight(configs, latency_ms):
                 break
 
     assert _fly(idle, 1200, some_stages) == sync
-    assert idle.camera_idle_stages > 500
+    # most of the work ran in the waits: ~420 stages (a tracked frame is three with the compiled
+    # window pass, sitl.frame_kernel; six without)
+    assert idle.camera_idle_stages > 300
 
 
 def test_a_camera_setting_applies_from_the_next_capture_whatever_ran_before(configs):

@@ -1,0 +1,198 @@
+"""quad-sitl's tracking-window frame in two compiled calls (sitl.frame_kernel, FRAME9).
+
+The compiled pose and window pass are held to their Python forms bit for bit, and the frames
+they draw to the OpenCV path's (the reference): the same pixels but for the floor texel picked
+on a few pixels (OpenCV's coordinate rounding within a float ulp of a half), the same
+features; the greenness and mask the pass leaves for the extractor are those of its pixels;
+every case the pass does not draw (the horizon in view, a scaled noise, a texture of many
+colours, the camera's failures) is the OpenCV frame itself.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.vision import extractor
+from autopilot.vision.extractor import TargetTracker, greenness, run_stages
+from autopilot.vision.pinhole import down_in_body, rotation_matrix
+from sitl import camera
+from sitl.camera import CameraConfig, CameraRenderer
+from sitl.sensors.failure import Failure
+
+frame_kernel = pytest.importorskip("sitl.frame_kernel")
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    if not camera.use_compiled_arrow() or not frame_kernel.enable():
+        pytest.skip("the compiled window frame needs numba")
+    extractor.use_compiled_moments()
+    return frame_kernel.KERNELS
+
+
+def _pair(cfg=None, seed=5):
+    cfg = cfg or CameraConfig()
+    ref = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(seed))
+    new = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(seed))
+    assert new.use_frame_kernel()
+    return ref, new
+
+
+def _views(n, seed, tilt=0.2):
+    """Random tracked views: (vehicle, q, target, heading)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        ax = rng.normal(0.0, tilt, 3)
+        ang = float(np.linalg.norm(ax))
+        q = (math.cos(ang / 2), *(float(c) for c in np.sin(ang / 2) * ax / ang))
+        pos = (rng.uniform(-5, 5), rng.uniform(-5, 5), -rng.uniform(0.5, 2.0))
+        tgt = (pos[0] + rng.uniform(-0.4, 0.4), pos[1] + rng.uniform(-0.4, 0.4), 0.0)
+        yield pos, q, tgt, float(rng.uniform(-3, 3))
+
+
+def _window_of(ref, view):
+    tracker = TargetTracker()
+    tracker.full_search(ref.render(*view, _noise_index=0), intr=ref.intr, down_body=down_in_body(view[1]))
+    return tracker.window
+
+
+def test_the_constants_the_renderer_holds_are_the_kernels():
+    assert (camera._POSE_OK, camera._P_M, camera._P_WRAP) == (frame_kernel.POSE_OK, frame_kernel.P_M,
+                                                              frame_kernel.P_WRAP)
+
+
+def test_compiled_pose_and_pass_are_their_python_forms(compiled):
+    """Bit for bit: the pose's rotation, map and border choice, and every pixel, greenness and
+    mask byte of the pass, both border arithmetics, with the arrow and the noise."""
+    ref, new = _pair()
+    out_py, out_c = np.zeros(frame_kernel.N_POSE), np.zeros(frame_kernel.N_POSE)
+    codes, palette = frame_kernel.palette_texture(new.texture)
+    intr = new.intr
+    n_rows, n_cols = new.texture.shape[:2]
+    checked = 0
+    for view in _views(40, 11):
+        pos, q, tgt, heading = view
+        args = (*q, *pos, new._period, intr.f, intr.cx, intr.cy, intr.width, intr.height, new._tex_g, n_rows,
+                n_cols, 130, 90)
+        status = frame_kernel.pose(*args, out_py)
+        assert compiled["pose"](*args, out_c) == status
+        assert np.array_equal(out_py, out_c)
+        if status != frame_kernel.POSE_OK:
+            continue
+        assert out_c[:9].tolist() == [v for row in rotation_matrix(q) for v in row]
+        if checked < 3:     # the Python pass is slow: three small windows, both arithmetics each
+            words = np.zeros((0, 0), np.uint32)
+            for wrap in (False, True):
+                frames, greens = [], []
+                for fn in (frame_kernel.window, compiled["window"]):
+                    frame = np.zeros((intr.height, intr.width, 3), np.uint8)
+                    g, b = np.zeros((24, 28), np.uint8), np.zeros((24, 28), np.uint8)
+                    mask = np.zeros((12 * 4, 10 * 4), np.uint8)
+                    mask[5:30, 3:33] = 255       # an arrow box straddling the window's corner
+                    words = mask.view(np.uint32)
+                    fn(codes, palette, out_c[9:18], wrap, frame, 130, 90, 158, 114, words, 150, 80,
+                       40.0, 200.0, 40.0, new._noise_signed[1], True, 40, g, b, np.zeros(320, np.int32),
+                       np.zeros(320, np.int32))
+                    frames.append(frame)
+                    greens.append((g, b))
+                assert np.array_equal(frames[0], frames[1])
+                assert np.array_equal(greens[0][0], greens[1][0]) and np.array_equal(greens[0][1], greens[1][1])
+                assert frames[1][90:114, 130:158].any() and frames[1][80:90, 150:160].any()   # drawn, and beyond
+            checked += 1
+    assert checked == 3
+
+
+def test_window_frames_are_the_opencv_ones_but_for_a_few_floor_texels(compiled):
+    """Over random tracked views: at most ~1 pixel in 5000 differs (the measured rate is about 1
+    in 20000: a coordinate within a float ulp of a half, the neighbouring texel), the
+    detections and their features are the same (to 1e-6 px), the greenness and mask left for
+    the extractor are those of the frame's pixels, and the search that takes them finds what
+    the search of the pixels finds."""
+    ref, new = _pair()
+    differ = total = frames = 0
+    for i, view in enumerate(_views(120, 3)):
+        win = _window_of(ref, view)
+        if win is None:
+            continue
+        a = ref.render(*view, roi=win, _noise_index=i % 8).copy()
+        b = new.render(*view, roi=win, _noise_index=i % 8, green_threshold=40).copy()
+        assert new._dirty is not None and ref._dirty == new._dirty
+        x0, y0, x1, y1 = win
+        assert np.array_equal(a[:y0], b[:y0]) and np.array_equal(a[y1:], b[y1:])    # outside: the same
+        differ += int(np.any(a != b, axis=2).sum())
+        total += (x1 - x0) * (y1 - y0)
+        g, mask = new.window_green
+        assert np.array_equal(g, greenness(b[y0:y1, x0:x1]))
+        assert np.array_equal(mask, np.where(g > 40, 255, 0).astype(np.uint8))
+        down = down_in_body(view[1])
+        found = []
+        for image, green in ((a, None), (b, None), (b, new.window_green)):
+            tracker = TargetTracker()
+            tracker.window = win
+            found.append(run_stages(tracker.search_window_stages(image, intr=ref.intr, down_body=down, green=green)))
+        assert found[1] == found[2]          # the pass's greenness is the pixels' greenness
+        assert (found[0] is None) == (found[1] is None)
+        if found[0] is not None:
+            frames += 1
+            for name in ("u", "v", "length_px", "heading", "area_px"):
+                assert getattr(found[1], name) == pytest.approx(getattr(found[0], name), abs=1e-6)
+    assert frames > 90 and total > 500000
+    assert differ * 5000 < total, (differ, total)
+
+
+@pytest.mark.parametrize("case", ["horizon", "noise scale", "many colours", "no target", "no noise"])
+def test_what_the_pass_does_not_draw_is_the_opencv_frame(compiled, case):
+    cfg = CameraConfig(noise_std=0.0) if case == "no noise" else None
+    ref, new = _pair(cfg)
+    view = ((0.2, -0.1, -1.0), (1.0, 0.0, 0.0, 0.0), (0.25, -0.05, 0.0), 0.3)
+    win = (100, 60, 220, 180)
+    if case == "horizon":     # 60 degrees of roll: wall above the horizon
+        view = ((0.0, 0.0, -1.0), (math.cos(0.52), math.sin(0.52), 0.0, 0.0), (0.0, 0.3, 0.0), 0.5)
+    elif case == "noise scale":
+        ref.noise_scale = new.noise_scale = 0.5
+    elif case == "many colours":
+        tex = np.random.default_rng(1).integers(0, 256, ref.texture.shape, dtype=np.uint8)
+        ref.texture, new.texture = tex, tex.copy()
+    elif case == "no target":
+        view = view[:2] + (None, 0.0)
+    a = ref.render(*view, roi=win)
+    b = new.render(*view, roi=win, green_threshold=40)
+    drawn_by_pass = new.window_green is not None
+    assert drawn_by_pass == (case in ("no target", "no noise"))
+    if drawn_by_pass:
+        assert np.count_nonzero(np.any(a != b, axis=2)) <= 3
+    else:
+        assert np.array_equal(a, b)
+
+
+def test_the_camera_failures_and_the_noise_stream_are_the_opencv_paths(compiled):
+    """STOP gives None, FREEZE the last frame again; frames drawn by the pass take one noise draw
+    each, as the OpenCV path's do (the streams stay together), and a texture swapped in
+    (SIM_FLOOR_TEX) is the one drawn."""
+    ref, new = _pair()
+    views = list(_views(6, 8))
+    for r in (ref, new):
+        out = [r.render(*v, roi=(100, 60, 220, 180)).copy() for v in views[:3]]
+        r.failure = Failure.FREEZE
+        assert np.array_equal(r.render(*views[3], roi=(100, 60, 220, 180)), out[-1])
+        r.failure = Failure.STOP
+        assert r.render(*views[4], roi=(100, 60, 220, 180)) is None
+        r.failure = Failure.NONE
+    assert ref._rng.integers(1 << 30) == new._rng.integers(1 << 30)
+    flat = np.full_like(ref.texture, 150)
+    flat[:, :, 0] = 135
+    ref.texture, new.texture = flat, flat.copy()
+    a = ref.render(*views[5], roi=(100, 60, 220, 180), _noise_index=2)
+    b = new.render(*views[5], roi=(100, 60, 220, 180), _noise_index=2, green_threshold=40)
+    assert new.window_green is not None and np.array_equal(a, b)     # one colour: no texel to pick
+
+
+def test_palette_texture_is_the_texture():
+    from sitl.camera import make_floor_texture
+
+    for textured in (True, False):
+        tex = make_floor_texture(CameraConfig(), textured)
+        codes, palette = frame_kernel.palette_texture(tex)
+        assert codes.dtype == np.uint8 and palette.shape == (256, 3)
+        assert np.array_equal(palette[codes], tex)
+    assert frame_kernel.palette_texture(np.random.default_rng(0).integers(0, 256, (40, 40, 3), dtype=np.uint8)) is None
