@@ -216,6 +216,7 @@ class CameraRenderer(FailureMixin):
                 self._palette = (self.texture, frame_kernel.palette_texture(self.texture))
                 self._cols = np.zeros(self.intr.width, np.int32)    # the pass's scratch
                 self._rows = np.zeros(self.intr.width, np.int32)
+                self._box = np.zeros(5, np.int64)                   # the pose's arrow box
         return self._frame_kernel is not None
 
     @property
@@ -381,28 +382,37 @@ class CameraRenderer(FailureMixin):
         x0, y0, x1, y1 = roi
         out = self._pose_out
         n_rows, n_cols = self.texture.shape[:2]
-        status = kernels["pose"](q[0], q[1], q[2], q[3], float(pn), float(pe), float(pd), self._period, intr.f,
-                                 intr.cx, intr.cy, W, H, self._tex_g, n_rows, n_cols, x0, y0, out)
-        if status != _POSE_OK:
-            return None
-        words, ax0, ay0 = _NO_WORDS, 0, 0
-        dirty = roi
+        box = self._box
         if target_pos_ned is not None:
             check_finite("CameraRenderer.render target_pos_ned", *target_pos_ned)
             check_finite("CameraRenderer.render target_heading", target_heading)
             tn, te, td = target_pos_ned
-            r = out[:9].tolist()
-            drawn, ax0, ay0, ax1, ay1 = _ARROW_KERNEL[0](
-                _ARROW_POLYGON, float(tn), float(te), float(td), math.cos(target_heading), math.sin(target_heading),
-                self.target_length, float(pn), float(pe), float(pd), *r, intr.f, intr.cx, intr.cy, W, H,
-                _SUPERSAMPLE, self._arrow_pts)
-            if drawn:
-                mask = np.zeros(((ay1 - ay0) * _SUPERSAMPLE, (ax1 - ax0) * _SUPERSAMPLE), np.uint8)
-                cv2.fillPoly(mask, [self._arrow_pts], 255, lineType=cv2.LINE_8, shift=8)
-                words = mask.view(np.uint32)
-                dirty = (min(x0, ax0), min(y0, ay0), max(x1, ax1), max(y1, ay1))
+            target = True
+        else:
+            tn = te = td = 0.0
+            target = False
+        status = kernels["pose"](q[0], q[1], q[2], q[3], float(pn), float(pe), float(pd), self._period, intr.f,
+                                 intr.cx, intr.cy, W, H, self._tex_g, n_rows, n_cols, x0, y0, out, _ARROW_POLYGON,
+                                 target, float(tn), float(te), float(td), float(target_heading), self.target_length,
+                                 _SUPERSAMPLE, self._arrow_pts, box)
+        if status != _POSE_OK:
+            return None
+        words, ax0, ay0 = _NO_WORDS, 0, 0
+        dirty = roi
+        if box[0]:
+            _, ax0, ay0, ax1, ay1 = box.tolist()
+            mask = np.zeros(((ay1 - ay0) * _SUPERSAMPLE, (ax1 - ax0) * _SUPERSAMPLE), np.uint8)
+            cv2.fillPoly(mask, [self._arrow_pts], 255, lineType=cv2.LINE_8, shift=8)
+            words = mask.view(np.uint32)
+            dirty = (min(x0, ax0), min(y0, ay0), max(x1, ax1), max(y1, ay1))
         yield
-        frame = self._window_frame(H, W)
+        # the frame buffer; what the last window frame drew there the pass clears (_window_frame)
+        buf = self._buffer
+        if buf is None or buf.shape[0] != H or buf.shape[1] != W:
+            buf = self._buffer = np.zeros((H, W, 3), np.uint8)
+            self._dirty = None
+        clear = self._dirty if self._dirty is not None else (0, 0, 0, 0)
+        self._dirty = None
         noise = _NO_NOISE
         if noisy:
             index = int(self._rng.integers(len(self._noise))) if noise_index is None else noise_index
@@ -410,13 +420,13 @@ class CameraRenderer(FailureMixin):
         green = np.empty((y1 - y0, x1 - x0), np.uint8)
         binary = np.empty((y1 - y0, x1 - x0), np.uint8)
         kernels["window"](codes, colours, out[_P_M:_P_M + 9], bool(out[_P_WRAP]),
-                          frame, x0, y0, x1, y1, words, ax0, ay0, *TARGET_BGR, noise, noisy,
+                          buf, x0, y0, x1, y1, words, ax0, ay0, *TARGET_BGR, noise, noisy,
                           255 if green_threshold is None else int(green_threshold), green, binary,
-                          self._cols, self._rows)
+                          self._cols, self._rows, *clear)
         self._dirty = dirty
         if green_threshold is not None:
             self.window_green = (green, binary)
-        return frame
+        return buf
 
     def warm_up(self) -> None:
         """Run once each OpenCV and numpy path a frame takes (the warp in both border modes, the

@@ -52,8 +52,10 @@ POSE_OK = 0
 POSE_HORIZON = 1        # some of the image sees above the horizon: the OpenCV path draws it
 POSE_SINGULAR = 2       # the texel map has no inverse: the OpenCV path
 
-# the py_func of the arrow's blend (its statements, compiled here as a helper of this set)
+# the py_funcs of the arrow's blend and outline (their statements, compiled here as helpers of
+# this set)
 _blend = getattr(arrow_kernel._blend, "py_func", arrow_kernel._blend)
+_outline = arrow_kernel._outline
 
 
 def _wrap(p, n):
@@ -85,13 +87,17 @@ def _round_even(x):
     return np.int64(np.rint(x))
 
 
-def pose(qw, qx, qy, qz, pn, pe, pd, period, f, cx, cy, width, height, g, n_rows, n_cols, x0, y0, out):
+def pose(qw, qx, qy, qz, pn, pe, pd, period, f, cx, cy, width, height, g, n_rows, n_cols, x0, y0, out,
+         poly, target, tn, te, td, heading, length, ss, pts, box):
     """The frame's pose stage into ``out`` (float64, N_POSE): R(q) row major at P_R (the
     same doubles as ``autopilot.geometry.rotation_matrix``), at P_M the inverse of the window's
     texel map (image index (x - x0, y - y0) -> texel (col, row)), at P_WRAP 1.0 when the
     view's footprint may leave the texture (wrap) else 0.0 (clamp: the same texels). ``g``
-    (float64, 9) is the renderer's texel-index-to-ground matrix. Returns POSE_OK,
-    POSE_HORIZON or POSE_SINGULAR."""
+    (float64, 9) is the renderer's texel-index-to-ground matrix. With ``target`` the arrow's
+    outline too (``sitl.arrow_kernel``'s, ``poly`` the unit arrow, at (tn, te, td) pointing
+    along ``heading``, ``length`` long, ``ss`` the supersampling): its fixed-point vertices into
+    ``pts`` and (drawn, x0, y0, x1, y1) of its pixel box into ``box`` (int64, 5); box[0] = 0
+    without. Returns POSE_OK, POSE_HORIZON or POSE_SINGULAR (nothing written then but R)."""
     # the vehicle moved by whole periods into the middle of the 2 x 2-period texture
     pn_w = pn - period * math.floor(pn / period)
     pe_w = pe - period * math.floor(pe / period)
@@ -182,6 +188,16 @@ def pose(qw, qx, qy, qz, pn, pe, pd, period, f, cx, cy, width, height, g, n_rows
     d = s00 * (s11 * t22 - s12 * t21) - s01 * (s10 * t22 - s12 * t20) + s02 * (s10 * t21 - s11 * t20)
     if d == 0.0 or not math.isfinite(d):
         return POSE_SINGULAR
+    box[0] = 0
+    if target:
+        drawn, bx0, by0, bx1, by1 = _outline(poly, tn, te, td, math.cos(heading), math.sin(heading), length, pn, pe,
+                                             pd, r00, r01, r02, r10, r11, r12, r20, r21, r22, f, cx, cy, width,
+                                             height, ss, pts)
+        box[0] = drawn
+        box[1] = bx0
+        box[2] = by0
+        box[3] = bx1
+        box[4] = by1
     d = 1.0 / d
     out[P_M + 0] = (s11 * t22 - s12 * t21) * d
     out[P_M + 1] = (s02 * t21 - s01 * t22) * d
@@ -238,7 +254,7 @@ def _coverage(words, r, c):
 
 
 def window(texture, palette, m, wrap, frame, x0, y0, x1, y1, words, ax0, ay0, tb, tg, tr,
-           noise, noisy, threshold, green, binary, cols, rows):
+           noise, noisy, threshold, green, binary, cols, rows, cx0, cy0, cx1, cy1):
     """Draw the window (x0, y0, x1, y1) of ``frame`` (uint8 BGR, in place) and measure it.
 
     Per pixel: the texel of ``texture`` through ``m`` (pose's P_M; ``wrap`` True: BORDER_WRAP's
@@ -251,7 +267,9 @@ def window(texture, palette, m, wrap, frame, x0, y0, x1, y1, words, ax0, ay0, tb
     cv2.subtract(., neg), both saturating); then ``green`` = G - max(R, B) (0 at least) and ``binary`` = 255
     where green > threshold, 0 elsewhere, both (y1 - y0, x1 - x0) uint8. Arrow pixels outside
     the window are blended into the frame as it is (no floor, no noise), as the OpenCV
-    path draws them. ``cols``, ``rows``: int32 scratch of at least the window's width.
+    path draws them. ``cols``, ``rows``: int32 scratch of at least the window's width. First
+    the box (cx0, cy0, cx1, cy1) (what the previous window frame drew) is cleared to black
+    where this window does not draw over it.
 
     A row is four simple loops (its texel coordinates, the texels, the arrow's pixels, the
     noise and greenness) rather than one: the first and the last then compile to vector code
@@ -274,6 +292,14 @@ def window(texture, palette, m, wrap, frame, x0, y0, x1, y1, words, ax0, ay0, tb
     # the arrow's columns inside the window
     ac0 = max(ax0, x0)
     ac1 = min(ax0 + aw, x1)
+    for y in range(cy0, cy1):
+        if y0 <= y < y1:
+            if cx0 < x0:
+                frame[y, cx0:min(cx1, x0)] = 0
+            if cx1 > x1:
+                frame[y, max(cx0, x1):cx1] = 0
+        else:
+            frame[y, cx0:cx1] = 0
     for yy in range(wh):
         y = y0 + yy
         if wrap:
@@ -363,7 +389,9 @@ def palette_texture(texture):
 def _warm_up(kernels) -> None:
     out = np.zeros(N_POSE)
     g = np.array([0.0, 0.005, 0.0025, 0.005, 0.0, 0.0025, 0.0, 0.0, 1.0])
-    kernels["pose"](1.0, 0.0, 0.0, 0.0, 0.1, 0.2, -1.0, 3.0, 160.0, 160.0, 120.0, 320, 240, g, 1200, 1200, 10, 10, out)
+    square = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    kernels["pose"](1.0, 0.0, 0.0, 0.0, 0.1, 0.2, -1.0, 3.0, 160.0, 160.0, 120.0, 320, 240, g, 1200, 1200, 10, 10, out,
+                    square, True, 0.1, 0.2, 0.0, 0.3, 0.2, 4, np.zeros((4, 2), np.int32), np.zeros(5, np.int64))
     texture = np.zeros((8, 8), np.uint8)
     palette = np.zeros((256, 3), np.uint8)
     frame = np.zeros((6, 6, 3), np.uint8)
@@ -374,10 +402,10 @@ def _warm_up(kernels) -> None:
     m = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
     for wrap in (False, True):
         kernels["window"](texture, palette, m, wrap, frame, 1, 1, 3, 3, words, 1, 1, 40.0, 200.0, 40.0,
-                          noise, True, 40, green, green.copy(), scratch, scratch.copy())
+                          noise, True, 40, green, green.copy(), scratch, scratch.copy(), 0, 0, 4, 4)
 
 
-_KERNEL_SET = KernelSet(globals(), helpers=("_blend", "_wrap", "_clamp_index", "_round_even", "_fma_f32",
+_KERNEL_SET = KernelSet(globals(), helpers=("_blend", "_outline", "_wrap", "_clamp_index", "_round_even", "_fma_f32",
                                             "_texel_f64", "_coverage"),
                         entries=("pose", "window"), sample=_warm_up, cache=True, fastmath=False,
                         # IEEE division without numba's zero test on each one: a loop of them

@@ -74,12 +74,20 @@ def test_compiled_pose_and_pass_are_their_python_forms(compiled):
         pos, q, tgt, heading = view
         args = (*q, *pos, new._period, intr.f, intr.cx, intr.cy, intr.width, intr.height, new._tex_g, n_rows,
                 n_cols, 130, 90)
-        status = frame_kernel.pose(*args, out_py)
-        assert compiled["pose"](*args, out_c) == status
+        arrow = (camera._ARROW_POLYGON, True, *tgt, heading, new.target_length, 4)
+        pts_py, pts_c = np.zeros((7, 2), np.int32), np.zeros((7, 2), np.int32)
+        box_py, box_c = np.zeros(5, np.int64), np.zeros(5, np.int64)
+        status = frame_kernel.pose(*args, out_py, *arrow, pts_py, box_py)
+        assert compiled["pose"](*args, out_c, *arrow, pts_c, box_c) == status
         assert np.array_equal(out_py, out_c)
         if status != frame_kernel.POSE_OK:
             continue
-        assert out_c[:9].tolist() == [v for row in rotation_matrix(q) for v in row]
+        assert np.array_equal(box_py, box_c) and np.array_equal(pts_py, pts_c)
+        r = rotation_matrix(q)
+        assert out_c[:9].tolist() == [v for row in r for v in row]
+        # the outline is the renderer's compiled one (sitl.arrow_kernel.OUTLINE), to the bit
+        assert new._outline(pos, r, tgt, heading) == tuple(box_c.tolist())
+        assert not box_c[0] or np.array_equal(new._arrow_pts, pts_c)
         if checked < 3:     # the Python pass is slow: three small windows, both arithmetics each
             words = np.zeros((0, 0), np.uint32)
             for wrap in (False, True):
@@ -92,7 +100,7 @@ def test_compiled_pose_and_pass_are_their_python_forms(compiled):
                     words = mask.view(np.uint32)
                     fn(codes, palette, out_c[9:18], wrap, frame, 130, 90, 158, 114, words, 150, 80,
                        40.0, 200.0, 40.0, new._noise_signed[1], True, 40, g, b, np.zeros(320, np.int32),
-                       np.zeros(320, np.int32))
+                       np.zeros(320, np.int32), 0, 0, 0, 0)
                     frames.append(frame)
                     greens.append((g, b))
                 assert np.array_equal(frames[0], frames[1])
@@ -163,6 +171,28 @@ def test_what_the_pass_does_not_draw_is_the_opencv_frame(compiled, case):
         assert np.count_nonzero(np.any(a != b, axis=2)) <= 3
     else:
         assert np.array_equal(a, b)
+
+
+def test_window_frames_in_a_reused_buffer_are_fresh_ones(compiled):
+    """The pass clears what the previous window frame drew (its window, its arrow beyond it, or a
+    frame the OpenCV path drew for the horizon) where it does not draw over it: a frame drawn in
+    the reused buffer is the frame a renderer that never drew before gives."""
+    views = [  # roll [rad], target north, east, window
+        (0.05, 0.0, 0.0, (120, 80, 200, 160)),
+        (0.52, 0.0, 0.3, (150, 100, 170, 120)),    # the wall above the horizon: the OpenCV path
+        (0.05, 0.1, -0.1, (140, 100, 180, 140)),   # a small window, the arrow beyond it
+        (0.0, -0.05, 0.05, (60, 40, 260, 200)),    # a large one over all of that
+        (0.1, 0.3, 0.2, (10, 10, 90, 90)),
+    ]
+    cfg = CameraConfig()
+    reused = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(2))
+    assert reused.use_frame_kernel()
+    for roll, tn, te, win in views:
+        q = (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0)
+        got = reused.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win, _noise_index=1).copy()
+        fresh = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(2))
+        assert fresh.use_frame_kernel()
+        assert np.array_equal(got, fresh.render((0.0, 0.0, -1.0), q, (tn, te, 0.0), 0.5, roi=win, _noise_index=1))
 
 
 def test_the_camera_failures_and_the_noise_stream_are_the_opencv_paths(compiled):
