@@ -722,10 +722,11 @@ class Ekf:
         """
         if self._cov_owed is not None:
             self.predict_covariance()
-        opt = [v for v in (distance, size_x, size_y) if v is not None]
-        if heading_q is not None:
-            opt.extend(heading_q)
-        if not _finite(angle_x, angle_y, *opt):
+        # the values given (None: not given) finite: one expression, no list built a camera sample
+        isfinite = math.isfinite
+        if not (isfinite(angle_x) and isfinite(angle_y) and (distance is None or isfinite(distance))
+                and (size_x is None or isfinite(size_x)) and (size_y is None or isfinite(size_y))
+                and (heading_q is None or _finite(*heading_q))):
             self.counters["nan_refused"] += 1
             return False
         p = self.params

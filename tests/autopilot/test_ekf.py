@@ -239,7 +239,9 @@ def test_nan_inputs_refused():
     assert not ekf.update_flow(0.0, nan, 0.0, 0.0, 0.02, 255, 1.0)
     assert not ekf.update_target(nan, 0.0, 1.0, None)
     assert not ekf.update_target(0.0, 0.0, 1.0, (nan, 0.0, 0.0, 1.0))
-    assert ekf.counters["nan_refused"] == n + 7
+    assert not ekf.update_target(0.0, 0.0, nan, None)                       # each optional value checked
+    assert not ekf.update_target(0.0, 0.0, None, None, 0.1, math.inf)
+    assert ekf.counters["nan_refused"] == n + 9
     assert np.array_equal(ekf._kf.x, x_before)
     assert np.isfinite(ekf.P).all()
     assert ekf.output().healthy
