@@ -144,9 +144,12 @@ RCVBUF_BYTES = 1 << 20
 # each, mostly the wake-up) held the CPU a spinning lockstep program had yielded to it when that
 # program's message came (the hand-offs' tails, docs/performance.md, WAKE9). On the period it
 # wakes ~1/10 as often, and its senders' sendto wakes nobody. It yields between datagrams, so a
-# program that yielded to it gets its CPU back within one datagram's work. The wait for a reply
-# (COMMAND_ACK, PARAM_VALUE) grows by at most one period; the tlog gets the same frames in the same
-# order. $QUADTRACK_GCS_DRAIN_MS overrides it (0: woken per datagram, as before).
+# program that yielded to it gets its CPU back within one datagram's work. While the caller waits
+# for a reply (a listener registered: a command's COMMAND_ACK, the parameter and mission protocols)
+# it reads per datagram as before, woken at once by listen(): a mission upload's ~200 round trips
+# must not each wait for a period (they did in a first form: the target then stood still for ~20 s
+# of simulated time after TRACK, and the report's RMS fell from ~0.037 to ~0.032 m). The tlog gets
+# the same frames in the same order. $QUADTRACK_GCS_DRAIN_MS overrides it (0: always per datagram).
 DRAIN_PERIOD_S = 0.01
 
 
@@ -201,6 +204,7 @@ class MavClient:
         self.lost_frames = 0
         self.received_frames = 0
         self._stop = threading.Event()
+        self._wake = threading.Event()      # ends a drain period early: a listener, close()
         # checked on arrival, unpacked on demand (LAZY_TYPES; a MAVLink 1 frame is decoded as before)
         fastparse.install(self.link.mav, *LAZY_TYPES, deferred=LAZY_TYPES)
         self.background = background
@@ -220,12 +224,13 @@ class MavClient:
         if self.background:
             _yield_to_others()
         while not self._stop.is_set():
-            if self.drain_period > 0.0:
-                self._stop.wait(self.drain_period)    # a timed sleep (close() ends it at once)
+            if self.drain_period > 0.0 and not self._listeners:
+                self._wake.wait(self.drain_period)    # a timed sleep (listen(), close() end it at once)
+                self._wake.clear()
                 if self._stop.is_set():
                     break                             # close() reads what is left, in order
                 self._drain()
-            else:
+            else:                                     # per datagram: nothing to drain, or a reply awaited
                 try:
                     msgs = self.link.recv(timeout=0.05)
                 except Exception:  # a closed socket during shutdown
@@ -322,6 +327,7 @@ class MavClient:
 
     def close(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=1.0)
         if not self._thread.is_alive():
@@ -354,6 +360,7 @@ class MavClient:
         q: queue.Queue = queue.Queue()
         with self._state_lock:
             self._listeners.append((predicate, q))
+        self._wake.set()          # a draining reader reads per datagram from now on (the reply is prompt)
         return q
 
     def unlisten(self, q) -> None:

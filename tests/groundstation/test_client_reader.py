@@ -225,18 +225,20 @@ def test_background_reader_drains_on_its_period_not_per_datagram(tmp_path):
     assert client.received_frames == len(sent) and client.lost_frames == 0
 
 
-def test_drained_reader_answers_commands_within_its_period():
-    """A command's COMMAND_ACK waits at most one drain period more: a vehicle answering at once is
-    heard well inside the command's 1 s timeout, ten commands in a row."""
+def test_drained_reader_answers_replies_at_once_not_on_its_period():
+    """While a reply is awaited (a listener) the reader reads per datagram: a burst of round trips
+    (a mission upload's ~200, a parameter list) must not wait a drain period each. With a 100 ms
+    period, 30 commands answered at once take far less than the 1.5 s the period would cost."""
     server = _server()
     client = MavClient(f"udpout:127.0.0.1:{server.getsockname()[1]}", name="c", background=True,
-                       drain_period=0.01)
+                       drain_period=0.1)
     enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     dec = mavlink.MAVLink(None)
     try:
         addr = _client_addr(server)
+        time.sleep(0.15)                     # the reader in its drain period
         waits = []
-        for _ in range(10):
+        for _ in range(30):
             t0 = time.monotonic()
             result = {}
             th = threading.Thread(target=lambda: result.setdefault("r", client.command(400, (1, 0), retries=0)))
@@ -250,7 +252,7 @@ def test_drained_reader_answers_commands_within_its_period():
             th.join(2.0)
             waits.append(time.monotonic() - t0)
             assert result.get("r") == mavlink.MAV_RESULT_ACCEPTED
-        assert sorted(waits)[5] < 0.5
+        assert sum(waits) < 0.75, f"30 round trips took {sum(waits):.2f} s"
     finally:
         client.close()
         server.close()
