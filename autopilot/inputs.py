@@ -343,7 +343,8 @@ class InputGate:
         sy = size_y if math.isfinite(size_y) and 0.0 < size_y < 3.2 else None
         heading = None
         if position_valid and frame == MAV_FRAME_BODY_FRD and q is not None and len(q) == 4:
-            w, x, y, z = (float(v) for v in q)
+            w, x, y, z = q
+            w, x, y, z = float(w), float(x), float(y), float(z)     # (no generator a camera frame)
             n2 = w * w + x * x + y * y + z * z
             if math.isfinite(n2) and 0.5 < n2 < 1.5:
                 heading = (w, x, y, z)
