@@ -90,8 +90,12 @@ def one_round(lazy: bool, datagrams: int, batch: int, rate: float, signed: bool,
         frames0 = client.received_frames
         period = 1.0 / rate
         t_next = time.monotonic()
+        send_ns = 0
+        cpu = time.thread_time_ns
         for g in grams:
+            c0 = cpu()
             server.sendto(g, addr)
+            send_ns += cpu() - c0
             t_next += period
             delay = t_next - time.monotonic()
             if delay > 0:
@@ -107,7 +111,7 @@ def one_round(lazy: bool, datagrams: int, batch: int, rate: float, signed: bool,
         tlog.close()
         server.close()
     return {"us_per_datagram": (run1 - run0) / datagrams, "wakeups_per_datagram": (sl1 - sl0) / datagrams,
-            "frames": got, "lost": client.lost_frames}
+            "frames": got, "lost": client.lost_frames, "send_us": send_ns / 1e3 / datagrams}
 
 
 def _split(gram: bytes) -> list:
@@ -140,11 +144,15 @@ def main() -> None:
                           drain_s=(a.drain_ms or 0.0) / 1000.0 if name == "drained" else 0.0)
             res[name].append(x)
             print(f"  round {r} {name:7s}: {x['us_per_datagram']:6.1f} us CPU a datagram, "
-                  f"{x['wakeups_per_datagram']:.2f} wake-ups a datagram, {x['frames']} frames, {x['lost']} lost")
+                  f"{x['wakeups_per_datagram']:.2f} wake-ups a datagram, {x['frames']} frames, {x['lost']} lost; "
+                  f"the sender's sendto {x['send_us']:.1f} us CPU")
     med = {n: statistics.median(x["us_per_datagram"] for x in v) for n, v in res.items()}
     if base == "drained":
+        snd = {n: statistics.median(x["send_us"] for x in v) for n, v in res.items()}
         print(f"median: woken per datagram {med['lazy']:.1f} us, drained every {a.drain_ms:g} ms "
-              f"{med['drained']:.1f} us a datagram; ratio drained / per datagram {med['drained'] / med['lazy']:.2f}")
+              f"{med['drained']:.1f} us a datagram; ratio drained / per datagram {med['drained'] / med['lazy']:.2f}; "
+              f"the sender's sendto {snd['lazy']:.1f} -> {snd['drained']:.1f} us CPU "
+              f"({snd['drained'] / snd['lazy']:.2f}: no reader to wake)")
         return
     print(f"median: eager {med['eager']:.1f} us, lazy {med['lazy']:.1f} us a datagram "
           f"({med['lazy'] / a.batch:.1f} us a tick); ratio lazy / eager {med['lazy'] / med['eager']:.2f}")
