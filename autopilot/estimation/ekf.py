@@ -447,6 +447,25 @@ class Ekf:
             x[I_TH:I_TH + 3] = 0.0
         return True
 
+    def _fused_folded(self, kind: str, ratio_key: str | None, ratio: float, code: int, q) -> bool:
+        """``_fused``'s bookkeeping for a kernel that folded the attitude error itself (``code``
+        and ``q`` as ``ekf_kernels.fold`` returns them): the ratio, the counters, the rejection
+        timer and the folded attitude, statement for statement as ``_fused``."""
+        if ratio_key is not None:
+            self._ratios[ratio_key] = ratio
+        if not ratio <= 1.0:  # also catches NaN
+            self.counters[_REJECTED[kind]] += 1
+            if self._reject_since[kind] is None:
+                self._reject_since[kind] = self._t_usec
+            return False
+        self._reject_since[kind] = None
+        self.counters[_ACCEPTED[kind]] += 1
+        if code == 2:
+            raise ValueError(f"quaternion {q!r} has no direction")
+        if code:
+            self._q = q
+        return True
+
     def _target_stale(self, t_usec: int) -> bool:
         """Never seen, or unseen past ``target_reinit_s``: re-initialised at the next detection."""
         return self._t_target is None or (t_usec - self._t_target) * 1e-6 > self.params.target_reinit_s
@@ -509,19 +528,19 @@ class Ekf:
         step = kernels.get("range_update") if kernels is not None else None
         if step is not None:
             # the model, its row, the innovation and the fusion in one compiled call
-            # (ekf_kernels.range_update), the bookkeeping in _fused, as _fuse would
+            # (ekf_kernels.range_update, with the attitude fold), the bookkeeping in _fused_folded
             kf = self._kf
             r_var = p.range_noise ** 2
             qw, qx, qy, qz = self._q
-            front, ratio, s, y0 = step(kf.P, kf.x, self._H[1][0], qw, qx, qy, qz, float(distance), float(r_var),
-                                       p.range_gate * p.range_gate)
+            front, ratio, s, y0, code, qw, qx, qy, qz = step(kf.P, kf.x, self._H[1][0], qw, qx, qy, qz,
+                                                             float(distance), float(r_var), p.range_gate * p.range_gate)
             if not front:
                 self.counters["range_invalid"] += 1
                 return False
             self._Rm[1][0, 0] = r_var
             kf.y = np.array((y0,))
             kf.S = np.array(((s,),))
-            ok = self._fused("range", "hagl_ratio", ratio)
+            ok = self._fused_folded("range", "hagl_ratio", ratio, code, (qw, qx, qy, qz))
             r = None            # R(q) for the reset below (a rejected update leaves the attitude as it was)
         else:
             r = m.quat_to_dcm(self._q)
@@ -583,15 +602,15 @@ class Ekf:
         sigma = max(p.flow_noise * d, p.flow_vel_noise_min)
         if step is not None:
             # R(q), the model, its rows, R, the innovation and the fusion in one compiled call
-            # (ekf_kernels.flow_update), the bookkeeping in _fused, as _fuse would
+            # (ekf_kernels.flow_update, with the attitude fold), the bookkeeping in _fused_folded
             kf = self._kf
             y = np.empty(2)
             qw, qx, qy, qz = self._q
-            ratio, S = step(kf.P, x, H, R, y, qw, qx, qy, qz, float(vbx), float(vby), float(sigma * sigma),
-                            p.flow_gate * p.flow_gate)
+            ratio, S, code, qw, qx, qy, qz = step(kf.P, x, H, R, y, qw, qx, qy, qz, float(vbx), float(vby),
+                                                  float(sigma * sigma), p.flow_gate * p.flow_gate)
             kf.y = y
             kf.S = S
-            ok = self._fused("flow", "vel_ratio", ratio)
+            ok = self._fused_folded("flow", "vel_ratio", ratio, code, (qw, qx, qy, qz))
         else:
             pred = m.body_velocity_model(H, r, (float(x[I_V]), float(x[I_V + 1]), float(x[I_V + 2])))
             R.fill(0.0)
@@ -838,22 +857,11 @@ class Ekf:
             return False
         kf.y = y
         kf.S = S
-        # _fused's bookkeeping (its fold done by the kernel)
-        self._ratios["pos_horiz_ratio"] = ratio
-        if not ratio <= 1.0:  # also catches NaN
-            self.counters["target_rejected"] += 1
-            if self._reject_since["target"] is None:
-                self._reject_since["target"] = self._t_usec
+        if not self._fused_folded("target", "pos_horiz_ratio", ratio, code, out[4:8]):
             if self._rejected_for("target") > p.reset_after_reject_s:
                 self._reject_since["target"] = None
                 self._init_target(m.quat_to_dcm(q) if r is None else r, los_dir, depth, tau)
             return False
-        self._reject_since["target"] = None
-        self.counters["target_accepted"] += 1
-        if code == 2:
-            raise ValueError(f"quaternion {out[4:8]!r} has no direction")
-        if code:
-            self._q = out[4:8]
         if depth is not None:
             self._ratios["pos_vert_ratio"] = float(y[2]) ** 2 / (p.target_gate ** 2 * float(S[2, 2]))
         self._t_target = self._t_usec

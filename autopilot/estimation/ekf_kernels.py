@@ -213,14 +213,15 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
 def range_update(P, x, h, qw, qx, qy, qz, distance, r_var, g2):
     """Ekf.update_range after its checks (AP8): R(q)'s third column (geometry.quat_to_dcm),
     ekf_model.range_model (h, a 1 x N row, filled), the innovation of Ekf._fuse and
-    fuse_scalar, statement for statement; the fold and the bookkeeping stay in Ekf._fused.
-    Returns (in front, ratio, S, innovation): in front False (the body z axis does not meet the
-    floor) leaves everything untouched."""
+    fuse_scalar, statement for statement, then (accepted) Ekf._fused's fold (``fold``: APCAM9);
+    the bookkeeping stays in Ekf._fused_folded. Returns (in front, ratio, S, innovation, fold
+    code, the quaternion's 4 values): in front False (the body z axis does not meet the floor)
+    leaves everything untouched; the fold code as ``fold``'s (0 also: rejected, not folded)."""
     r02 = 2 * (qx * qz + qw * qy)
     r12 = 2 * (qy * qz - qw * qx)
     c = 1 - 2 * (qx * qx + qy * qy)
     if c < 0.1:
-        return False, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0, qw, qx, qy, qz
     hh = -x[I_P + 2]
     d = hh / c
     for i in range(h.shape[0]):
@@ -230,14 +231,18 @@ def range_update(P, x, h, qw, qx, qy, qz, distance, r_var, g2):
     h[I_TH + 1] = hh * r02 / (c * c)
     y = distance - d
     ratio, s = fuse_scalar(P, x, h, r_var, y, g2)
-    return True, ratio, s, y
+    if not ratio <= 1.0:
+        return True, ratio, s, y, 0, qw, qx, qy, qz
+    code, qw, qx, qy, qz = fold(x, qw, qx, qy, qz)
+    return True, ratio, s, y, code, qw, qx, qy, qz
 
 
 def flow_update(P, x, H, R, y, qw, qx, qy, qz, vbx, vby, var, g2):
     """Ekf.update_flow after its checks (AP8): R(q) (geometry.quat_to_dcm),
     ekf_model.body_velocity_model (H, 2 x N, filled), R, the innovation y (filled) of
-    Ekf._fuse and fuse_kernel.fuse_vector, statement for statement; the fold and the
-    bookkeeping stay in Ekf._fused. Returns (ratio, S)."""
+    Ekf._fuse and fuse_kernel.fuse_vector, statement for statement, then (accepted) Ekf._fused's
+    fold (``fold``: APCAM9); the bookkeeping stays in Ekf._fused_folded. Returns (ratio, S, fold
+    code, the quaternion's 4 values), the code as range_update's."""
     r00 = 1 - 2 * (qy * qy + qz * qz)
     r01 = 2 * (qx * qy - qw * qz)
     r10 = 2 * (qx * qy + qw * qz)
@@ -270,7 +275,11 @@ def flow_update(P, x, H, R, y, qw, qx, qy, qz, vbx, vby, var, g2):
     R[1, 1] = var
     y[0] = vbx - b0
     y[1] = vby - b1
-    return fuse_vector(P, x, H, R, y, g2)
+    ratio, S = fuse_vector(P, x, H, R, y, g2)
+    if not ratio <= 1.0:
+        return ratio, S, 0, qw, qx, qy, qz
+    code, qw, qx, qy, qz = fold(x, qw, qx, qy, qz)
+    return ratio, S, code, qw, qx, qy, qz
 
 
 def fold(x, qw, qx, qy, qz):
