@@ -37,18 +37,32 @@ STAGES = ("pose", "warp", "horizon+arrow", "noise+green", "contours", "blob+mome
 STAGES_COMPILED = ("pose+arrow mask", "pass+contours", "blob+moments+LT")
 
 
-def flight_stages(width: int, height: int, seconds: float, evict_mb: float):
-    """{stage count of the frame: [per-stage lists of us]} over a flight, thread CPU time."""
+def flight_stages(width: int, height: int, seconds: float, evict_mb: float, interleave: bool = False):
+    """{stage count of the frame: [per-stage lists of us]} over a flight, thread CPU time. With
+    ``interleave`` the compiled window frame (sitl.frame_kernel) is on for every other frame and
+    off (the OpenCV path) for the others, and the keys are (mode, stage count): an A/B in one
+    flight, alternated frame by frame, which the machine's load cannot tilt."""
     from stack_inprocess import InProcessStack
 
     stack = InProcessStack(seed=1, camera=(width, height))
     sim = stack.sim
     evict = np.zeros(max(1, int(evict_mb * (1 << 20) / 8))) if evict_mb > 0 else None
     original = sim._camera_frame_stages
-    frames: dict[int, list[list[float]]] = collections.defaultdict(list)
+    frames: dict = collections.defaultdict(list)
     clock = time.thread_time_ns
+    cam = sim.camera
+    kernel = [None]
+    count = [0]
 
     def timed(cap):
+        key = None
+        if interleave:
+            if kernel[0] is None:
+                kernel[0] = getattr(cam, "_frame_kernel", None)
+            on = kernel[0] is not None and count[0] % 2 == 0
+            count[0] += 1
+            cam._frame_kernel = kernel[0] if on else None
+            key = "compiled" if on else "opencv"
         stages = original(cap)
         spent = []
         while True:
@@ -57,7 +71,7 @@ def flight_stages(width: int, height: int, seconds: float, evict_mb: float):
                 next(stages)
             except StopIteration as done:
                 spent.append((clock() - t0) / 1e3)
-                frames[len(spent)].append(spent)
+                frames[len(spent) if key is None else (key, len(spent))].append(spent)
                 return done.value
             spent.append((clock() - t0) / 1e3)
             yield
@@ -126,20 +140,25 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=8.0, help="simulated seconds of TRACK a flight")
     ap.add_argument("--evict-mb", type=float, default=1.0, help="memory written between ticks [MB]")
     ap.add_argument("--no-hot", action="store_true", help="skip the hot parts")
+    ap.add_argument("--interleave", action="store_true",
+                    help="the compiled window frame on for every other frame, off (OpenCV) for the others: an A/B in one flight")
     args = ap.parse_args()
     import sitl
 
     print(f"tree {os.path.dirname(os.path.dirname(os.path.abspath(sitl.__file__)))}, load {open('/proc/loadavg').read().split()[:3]}")
     for res in args.resolutions:
         width, height = (int(v) for v in res.lower().split("x"))
-        frames = flight_stages(width, height, args.seconds, args.evict_mb)
-        print(f"\n{width}x{height}: the flight's frames, thread CPU time (evict {args.evict_mb} MB a tick)")
-        for count, rows in sorted(frames.items(), key=lambda kv: -len(kv[1])):
+        frames = flight_stages(width, height, args.seconds, args.evict_mb, args.interleave)
+        print(f"\n{width}x{height}: the flight's frames, thread CPU time (evict {args.evict_mb} MB a tick)"
+              + (", the compiled window frame on every other frame" if args.interleave else ""))
+        for key, rows in sorted(frames.items(), key=lambda kv: -len(kv[1])):
+            mode, count = key if isinstance(key, tuple) else ("", key)
             arr = np.array(rows)
             total = arr.sum(axis=1)
             kind = {6: "tracked (window)", 3: "tracked (window, compiled)",
                     1: "not drawn (no target possible)"}.get(count, f"{count} stages")
-            print(f"  {kind:32s} {len(rows):4d} frames: mean {total.mean():7.1f} us, p50 {np.median(total):7.1f} us")
+            kind = f"{mode + ': ' if mode else ''}{kind}"
+            print(f"  {kind:42s} {len(rows):4d} frames: mean {total.mean():7.1f} us, p50 {np.median(total):7.1f} us")
             if count in (6, 3):
                 for i, name in enumerate(STAGES if count == 6 else STAGES_COMPILED):
                     print(f"    {i} {name:18s} mean {arr[:, i].mean():6.1f} p50 {np.median(arr[:, i]):6.1f} us")

@@ -269,7 +269,7 @@ class CameraRenderer(FailureMixin):
 
         With ``use_frame_kernel()`` a window frame is two compiled calls (the pose; one pass
         that warps, blends the arrow, adds the noise and measures the greenness: docs/sitl.md);
-        its floor texels follow OpenCV's arithmetic but for about 1 pixel in 15000-20000, the rest
+        its floor texels follow OpenCV's arithmetic but for about 1 pixel in 20000, the rest
         is the same. ``green_threshold`` given, the pass leaves in ``window_green`` the window's
         greenness and its binary mask at that threshold (what the extractor would compute from
         these pixels: ``TargetTracker.search_window_stages(green=)``); None otherwise.

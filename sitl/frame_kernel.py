@@ -9,12 +9,14 @@ pays cold code and data (docs/performance.md, FRAME8). Here:
 * ``pose``: scalar code for the rotation matrix, the ground-to-image homography, the texel
   map (``h_idx`` of the renderer and the window's shift), its inverse as OpenCV's
   ``invert`` takes it (the 3x3 adjugate over the determinant), the border choice (the image
-  corners' footprint inside the texture: clamp; else wrap) and the horizon test (a frame with
-  wall in it goes the OpenCV way: the fill of the wall is not reproduced here);
+  corners' footprint inside the texture: clamp; else wrap), the horizon test (a frame with
+  wall in it goes the OpenCV way: the fill of the wall is not reproduced here) and the arrow's
+  outline (``sitl.arrow_kernel``'s; the caller fills its 4x mask with ``cv2.fillPoly``);
 * ``window``: per pixel of the window, the nearest texel through the inverse map (clamped or
   wrapped), the arrow's coverage from its 4x supersampled mask (the word-wise block count and
   the float32 blend of ``sitl.arrow_kernel``, the same pixels), the noise added and
-  subtracted with saturation (``cv2.add`` / ``cv2.subtract``), the greenness
+  subtracted with saturation (``cv2.add`` / ``cv2.subtract``; one signed int8 pattern), the
+  texels read as palette indices (``palette_texture``), the greenness
   G - max(R, B) and its threshold: the window is read once, and the extractor gets the
   greenness and the binary mask it would have computed from these very pixels
   (``extractor._extract_stages(green=...)``).
@@ -22,8 +24,8 @@ pays cold code and data (docs/performance.md, FRAME8). Here:
 The texel of a pixel follows OpenCV 5.1's ``warpPerspective`` INTER_NEAREST arithmetic as far
 as it could be read: with BORDER_REPLICATE its SIMD kernel (float32: the row terms
 ``float(y M1 + M2)``, then ``M0 x + row`` fused, a float32 division and round half to even),
-with BORDER_WRAP its older path (doubles, 32 x 16 pixel blocks, ``(X0 + M0 x1) / W``
-rounded). The two agree with OpenCV's warp on all but about 1 pixel in 15000-20000 (the
+with BORDER_WRAP its older path (doubles, 64 x 16 pixel blocks, ``(X0 + M0 x1) / W``
+rounded). The two agree with OpenCV's warp on all but about 1 pixel in 20000 (the
 rounding of a coordinate within a float ulp of a half: the neighbouring texel); the floor
 has no green, so the features hardly move (docs/sensors-and-camera.md, "The window frame
 compiled"). ``tests/sitl/test_frame_kernel.py`` holds the compiled calls to their Python

@@ -77,6 +77,11 @@ def python_tick_wanted() -> bool:
     return os.environ.get(PYTHON_TICK_ENV, "") not in ("", "0")
 
 
+# "1": quad-sitl draws the tracking window's frame with OpenCV, as before the compiled window
+# pass (sitl.frame_kernel, FRAME9): an A/B switch for flights and benchmarks
+OPENCV_WINDOW_ENV = "QUADTRACK_SITL_OPENCV_WINDOW"
+
+
 # the SIM_* parameters a camera frame is rendered with (apply_param finishes the frames in
 # flight before one of them changes)
 _CAMERA_SETTINGS = frozenset(("SIM_NOISE_SCALE", "SIM_CAM_FAIL", "SIM_FAIL_BIAS", "SIM_FLOOR_TEX"))
@@ -432,8 +437,9 @@ class Simulation:
             camera.use_compiled_arrow()
             # and the tracking window's frame in two compiled calls (sitl.frame_kernel: the pose,
             # then one pass that draws and measures it; its floor texels OpenCV's but for ~1
-            # pixel in 15000-20000, docs/sensors-and-camera.md)
-            self.camera.use_frame_kernel()
+            # pixel in 20000, docs/sensors-and-camera.md)
+            if os.environ.get(OPENCV_WINDOW_ENV, "") in ("", "0"):
+                self.camera.use_frame_kernel()
             # and the first call of each OpenCV path a frame and its search take (milliseconds
             # of lazy initialisation): now, not on the first frame drawn, which since frames of
             # an empty view are not drawn comes at take-off, on the critical path
