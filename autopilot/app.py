@@ -62,9 +62,14 @@ SIM_LINK_ID = 1                     # MAVLink 2 signing link ids of our links (t
 # docs/autopilot.md has the measurement behind the default); the environment variable overrides it
 # (benchmarks, quad-gcs run's children)
 DEFAULT_SPIN_US = 500.0   # measured: docs/performance.md ("both programs spinning")
-# lockstep: telemetry the waits could not send goes out at the latest this many samples later
-# (16 ms of flight time; its values are those of its own sample)
-TX_HOLD_SAMPLES = 4
+# lockstep: the telemetry built in the waits is held and sent in one datagram once its oldest frame
+# has waited TX_HOLD_WALL_S of wall time, or TX_HOLD_SAMPLES samples (256 ms of flight time), and
+# always before anything else goes out; its values are those of its own sample. At 20x ~50 samples'
+# frames a datagram instead of ~4: the ground station's reader (which drains on the same wall period,
+# groundstation.client.DRAIN_PERIOD_S) and this sendto see ~100 datagrams a wall second, not ~600
+# (docs/performance.md, sixth wave WAKE9)
+TX_HOLD_SAMPLES = 64
+TX_HOLD_WALL_S = 0.01
 SPIN_ENV = "QUADTRACK_AP_SPIN_US"
 
 _S = mavlink
@@ -218,6 +223,7 @@ class Autopilot:
         self._tx_due: list[int] = []
         self._tx_built: list[tuple[int, object]] = []
         self._tx_held = 0               # samples the oldest of _tx_built has waited
+        self._tx_since = 0.0            # wall time (monotonic) the oldest of _tx_built was built
         self.param_service = ParamService(p, self.mav, self.announce)
         self.handlers = self._command_handlers()
         if profile == "hardware":
@@ -371,10 +377,13 @@ class Autopilot:
 
     def _tx_work(self) -> bool:
         """The lockstep wait's work, two steps: the due telemetry built (the state the sample
-        left), then sent; True while a step is left."""
+        left), then sent once the oldest has been held long enough (TX_HOLD_WALL_S,
+        TX_HOLD_SAMPLES: the samples' frames in one datagram); True while a step is left."""
         if self._tx_due:
             self._tx_capture()
             return True
+        if self._tx_held < TX_HOLD_SAMPLES and time.monotonic() - self._tx_since < TX_HOLD_WALL_S:
+            return False         # held: the next samples' frames go in the same datagram
         built, self._tx_built = self._tx_built, []
         self._tx_held = 0
         self._tx_send(built)
@@ -383,6 +392,8 @@ class Autopilot:
     def _tx_capture(self) -> None:
         """The due telemetry built now, before the next sample changes the state it reads."""
         if self._tx_due:
+            if not self._tx_built:
+                self._tx_since = time.monotonic()
             self._tx_built += [(msgid, self._tx_build(msgid)) for msgid in self._tx_due]
             self._tx_due = []
 
@@ -979,10 +990,12 @@ class Autopilot:
             # read by the next step, at once (its fd is still readable)
             self._on_sim_messages(self.sim.recv(drain=False) if self._split_sample else self.sim.recv(), wall)
         if self._tx_built:
-            # what the waits left: sent by the next wait's work, unless it has waited long enough
-            # or a ground station's message is to be handled (its reply goes after it)
+            # what the waits hold: sent by a later wait's work (TX_HOLD_WALL_S), unless it has waited
+            # too long (the waits' work skipped: a loaded machine) or a ground station's message is
+            # to be handled (its reply goes after it)
             self._tx_held += 1
-            if self._tx_held > TX_HOLD_SAMPLES or (readable and (len(readable) > 1 or fds[0] not in readable)):
+            if self._tx_held > TX_HOLD_SAMPLES or wall - self._tx_since >= 2.0 * TX_HOLD_WALL_S \
+                    or (readable and (len(readable) > 1 or fds[0] not in readable)):
                 self._tx_flush()
         if readable:
             for link, fd in zip(self.gcs_links, fds[1:]):

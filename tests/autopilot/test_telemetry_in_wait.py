@@ -1,16 +1,21 @@
-"""Lockstep (the sitl profile): the telemetry due after a sample goes out from the next wait for
-the simulator (SpinWait's work), not after the sample's send; what the wait leaves (the next
-sample was there first) is built before that sample is read and sent by a later wait, at the
-latest TX_HOLD_SAMPLES samples later or before a ground station's request is answered. Over
+"""Lockstep (the sitl profile): the telemetry due after a sample is built in the next wait for
+the simulator (SpinWait's work), not after the sample's send, and held there: a later wait sends
+what is held in one datagram once its oldest has waited TX_HOLD_WALL_S of wall time (at the latest
+TX_HOLD_SAMPLES samples, or 2 x TX_HOLD_WALL_S, later), and before a ground station's request is
+answered; what a wait leaves (the next sample was there first) is built before that sample is read. Over
 loopback UDP, the ground station gets the very frames, byte for byte and in the same order
 (among them replies to its requests), that an autopilot sending its telemetry at once writes:
 nothing lost, nothing reordered, the values of the state after each sample; frames due together
 in one datagram."""
 import os
 import random
+import select
 import socket
+import threading
 
-from autopilot.app import DEFAULT_SPIN_US, TX_HOLD_SAMPLES, Autopilot
+import time
+
+from autopilot.app import DEFAULT_SPIN_US, TX_HOLD_SAMPLES, TX_HOLD_WALL_S, Autopilot
 from autopilot.params import ParamTable
 from mavio.link import mavlink
 from mavio.spin import SpinWait
@@ -114,8 +119,8 @@ def test_telemetry_in_the_wait_is_what_the_immediate_path_sends():
             rig.collect()
         steps = ap.spinner.stats["steps"]
         assert b"".join(waiting.frames) == b"".join(reference.frames)
-        assert len(waiting.frames) <= len(reference.frames)
-        assert max(held) <= TX_HOLD_SAMPLES and held.count(TX_HOLD_SAMPLES) >= 2   # the bound was reached
+        assert len(waiting.frames) < len(reference.frames)      # held: several samples' frames a datagram
+        assert 2 <= max(held) <= TX_HOLD_SAMPLES
         types = _types(reference.frames)
         assert len(types) > len(reference.frames)     # frames due together went out together
         assert types.count("ATTITUDE") > 100 and types.count("LOCAL_POSITION_NED") > 60
@@ -143,3 +148,54 @@ def test_pending_telemetry_goes_out_on_close():
     finally:
         rig.sim.close()
         rig.gcs.close()
+
+
+def _lockstep_peer(rig, frames, gap_s=0.0002):
+    """A simulator in lockstep: each sample sent once the previous one's command came back, after
+    ``gap_s`` of its own work (so the autopilot's wait spins and works meanwhile)."""
+    def run():
+        for f in frames:
+            rig.sim.sendto(f, rig.ap_addr)
+            if not select.select([rig.sim], [], [], 1.0)[0]:
+                return
+            _recv_all(rig.sim)
+            t = time.perf_counter() + gap_s
+            while time.perf_counter() < t:
+                pass
+    return threading.Thread(target=run, daemon=True)
+
+
+def test_held_telemetry_goes_in_few_datagrams_and_within_its_wall_bound():
+    """A lockstep peer: the samples' telemetry is built and held in the autopilot's waits and goes
+    out in far fewer datagrams than the immediate path sends, the same frames byte for byte; what
+    is held when the samples stop goes out once it is TX_HOLD_WALL_S old."""
+    frames = list(_samples(400, seed=5))
+    rigs = [_Rig(in_wait=True), _Rig(in_wait=False)]
+    waiting, reference = rigs
+    try:
+        ap = waiting.ap
+        fds = [ap.sim.link.fileno()] + [link.fileno() for link in ap.gcs_links]
+        ap.spinner = SpinWait(fds, max_spin_s=ap.spin_s, shared_s=1.0)
+        for rig in rigs:
+            peer = _lockstep_peer(rig, frames)
+            peer.start()
+            while peer.is_alive():
+                rig.ap.step(0.05)
+            peer.join()
+        waiting.frames = _recv_all(waiting.gcs)
+        sent_before = len(waiting.frames)
+        t0 = time.monotonic()
+        while ap._tx_built and time.monotonic() - t0 < 1.0:
+            ap.step(0.002)                    # the waits send it once it is old enough
+        waited = time.monotonic() - t0
+        for rig in rigs:
+            rig.ap.step(0.002)
+            rig.collect()
+        assert not ap._tx_built and waited < 0.5
+        assert b"".join(waiting.frames) == b"".join(reference.frames)
+        assert waiting.ap.counters["samples"] == reference.ap.counters["samples"] == len(frames)
+        assert sent_before < len(reference.frames) / 3, (sent_before, len(reference.frames))
+        assert TX_HOLD_WALL_S <= 0.02          # a live display sees it at most ~20 ms late
+    finally:
+        for rig in rigs:
+            rig.close()
