@@ -375,12 +375,21 @@ def palette_texture(texture):
     more colours. The floor (make_floor_texture: 188 colours, one for the texture-less one) in a
     third of the memory: on the flight's cold caches the pass then reads a third of the cache
     lines it would for the texels (~20 us a frame)."""
-    packed = (texture[:, :, 0].astype(np.uint32) << np.uint32(16)) | (texture[:, :, 1].astype(np.uint32) << np.uint32(8)) \
-        | texture[:, :, 2]
+    rows, cols = texture.shape[:2]
+    h, w = rows // 2, cols // 2
+    # make_floor_texture stores two periods by two: the palette of one (a quarter of the sort,
+    # which is most of the ~0.1 s this takes once a texture) when the four are the same
+    tiled = rows == 2 * h and cols == 2 * w and h > 0 and np.array_equal(texture[:h], texture[h:]) \
+        and np.array_equal(texture[:, :w], texture[:, w:])
+    part = texture[:h, :w] if tiled else texture
+    packed = (part[:, :, 0].astype(np.uint32) << np.uint32(16)) | (part[:, :, 1].astype(np.uint32) << np.uint32(8)) \
+        | part[:, :, 2]
     colours = np.unique(packed)
     if colours.size > 256:
         return None
     codes = np.searchsorted(colours, packed).astype(np.uint8)
+    if tiled:
+        codes = np.tile(codes, (2, 2))
     palette = np.zeros((256, 3), np.uint8)
     palette[:colours.size, 0] = colours >> np.uint32(16)
     palette[:colours.size, 1] = (colours >> np.uint32(8)) & np.uint32(255)

@@ -220,9 +220,11 @@ def test_the_camera_failures_and_the_noise_stream_are_the_opencv_paths(compiled)
 def test_palette_texture_is_the_texture():
     from sitl.camera import make_floor_texture
 
-    for textured in (True, False):
-        tex = make_floor_texture(CameraConfig(), textured)
+    textured = make_floor_texture(CameraConfig(), True)
+    untiled = textured.copy()
+    untiled[5, 7] = (1, 2, 3)             # the four periods no longer the same
+    for tex in (textured, make_floor_texture(CameraConfig(), False), untiled):
         codes, palette = frame_kernel.palette_texture(tex)
-        assert codes.dtype == np.uint8 and palette.shape == (256, 3)
+        assert codes.dtype == np.uint8 and codes.flags["C_CONTIGUOUS"] and palette.shape == (256, 3)
         assert np.array_equal(palette[codes], tex)
     assert frame_kernel.palette_texture(np.random.default_rng(0).integers(0, 256, (40, 40, 3), dtype=np.uint8)) is None
