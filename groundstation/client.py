@@ -207,6 +207,10 @@ class MavClient:
         self._wake = threading.Event()      # ends a drain period early: a listener, close()
         # checked on arrival, unpacked on demand (LAZY_TYPES; a MAVLink 1 frame is decoded as before)
         fastparse.install(self.link.mav, *LAZY_TYPES, deferred=LAZY_TYPES)
+        if self.drain_period > 0.0:
+            # a held telemetry datagram (~25 frames) is parsed in steps of Link.YIELD_FRAMES frames,
+            # the CPU offered back between them, as between datagrams (_drain)
+            self.link.between_frames = _sched_yield
         self.background = background
         self._thread = threading.Thread(target=self._run, name=f"mav-{name}", daemon=True)
         self._next_heartbeat = 0.0

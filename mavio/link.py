@@ -57,6 +57,7 @@ def _report_to_stderr(text: str) -> None:
 
 
 BATCH_BYTES = 1400   # Link.write_frames: the largest datagram of several frames
+YIELD_FRAMES = 8     # Link.between_frames: called after this many frames of one datagram
 
 
 class LinkError(Exception):
@@ -137,6 +138,10 @@ class Link:
         # lone_decoder(mav, datagram): the message of a datagram that is one frame of the type it
         # decodes, None for any other datagram (framed as usual); mavio.fastparse.FrameDecoder.lone
         self.lone_decoder = None
+        # between_frames(): called after every YIELD_FRAMES frames decoded from one datagram (a
+        # background reader sets os.sched_yield: a big datagram's parse then hands the CPU back
+        # to a spinning lockstep program that yielded it, every ~40 us; groundstation.client)
+        self.between_frames = None
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self._open()
@@ -488,6 +493,7 @@ class Link:
         mav.total_bytes_received += n
         decode = mav.decode
         tlog = self.tlog
+        between = self.between_frames
         out = []
         i = 0
         while i < n:
@@ -528,6 +534,8 @@ class Link:
             if tlog is not None:
                 tlog.write(frame)
             out.append(m)
+            if between is not None and not len(out) % YIELD_FRAMES and i < n:
+                between()
         if out:   # the decoded frames counted once a datagram (each is in ``out``)
             mav.total_packets_received += len(out)
             stats["rx_frames"] += len(out)

@@ -92,3 +92,39 @@ def test_many_frames_are_cut_into_datagrams_under_the_mtu():
     finally:
         link.close()
         peer.close()
+
+
+def test_between_frames_is_called_every_yield_frames_of_a_datagram_and_changes_nothing(tmp_path):
+    """A reader's hook between the frames of one datagram (quad-gcs run offers the CPU back there):
+    called after every YIELD_FRAMES frames but not after the datagram's last, the same messages
+    and tlog records either way."""
+    from mavio.link import YIELD_FRAMES
+    from mavio.tlog import read_tlog
+
+    got = {}
+    for hooked in (False, True):
+        (port,) = free_udp_ports(1)
+        tlog = TlogWriter(str(tmp_path / f"in{hooked}.tlog"))
+        link = open_link(f"udpin:127.0.0.1:{port}", system=255, component=190, tlog=tlog)
+        calls = []
+        if hooked:
+            link.between_frames = lambda: calls.append(link.stats["rx_frames"])
+        out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sizes = (2 * YIELD_FRAMES + 3, 2 * YIELD_FRAMES, 1)
+            for n in sizes:
+                out.sendto(b"".join(bytes(f) for f in _frames(n)), ("127.0.0.1", port))
+            msgs = []
+            for _ in range(50):
+                msgs += link.recv(0.1)
+                if len(msgs) >= sum(sizes):
+                    break
+        finally:
+            out.close()
+            link.close()
+            tlog.close()
+        got[hooked] = ([m.get_msgbuf() for m in msgs],
+                       [bytes(m.get_msgbuf()) for _, m in read_tlog(str(tmp_path / f"in{hooked}.tlog"))])
+        if hooked:
+            assert len(calls) == 2 + 1 + 0      # 19 frames: after 8 and 16; 16: after 8; 1: none
+    assert got[True] == got[False] and len(got[True][0]) == 2 * YIELD_FRAMES + 3 + 2 * YIELD_FRAMES + 1
