@@ -89,15 +89,19 @@ def main():
     window_img = cam.render(*pose, roi=win)
     # the soft weights: OpenCV / numpy with np.median (the former form), with the median by
     # a sort (extractor._median_u8; a camera node's form now), compiled (weights_kernel)
+    # and the weights, moments and measurement in one compiled call (blob_kernel, quad-sitl's form)
     median_u8, weights_kernel = extractor._median_u8, extractor._WEIGHTS_KERNEL
+    blob_kernel = getattr(extractor, "_BLOB_KERNEL", None)
     searches = {}
-    for form in ("np.median", "sort", "compiled") * 2:
+    for form in ("np.median", "sort", "compiled", "one call") * 2:
         extractor._median_u8 = (lambda v: float(np.median(v))) if form == "np.median" else median_u8
-        extractor._WEIGHTS_KERNEL = weights_kernel if form == "compiled" else None
+        extractor._WEIGHTS_KERNEL = weights_kernel if form in ("compiled", "one call") else None
+        extractor._BLOB_KERNEL = blob_kernel if form == "one call" else None
         us = best_us(lambda: tracker.search_window(window_img, intr=cam.intr, down_body=down), 2000, 7)
         searches[form] = min(us, searches.get(form, float("inf")))
-    extractor._median_u8, extractor._WEIGHTS_KERNEL = median_u8, weights_kernel
-    search = searches["compiled"] if weights_kernel is not None else searches["sort"]
+    extractor._median_u8, extractor._WEIGHTS_KERNEL, extractor._BLOB_KERNEL = median_u8, weights_kernel, blob_kernel
+    search = searches["one call"] if blob_kernel is not None else \
+        searches["compiled"] if weights_kernel is not None else searches["sort"]
     floor_win = best_us(lambda: cam.render(pose[0], frame_q, None, roi=win), 2000, 7)
     wins = {}
     for compiled in (False, True, False, True):     # interleaved: a load change hits both
@@ -115,6 +119,8 @@ def main():
     print(f"window search, weights numpy, sort      {searches['sort']:8.1f} us   x{old_search / searches['sort']:.2f}")
     print(f"window search, weights compiled         {searches['compiled']:8.1f} us   "
           f"x{old_search / searches['compiled']:.2f}")
+    print(f"window search, blob in one call         {searches['one call']:8.1f} us   "
+          f"x{old_search / searches['one call']:.2f}")
     before, after = wins[False] + old_search, wins[True] + search
     print(f"window frame (render + search): before {before:.1f} us, now {after:.1f} us, x{before / after:.2f} "
           f"(render x{wins[False] / wins[True]:.2f}, search x{old_search / search:.2f})")

@@ -171,6 +171,10 @@ def _extract_stages(image_bgr: np.ndarray, window, cfg: ExtractorConfig, intr, d
     blob = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(blob, [best], -1, 255, thickness=cv2.FILLED, offset=(-x0, -y0))
     g_roi = g[y0:y1, x0:x1]
+    if _BLOB_KERNEL is not None:
+        # weights, moments and the measurement in one compiled call (blob_kernel): the same
+        # doubles, the same refusals in the same order
+        return _measure_compiled(blob, g_roi, x0 + wx0, y0 + wy0, W, H, intr, down_body, cfg, X, Y, w, h), True
     if _WEIGHTS_KERNEL is not None:
         # the same erosion, median, dilation and weights compiled (weights_kernel): exactly
         g_full, weights = _WEIGHTS_KERNEL(blob, g_roi)
@@ -273,10 +277,10 @@ class TargetTracker:
                        min(H, y + int(feat.bbox_h) + m))
 
 
-def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: ExtractorConfig,
-             bx: int, by: int, bw: int, bh: int) -> TargetFeatures | None:
-    """Moments in the floor plane, mapped back into the image (see the module docstring)."""
-    f, cx, cy = fcc
+def _plane_basis(down_body):
+    """(nx, ny, nz, e1, e2): the floor's unit normal in the body frame and an orthonormal basis
+    of the floor plane; None when the camera looks at the horizon (no plane to measure on);
+    a ValueError for a normal that is not a finite non-zero vector."""
     nx, ny, nz = (0.0, 0.0, 1.0) if down_body is None else down_body
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
     if not norm > 0.0 or not math.isfinite(norm):
@@ -288,6 +292,45 @@ def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: Extract
     l1 = math.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
     e1 = (e1[0] / l1, e1[1] / l1, e1[2] / l1)
     e2 = (ny * e1[2] - nz * e1[1], nz * e1[0] - nx * e1[2], nx * e1[1] - ny * e1[0])
+    return nx, ny, nz, e1, e2
+
+
+def _measure_compiled(blob, g_roi, x0: int, y0: int, W: int, H: int, intr, down_body, cfg: ExtractorConfig,
+                      bx: int, by: int, bw: int, bh: int) -> TargetFeatures | None:
+    """Steps 4-6 with ``blob_kernel``: what the weights kernel, the intrinsics check and
+    ``_measure`` give, in their order (the weights' refusal first, then the checks that raise)."""
+    fcc = (intr.f, intr.cx, intr.cy) if intr is not None else (W / 2.0, W / 2.0, H / 2.0)
+    try:
+        basis = _plane_basis(down_body)
+        bad = None
+    except ValueError as e:
+        basis, bad = None, e
+    # a basis for the call when there is none (its result is then not used)
+    nx, ny, nz, e1, e2 = basis if basis is not None else (0.0, 0.0, 1.0, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    out = _BLOB_OUT
+    status = _BLOB_KERNEL(blob, g_roi, x0, y0, float(fcc[0]), float(fcc[1]), float(fcc[2]), nx, ny, nz, *e1, *e2,
+                          float(cfg.min_elongation), ARROW_K2, ARROW_K3, ARROW_TIP, ARROW_TAIL, out)
+    if status == _BLOB_NO_WEIGHT:
+        return None
+    if intr is not None and (intr.width, intr.height) != (W, H):
+        raise ValueError(f"extract_target: image is {W}x{H} but the intrinsics say {intr.width}x{intr.height}")
+    if bad is not None:
+        raise bad
+    if basis is None or status != 0:
+        return None
+    u, v, du, dv, area = out.tolist()
+    return TargetFeatures(u=u, v=v, length_px=math.hypot(du, dv), heading=math.atan2(du, -dv), bbox_w=float(bw),
+                          bbox_h=float(bh), area_px=area, bbox_left=float(bx), bbox_top=float(by))
+
+
+def _measure(weights: np.ndarray, x0: int, y0: int, fcc, down_body, cfg: ExtractorConfig,
+             bx: int, by: int, bw: int, bh: int) -> TargetFeatures | None:
+    """Moments in the floor plane, mapped back into the image (see the module docstring)."""
+    f, cx, cy = fcc
+    basis = _plane_basis(down_body)
+    if basis is None:
+        return None
+    nx, ny, nz, e1, e2 = basis
     if _MOMENTS_KERNEL is not None:
         status, m00, ca, cb, area, a, b, c, m3 = _MOMENTS_KERNEL(
             weights, float(x0), float(y0), float(f), float(cx), float(cy), nx, ny, nz, *e1, *e2)
@@ -366,6 +409,9 @@ def _plane_moments(weights: np.ndarray, x0: int, y0: int, f: float, cx: float, c
 
 _MOMENTS_KERNEL = None      # autopilot.vision.moments_kernel.KERNEL once use_compiled_moments() is called
 _WEIGHTS_KERNEL = None      # autopilot.vision.weights_kernel.KERNEL, likewise
+_BLOB_KERNEL = None         # autopilot.vision.blob_kernel's measure (its entry point), likewise
+_BLOB_OUT = np.zeros(5)     # its output: u, v, du, dv, area
+_BLOB_NO_WEIGHT = 3         # blob_kernel.NO_WEIGHT (importing it loads numba)
 
 
 def use_compiled_moments(enable: bool = True) -> bool:
@@ -373,14 +419,16 @@ def use_compiled_moments(enable: bool = True) -> bool:
     the blob's soft weights with ``weights_kernel``, from now on, in this process; True when
     it is in use. Opt-in: quad-sitl turns it on beside its
     compiled physics; without numba the numpy form stays."""
-    global _MOMENTS_KERNEL, _WEIGHTS_KERNEL
+    global _MOMENTS_KERNEL, _WEIGHTS_KERNEL, _BLOB_KERNEL
     if not enable:
-        _MOMENTS_KERNEL = _WEIGHTS_KERNEL = None
+        _MOMENTS_KERNEL = _WEIGHTS_KERNEL = _BLOB_KERNEL = None
         return False
-    from . import moments_kernel, weights_kernel
+    from . import blob_kernel, moments_kernel, weights_kernel
 
     if moments_kernel.warm():
         _MOMENTS_KERNEL = moments_kernel.KERNEL
     if weights_kernel.warm():
         _WEIGHTS_KERNEL = weights_kernel.KERNEL
+    if _MOMENTS_KERNEL is not None and _WEIGHTS_KERNEL is not None and blob_kernel.enable():
+        _BLOB_KERNEL = blob_kernel.KERNELS["measure"]
     return _MOMENTS_KERNEL is not None

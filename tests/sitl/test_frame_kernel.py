@@ -228,3 +228,36 @@ def test_palette_texture_is_the_texture():
         assert codes.dtype == np.uint8 and codes.flags["C_CONTIGUOUS"] and palette.shape == (256, 3)
         assert np.array_equal(palette[codes], tex)
     assert frame_kernel.palette_texture(np.random.default_rng(0).integers(0, 256, (40, 40, 3), dtype=np.uint8)) is None
+
+
+def test_the_blob_in_one_call_measures_what_the_separate_kernels_do(compiled):
+    """autopilot.vision.blob_kernel (weights, moments and _measure's tail in one compiled call)
+    gives the features of weights_kernel + moments_kernel + _measure to the bit, and refuses
+    what they refuse (no floor plane, a bad floor normal), on random tracked views, level and
+    tilted, with and without the floor normal."""
+    assert extractor._BLOB_KERNEL is not None
+    ref, _ = _pair()
+    blob = extractor._BLOB_KERNEL
+    compared = 0
+    try:
+        for i, view in enumerate(_views(150, 21, tilt=0.35)):
+            image = ref.render(*view, _noise_index=i % 8)
+            for down in (down_in_body(view[1]), None):
+                got = []
+                for kernel in (blob, None):
+                    extractor._BLOB_KERNEL = kernel
+                    got.append(TargetTracker().full_search(image, intr=ref.intr, down_body=down))
+                assert got[0] == got[1]
+                compared += got[0] is not None
+        image = ref.render(*next(_views(1, 4)))
+        for down in ((0.0, 0.0, 0.0), (math.nan, 0.0, 1.0)):
+            for kernel in (blob, None):
+                extractor._BLOB_KERNEL = kernel
+                with pytest.raises(ValueError, match="down_body"):
+                    TargetTracker().full_search(image, intr=ref.intr, down_body=down)
+        for kernel in (blob, None):       # the camera at the horizon: no plane to measure on
+            extractor._BLOB_KERNEL = kernel
+            assert TargetTracker().full_search(image, intr=ref.intr, down_body=(1.0, 0.0, 0.01)) is None
+    finally:
+        extractor._BLOB_KERNEL = blob
+    assert compared > 200
