@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
-	$(PY) -c "import sitl.dynamics_kernel as d, autopilot.estimation.ekf_kernels as e, autopilot.vision.moments_kernel as m, autopilot.control.kernels as c, autopilot.vision.weights_kernel as w, sitl.arrow_kernel as a, autopilot.estimation.fuse_kernel as f, sitl.tick_kernel as t, autopilot.estimation.frenet_kernel as r, sitl.frame_kernel as k; d.warm(); e.enable(); m.warm(); c.enable(); w.warm(); a.warm(); f.warm(); t.enable(); r.enable(); k.enable()"  # numba caches
+	$(PY) -c "import sitl.dynamics_kernel as d, autopilot.estimation.ekf_kernels as e, autopilot.vision.moments_kernel as m, autopilot.control.kernels as c, autopilot.vision.weights_kernel as w, sitl.arrow_kernel as a, autopilot.estimation.fuse_kernel as f, sitl.tick_kernel as t, autopilot.estimation.frenet_kernel as r, sitl.frame_kernel as k, autopilot.vision.blob_kernel as b; d.warm(); e.enable(); m.warm(); c.enable(); w.warm(); a.warm(); f.warm(); t.enable(); r.enable(); k.enable(); b.enable()"  # numba caches
 	touch $(STAMP)
 
 venv: $(STAMP)
