@@ -146,6 +146,7 @@ def test_a_lone_datagram_is_taken_as_the_framing_loop_takes_it(key):
         link = Link.__new__(Link)             # the receive side only (no socket): its parsing and counts
         link.stats = {"rx_frames": 0, "rx_bad": 0, "tx_frames": 0, "rx_bytes": 0, "tx_errors": 0, "rx_foreign": 0}
         link.tlog = None
+        link.between_frames = None            # (Link.__init__ sets it: no hook between a datagram's frames)
         link.mav = _receiver(key)
         install(link.mav, *SIM_STREAM, records=(_HIL,))
         link.lone_decoder = decoder_of(link.mav, _HIL).lone if lone else None
