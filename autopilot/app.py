@@ -70,7 +70,24 @@ DEFAULT_SPIN_US = 500.0   # measured: docs/performance.md ("both programs spinni
 # (docs/performance.md, sixth wave WAKE9)
 TX_HOLD_SAMPLES = 64
 TX_HOLD_WALL_S = 0.01
+TX_HOLD_ENV = "QUADTRACK_AP_TX_HOLD_MS"   # overrides TX_HOLD_WALL_S (an A/B; 0: the earlier rule, 4 samples)
 SPIN_ENV = "QUADTRACK_AP_SPIN_US"
+
+
+def _tx_hold_s() -> float:
+    """TX_HOLD_WALL_S, or $QUADTRACK_AP_TX_HOLD_MS (0..100 ms) where it is set and valid."""
+    text = os.environ.get(TX_HOLD_ENV)
+    if text is None:
+        return TX_HOLD_WALL_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value <= 100.0:
+        print(f"quad-autopilot: ${TX_HOLD_ENV}={text!r} is not 0..100 ms; using {TX_HOLD_WALL_S * 1e3:g}",
+              file=sys.stderr)
+        return TX_HOLD_WALL_S
+    return value / 1000.0
 
 _S = mavlink
 _SENSOR_IMU = _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -224,6 +241,8 @@ class Autopilot:
         self._tx_built: list[tuple[int, object]] = []
         self._tx_held = 0               # samples the oldest of _tx_built has waited
         self._tx_since = 0.0            # wall time (monotonic) the oldest of _tx_built was built
+        self._tx_hold_s = _tx_hold_s()
+        self._tx_hold_samples = TX_HOLD_SAMPLES if self._tx_hold_s > 0.0 else 4
         self.param_service = ParamService(p, self.mav, self.announce)
         self.handlers = self._command_handlers()
         if profile == "hardware":
@@ -382,7 +401,7 @@ class Autopilot:
         if self._tx_due:
             self._tx_capture()
             return True
-        if self._tx_held < TX_HOLD_SAMPLES and time.monotonic() - self._tx_since < TX_HOLD_WALL_S:
+        if self._tx_held < self._tx_hold_samples and time.monotonic() - self._tx_since < self._tx_hold_s:
             return False         # held: the next samples' frames go in the same datagram
         built, self._tx_built = self._tx_built, []
         self._tx_held = 0
@@ -994,7 +1013,7 @@ class Autopilot:
             # too long (the waits' work skipped: a loaded machine) or a ground station's message is
             # to be handled (its reply goes after it)
             self._tx_held += 1
-            if self._tx_held > TX_HOLD_SAMPLES or wall - self._tx_since >= 2.0 * TX_HOLD_WALL_S \
+            if self._tx_held > self._tx_hold_samples or 0.0 < self._tx_hold_s <= 0.5 * (wall - self._tx_since) \
                     or (readable and (len(readable) > 1 or fds[0] not in readable)):
                 self._tx_flush()
         if readable:

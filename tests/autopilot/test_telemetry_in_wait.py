@@ -199,3 +199,21 @@ def test_held_telemetry_goes_in_few_datagrams_and_within_its_wall_bound():
     finally:
         for rig in rigs:
             rig.close()
+
+
+def test_the_hold_from_the_environment(monkeypatch):
+    from autopilot import app
+
+    monkeypatch.setenv(app.TX_HOLD_ENV, "0")         # the earlier rule: sent by the next wait, 4 samples
+    assert app._tx_hold_s() == 0.0
+    monkeypatch.setenv(app.TX_HOLD_ENV, "25")
+    assert app._tx_hold_s() == 0.025
+    for bad in ("soon", "-1", "500"):
+        monkeypatch.setenv(app.TX_HOLD_ENV, bad)
+        assert app._tx_hold_s() == TX_HOLD_WALL_S
+    monkeypatch.setenv(app.TX_HOLD_ENV, "0")
+    rig = _Rig(in_wait=True)
+    try:
+        assert rig.ap._tx_hold_s == 0.0 and rig.ap._tx_hold_samples == 4
+    finally:
+        rig.close()
