@@ -160,6 +160,7 @@ class CameraRenderer(FailureMixin):
         self._img_cont_to_idx = _translate(-0.5, -0.5)
         self.noise_scale = 1.0
         self._rng = rng if rng is not None else np.random.default_rng(self.cfg.seed + 1)
+        self._pick: tuple | None = None       # (rng, its next_uint32, its state): _noise_pick
         self._noise = self._make_noise(8)
         self._inject = FailureInjector(lambda img, b: img, None)
         self._buffer: np.ndarray | None = None     # the window frames' buffer (_window_frame)
@@ -178,6 +179,30 @@ class CameraRenderer(FailureMixin):
         self._palette: tuple | None = None    # (texture, frame_kernel.palette_texture(texture))
         self._tex_g = np.ascontiguousarray(self._tex_idx_to_ground.ravel())
         self.window_green: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _noise_pick(self) -> int:
+        """A frame's noise pattern: ``int(self._rng.integers(len(self._noise)))``, the same draw from
+        the same stream: numpy's bounded integer (Lemire's multiply and reject on its bit
+        generator's next_uint32; tests/sitl/test_frame_kernel.py holds the two together), with
+        the 32-bit draw taken through the bit generator's ctypes interface. ``integers`` costs
+        ~15 us a frame on the flight's cold caches (its argument and dtype handling), this a few."""
+        rng = self._rng
+        pick = self._pick
+        if pick is None or pick[0] is not rng:
+            bits = rng.bit_generator.ctypes
+            pick = self._pick = (rng, bits.next_uint32, bits.state)
+        n = len(self._noise)
+        if n == 1:
+            return 0          # integers(1) draws nothing
+        _, next_uint32, state = pick
+        m = next_uint32(state) * n
+        low = m & 0xFFFFFFFF
+        if low < n:
+            threshold = (0xFFFFFFFF - (n - 1)) % n
+            while low < threshold:
+                m = next_uint32(state) * n
+                low = m & 0xFFFFFFFF
+        return m >> 32
 
     def _make_noise(self, count: int):
         std = self.cfg.noise_std
@@ -344,7 +369,7 @@ class CameraRenderer(FailureMixin):
             self._dirty = dirty
         yield
         if self._noise and self.noise_scale > 0.0:
-            index = int(self._rng.integers(len(self._noise))) if _noise_index is None else _noise_index
+            index = self._noise_pick() if _noise_index is None else _noise_index
             pos, neg = self._noise[index]
             if roi is not None:
                 x0, y0, x1, y1 = roi
@@ -415,7 +440,7 @@ class CameraRenderer(FailureMixin):
         self._dirty = None
         noise = _NO_NOISE
         if noisy:
-            index = int(self._rng.integers(len(self._noise))) if noise_index is None else noise_index
+            index = self._noise_pick() if noise_index is None else noise_index
             noise = self._noise_signed[index]
         green = np.empty((y1 - y0, x1 - x0), np.uint8)
         binary = np.empty((y1 - y0, x1 - x0), np.uint8)
@@ -486,7 +511,7 @@ class CameraRenderer(FailureMixin):
         """Account for a ``render`` of a pose that ``shows_no_target`` without drawing it: the
         same noise draw (the camera's stream stays the one of the drawn frames) and, for a FREEZE
         that follows, the frame it would have left."""
-        index = int(self._rng.integers(len(self._noise))) if self._noise and self.noise_scale > 0.0 else None
+        index = self._noise_pick() if self._noise and self.noise_scale > 0.0 else None
         self._skipped = (vehicle_pos_ned, vehicle_q, target_pos_ned, target_heading, index)
 
     def _green_bound(self) -> int:

@@ -261,3 +261,20 @@ def test_the_blob_in_one_call_measures_what_the_separate_kernels_do(compiled):
     finally:
         extractor._BLOB_KERNEL = blob
     assert compared > 200
+
+
+def test_the_noise_pick_is_the_generators_integers():
+    """CameraRenderer._noise_pick draws what ``rng.integers(len(noise))`` draws, from the same
+    stream (numpy's Lemire on the bit generator's next_uint32), with the normal draws and other
+    bounds between: the camera's noise stream is the one it was."""
+    cfg = CameraConfig()
+    cam = CameraRenderer(cfg.intrinsics(), None, cfg, rng=np.random.default_rng(3))
+    twin = np.random.default_rng(3)
+    twin.normal(0.0, cfg.noise_std, size=(8, cfg.height, cfg.width, 3))       # _make_noise's draws
+    for i in range(20000):
+        if i % 9 == 0:
+            assert cam._rng.normal(size=2).tolist() == twin.normal(size=2).tolist()
+        cam._noise = [None] * (8 if i % 4 else i % 11 + 1)                     # other pattern counts
+        assert cam._noise_pick() == int(twin.integers(len(cam._noise)))
+    cam._rng = np.random.default_rng(5)                                          # a new generator
+    assert cam._noise_pick() == int(np.random.default_rng(5).integers(len(cam._noise)))
