@@ -42,6 +42,7 @@ from autopilot.services.telemetry import (FAST, MSG, STREAM_PARAMS, StreamSchedu
                                           statustext_chunks)
 from autopilot.timing import LatencyHistogram
 from autopilot.vision.pinhole import CameraIntrinsics
+from mavio.gcbooks import GcBooks
 from mavio.link import LinkError, mavlink, open_link
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait, parse_spin_us
@@ -257,6 +258,7 @@ class Autopilot:
         self.after_send_cpu = LatencyHistogram()  # the sample's work done after the send (CPU time)
         self._t_rx_cpu_ns = 0
         self.cpu_start: float | None = None     # CPU seconds used before the first sample
+        self.gc_books = GcBooks()                # the cyclic collector's pauses from the first sample on
         self._t_rx_ns = 0
 
     # ------------------------------------------------------------------ VehicleView for telemetry
@@ -565,6 +567,7 @@ class Autopilot:
         self.counters["samples"] += 1
         if self.cpu_start is None:
             self.cpu_start = _cpu_s()
+            self.gc_books.start()       # the collector's pauses while streaming (mavio.gcbooks)
         dt = 0.004
         if verdict is _RESET or verdict is _GAP:
             self.ekf.reset()
@@ -1177,6 +1180,9 @@ def main(argv=None) -> int:
                   + f"; budget {ap.spinner.budget_s * 1e6:.0f} us", file=sys.stderr)
         if ap.after_send_cpu.count:
             print(f"quad-autopilot: per-sample work after the send in CPU time: {ap.after_send_cpu.summary()}",
+                  file=sys.stderr)
+        if ap.cpu_start is not None:
+            print(f"quad-autopilot: garbage collector since the first sample: {ap.gc_books.summary()}",
                   file=sys.stderr)
         print(f"quad-autopilot: per-sample compute (receive to send): {ap.compute_times.summary()}; "
               f"peak RSS {rss_mb:.0f} MB; CPU {_cpu_s() - (ap.cpu_start or _cpu_s()):.2f} s since the first sample "

@@ -21,6 +21,7 @@ from pathlib import Path
 from time import perf_counter, perf_counter_ns
 
 from mavio.args import number_arg
+from mavio.gcbooks import GcBooks
 from mavio.link import LinkError, mavlink
 from mavio.signing import KeyFileError, enable_signing, load_key, rejections
 from mavio.spin import SpinWait, parse_spin_us
@@ -151,6 +152,7 @@ class Runner:
         # where the loop's time goes (seconds of perf_counter; printed on exit, docs/performance.md)
         self.cost_sample = self.cost_link = self.cost_physics = 0.0
         self.cpu_start = 0.0                     # CPU seconds used before the autopilot came
+        self.gc_books = GcBooks()                # the cyclic collector's pauses while streaming
         # the lockstep critical path per tick: the echo read (wake-up) -> the next HIL_SENSOR sent
         self.critical_path = LatencyHistogram()
         self.critical_path_frames = LatencyHistogram()   # of it, the ticks that rendered a frame
@@ -205,6 +207,7 @@ class Runner:
                     self.sim.reset_commands()
                     if self.stream_start is None:
                         self.sim.warm()          # the compiled physics, before the first sample
+                        self.gc_books.start()   # the collector's pauses while streaming (mavio.gcbooks)
                         self.stream_start = self.clock()
                         self.cpu_start = _cpu_s()
                     self._last_echo_wall = self.clock()
@@ -685,6 +688,8 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"cost: {runner.cost_summary()}; peak RSS {_peak_rss_mb():.0f} MB; "
              f"CPU {_cpu_s() - runner.cpu_start:.2f} s since the autopilot came "
              f"(user {os.times().user:.2f} s, system {os.times().system:.2f} s in all)")
+        if runner.stream_start is not None:
+            _log(f"garbage collector since the autopilot came: {runner.gc_books.summary()}")
         if runner.critical_path.count:
             _log(f"critical path (echo read -> next HIL_SENSOR sent): {runner.critical_path.summary()}")
             _log(f"critical path of the ticks with a camera frame: {runner.critical_path_frames.summary()}")

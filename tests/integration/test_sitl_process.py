@@ -446,6 +446,9 @@ def test_free_running_streams_on_the_clock_and_saves_frames(start_process, tmp_p
     stopped = re.search(r"stopped at ([0-9.]+) s simulated in ([0-9.]+) s wall", out)
     pacer = re.search(r"free-running pacer: (\d+) slips, ([0-9.]+) s of wall time given up", out)
     assert stopped and pacer, out
+    # the collector's pauses while streaming are booked (mavio.gcbooks), in a sane sum
+    gcl = re.search(r"garbage collector since the autopilot came: (\d+) collections, ([0-9.]+) ms", out)
+    assert gcl and float(gcl.group(2)) < 1000.0 * float(stopped.group(2)), out
     sim_s, wall_s = float(stopped.group(1)), float(stopped.group(2))
     slips, slipped_s = int(pacer.group(1)), float(pacer.group(2))
     assert sim_s / (wall_s - slipped_s) == pytest.approx(2.0, rel=0.15), out
