@@ -68,6 +68,21 @@ def _peak_rss_mb(pid: int) -> float | None:
 
 
 # --- 1, 3, 5: one full-stack flight ------------------------------------------------------------
+def _track_rtf(run_dir: str) -> float | None:
+    """TRACK's real-time factor of a run whose report lacks it (a base tree's): this tree's
+    ``groundstation.metrics.track_rtf`` over the run's tlogs."""
+    try:
+        from groundstation import metrics
+        from groundstation.runner import load_run
+
+        d = load_run(run_dir)
+        t_end = float(d.truth_pos[-1, 0]) if d.truth_pos.shape[0] else None
+        v = metrics.track_rtf(d.wall_sim, metrics.phase_intervals(d.modes, "TRACK", t_end))
+        return None if v is None else round(v, 2)
+    except Exception:       # a run without tlogs: no figure
+        return None
+
+
 def flight(duration: float, out: str, extra: list[str] | None = None, env: dict | None = None) -> dict:
     """One ``quad-gcs run`` of the demo flight; its report figures and the children's exit lines
     (``env``: extra environment of the run and its children, e.g. QUADTRACK_SITL_SPIN_US)."""
@@ -91,6 +106,7 @@ def flight(duration: float, out: str, extra: list[str] | None = None, env: dict 
         res["error"] = output[-500:]
         return res
     res.update(status=report.get("status"), rtf=report.get("timing", {}).get("rtf"),
+               track_rtf=report.get("timing", {}).get("track_rtf") or _track_rtf(out),
                rms_m=report.get("tracking", {}).get("rms_m"), in_view_pct=report.get("tracking", {}).get("in_view_pct"))
     ap = _read(Path(out, "autopilot.log"))
     m = re.search(r"per-sample compute in CPU time: p50 (\d+) us, p99 (\d+) us, max (\d+) us", ap)
@@ -162,7 +178,7 @@ def bench_stack(runs: int, duration: float, tmp: str, baseline: bool = True) -> 
         results.append(r)
         cpu = (f", CPU-bound {r['rtf_cpu']:.1f}x (sitl {r['cpu_sitl_s']:.1f} s + autopilot {r['cpu_ap_s']:.1f} s "
                f"CPU for {r['sim_s']:.0f} s simulated)") if "rtf_cpu" in r else ""
-        print(f"    run {k + 1}: RTF {r.get('rtf')}x, status {r.get('status')}, RMS {r.get('rms_m')} m, "
+        print(f"    run {k + 1}: RTF {r.get('rtf')}x (TRACK alone {r.get('track_rtf')}x), status {r.get('status')}, RMS {r.get('rms_m')} m, "
               f"in view {r.get('in_view_pct')} %, wall {r['wall_s']:.1f} s, load {os.getloadavg()[0]:.1f}{cpu}",
               flush=True)
         if "sitl_crit_mean_us" in r:
@@ -176,6 +192,11 @@ def bench_stack(runs: int, duration: float, tmp: str, baseline: bool = True) -> 
     if rtfs:
         SUMMARY["stack_rtf_median"] = round(statistics.median(rtfs), 2)
         print(f"    median RTF {statistics.median(rtfs):.2f}x (min {min(rtfs):.2f}, max {max(rtfs):.2f})")
+    tracks = [r["track_rtf"] for r in results if r.get("track_rtf")]
+    if tracks:     # the set-up's simulated length varies with the ground station's round trips
+        SUMMARY["stack_track_rtf_median"] = round(statistics.median(tracks), 2)
+        print(f"    median RTF of TRACK alone {statistics.median(tracks):.2f}x (min {min(tracks):.2f}, "
+              f"max {max(tracks):.2f})")
     ratios = [r["rtf"] / r["transport_rtf"] for r in results if r.get("rtf") and r.get("transport_rtf")]
     if ratios:
         SUMMARY["stack_over_transport"] = round(statistics.median(ratios), 2)
@@ -408,7 +429,7 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str, base_env: dic
             r = flight(duration, os.path.join(tmp, f"ab_{name}{k}"), env=env)
             r["transport_rtf"] = bench_sitl.baseline_rtf(5.0)
             res[name].append(r)
-            print(f"    {name} {k + 1}: RTF {r.get('rtf')}x, CPU-bound {r.get('rtf_cpu', 0):.2f}x (sitl "
+            print(f"    {name} {k + 1}: RTF {r.get('rtf')}x (TRACK {r.get('track_rtf')}x), CPU-bound {r.get('rtf_cpu', 0):.2f}x (sitl "
                   f"{r.get('cpu_sitl_s', 0):.2f} s + autopilot {r.get('cpu_ap_s', 0):.2f} s for {r.get('sim_s', 0):.0f} s "
                   f"simulated), RMS {r.get('rms_m')} m, in view {r.get('in_view_pct')} %, bare pair "
                   f"{r['transport_rtf']:.1f}x, load {os.getloadavg()[0]:.1f}; sitl critical path p50 "
@@ -426,10 +447,13 @@ def bench_ab(base_root: str, runs: int, duration: float, tmp: str, base_env: dic
             return
         med[name] = (statistics.median(r["rtf"] for r in ok), statistics.median(r["rtf_cpu"] for r in ok),
                      statistics.median(r["cpu_sitl_s"] / r["sim_s"] * 4000.0 for r in ok),
-                     statistics.median(r["cpu_ap_s"] / r["sim_s"] * 4000.0 for r in ok))
-        print(f"    {name}: median RTF {med[name][0]:.2f}x, CPU-bound {med[name][1]:.2f}x, CPU per tick "
-              f"quad-sitl {med[name][2]:.0f} us, quad-autopilot {med[name][3]:.0f} us")
-    print(f"    now / base: RTF {med['now'][0] / med['base'][0]:.2f}, CPU-bound {med['now'][1] / med['base'][1]:.2f}")
+                     statistics.median(r["cpu_ap_s"] / r["sim_s"] * 4000.0 for r in ok),
+                     statistics.median(r.get("track_rtf") or 0.0 for r in ok))
+        print(f"    {name}: median RTF {med[name][0]:.2f}x (TRACK alone {med[name][4]:.2f}x), CPU-bound "
+              f"{med[name][1]:.2f}x, CPU per tick quad-sitl {med[name][2]:.0f} us, quad-autopilot {med[name][3]:.0f} us")
+    print(f"    now / base: RTF {med['now'][0] / med['base'][0]:.2f}"
+          + (f" (TRACK alone {med['now'][4] / med['base'][4]:.2f})" if med["base"][4] else "")
+          + f", CPU-bound {med['now'][1] / med['base'][1]:.2f}")
     SUMMARY["ab_rtf_ratio"] = round(med["now"][0] / med["base"][0], 2)
 
 

@@ -323,6 +323,28 @@ def height_errors(est_pos: np.ndarray, truth_pos: np.ndarray, intervals) -> np.n
     return err[np.isfinite(err)]
 
 
+def track_rtf(wall_sim: np.ndarray, intervals) -> float | None:
+    """The real-time factor over the ``intervals`` of simulated time (TRACK's): their simulated
+    seconds over the wall seconds they took, the wall time of an instant interpolated between
+    the truth samples' arrival times (``wall_sim``: rows of (t_unix, t_sim)). The whole run's
+    factor also counts the set-up (parameters, the mission upload, the pre-arm wait), whose
+    simulated length depends on how fast the ground station's round trips are; this one is
+    the tracking flight's alone. None without two samples in them."""
+    if wall_sim.shape[0] < 2 or not intervals:
+        return None
+    t_sim, t_wall = wall_sim[:, 1], wall_sim[:, 0]
+    if np.any(np.diff(t_sim) <= 0.0):    # a simulator restarted in the run: keep the last clock
+        start = int(np.flatnonzero(np.diff(t_sim) <= 0.0)[-1]) + 1
+        t_sim, t_wall = t_sim[start:], t_wall[start:]
+    sim_s = wall_s = 0.0
+    for t0, t1 in intervals:
+        a, b = max(t0, float(t_sim[0])), min(t1, float(t_sim[-1]))
+        if b > a:
+            sim_s += b - a
+            wall_s += float(np.interp(b, t_sim, t_wall) - np.interp(a, t_sim, t_wall))
+    return sim_s / wall_s if wall_s > 0.0 else None
+
+
 def _round(x, nd=4):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else round(float(x), nd)
 
@@ -364,6 +386,6 @@ def compute_report(d: RunData, altitude_sp: float) -> dict:
         },
         "timing": {"sim_s": _round(sim_s, 3), "wall_s": _round(wall_s, 3),
                    "rtf": _round(sim_s / wall_s if wall_s > 0 else None, 2),
-                   "track_s": _round(track_s, 3)},
+                   "track_s": _round(track_s, 3), "track_rtf": _round(track_rtf(d.wall_sim, track), 2)},
         "phases": [{"mode": mode, "t_s": round(t, 3)} for t, mode in mode_timeline(d.modes)],
     }

@@ -97,3 +97,26 @@ def test_empty_run_gives_none_not_a_crash():
     rep = metrics.compute_report(metrics.RunData(), 1.0)
     assert rep["tracking"]["rms_m"] is None and rep["tracking"]["in_view_pct"] is None
     assert rep["timing"]["rtf"] is None
+
+
+def test_track_rtf_counts_the_tracking_phase_alone():
+    # wall time runs 1 s a simulated second for the first 10 s (the set-up), then 0.05 s a
+    # simulated second (20x) in TRACK from 10 to 30 s, then 1 s again
+    sim = np.arange(0.0, 40.001, 0.1)
+    wall = np.where(sim <= 10.0, sim, np.where(sim <= 30.0, 10.0 + 0.05 * (sim - 10.0), 11.0 + (sim - 30.0)))
+    ws = np.column_stack([wall + 1.7e9, sim])
+    assert metrics.track_rtf(ws, [(10.0, 30.0)]) == pytest.approx(20.0, rel=1e-6)
+    # two intervals: the sums, not the mean of the factors
+    assert metrics.track_rtf(ws, [(10.0, 20.0), (30.0, 35.0)]) == pytest.approx(15.0 / (0.5 + 5.0), rel=1e-6)
+    # an interval beyond the stream is cut to it; nothing left: None
+    assert metrics.track_rtf(ws, [(25.0, 99.0)]) == pytest.approx(15.0 / (0.25 + 10.0), rel=1e-6)
+    assert metrics.track_rtf(ws, [(50.0, 60.0)]) is None and metrics.track_rtf(ws, []) is None
+    # a simulator restarted in the run: the last clock counts
+    restarted = np.vstack([np.column_stack([np.arange(0.0, 5.0, 0.1) + 1.7e9 - 100.0, np.arange(0.0, 5.0, 0.1)]), ws])
+    assert metrics.track_rtf(restarted, [(10.0, 30.0)]) == pytest.approx(20.0, rel=1e-6)
+
+
+def test_report_has_the_tracking_rtf(run):
+    timing = metrics.compute_report(run, 1.0)["timing"]
+    track = metrics.phase_intervals(run.modes, "TRACK", float(run.truth_pos[-1, 0]))
+    assert track and timing["track_rtf"] == round(metrics.track_rtf(run.wall_sim, track), 2) > 0
