@@ -69,33 +69,41 @@ def _cover_and_blend(frame, mask, x0, y0, ss, tb, tg, tr):
             _blend(frame, y0 + r, x0 + c, q, target)
 
 
-def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
-    """``_cover_and_blend`` for ss = 4 with the mask read as little-endian uint32 words
-    (``mask.view(np.uint32)``: one word is one block's row of four samples, each 0 or 255), so
-    a block is four word reads, and an empty or a full row is one test: the same block sums
-    (a count of set samples times 255), the same rounding and blend, the same pixels."""
-    h = words.shape[0] // 4
-    w = words.shape[1]
+def _coverage4(words, r, c):
+    """The coverage of block (r, c) of a 4x mask read as little-endian uint32 words (one word
+    is one block's row of four samples, each 0 or 255), 0..255: the count of set samples times
+    255 over 16, rounded half to even as cvRound (0 only for an empty block). An empty or a
+    full row is one test. Used by ``_cover_and_blend4`` and by sitl.frame_kernel's pass."""
     full = np.uint32(0xFFFFFFFF)
     one = np.uint32(1)
+    n = 0
+    for i in range(4):
+        word = words[r * 4 + i, c]
+        if word == full:
+            n += 4
+        elif word != 0:
+            n += (word & one) + ((word >> np.uint32(8)) & one) + ((word >> np.uint32(16)) & one) \
+                + ((word >> np.uint32(24)) & one)
+    s = n * 255
+    q = s // 16
+    rem = s - q * 16
+    if rem > 8 or (rem == 8 and (q & 1) == 1):
+        q += 1                      # round half to even, as cvRound
+    return q
+
+
+def _cover_and_blend4(frame, words, x0, y0, tb, tg, tr):
+    """``_cover_and_blend`` for ss = 4 with the mask read as little-endian uint32 words
+    (``mask.view(np.uint32)``, ``_coverage4``), so a block is four word reads: the same block
+    sums, the same rounding and blend, the same pixels."""
+    h = words.shape[0] // 4
+    w = words.shape[1]
     target = (np.float32(tb), np.float32(tg), np.float32(tr))
     for r in range(h):
         for c in range(w):
-            n = 0
-            for i in range(4):
-                word = words[r * 4 + i, c]
-                if word == full:
-                    n += 4
-                elif word != 0:
-                    n += (word & one) + ((word >> np.uint32(8)) & one) + ((word >> np.uint32(16)) & one) \
-                        + ((word >> np.uint32(24)) & one)
-            if n == 0:
+            q = _coverage4(words, r, c)
+            if q == 0:
                 continue                    # no coverage: the pixel stays (see _cover_and_blend)
-            s = n * 255
-            q = s // 16
-            rem = s - q * 16
-            if rem > 8 or (rem == 8 and (q & 1) == 1):
-                q += 1                      # round half to even, as cvRound
             _blend(frame, y0 + r, x0 + c, q, target)
 
 
@@ -160,8 +168,10 @@ def _compile(fn):
     return None if jit is None else jit(fn)
 
 
-# the pixel blend first: the two coverage kernels call it through this module global
+# the pixel blend and the block coverage first: the coverage kernels call them through these
+# module globals
 _blend = _compile(_blend) or _blend
+_coverage4 = _compile(_coverage4) or _coverage4
 KERNEL = _compile(_cover_and_blend)
 OUTLINE = _compile(_outline)
 KERNEL4 = _compile(_cover_and_blend4)

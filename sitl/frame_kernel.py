@@ -58,6 +58,7 @@ POSE_SINGULAR = 2       # the texel map has no inverse: the OpenCV path
 # this set)
 _blend = getattr(arrow_kernel._blend, "py_func", arrow_kernel._blend)
 _outline = arrow_kernel._outline
+_coverage = getattr(arrow_kernel._coverage4, "py_func", arrow_kernel._coverage4)   # a block's coverage, 0..255
 
 
 def _wrap(p, n):
@@ -232,27 +233,6 @@ def _texel_f64(m, x, y, bx):
     fx = max(-2147483648.0, min(2147483647.0, (X0 + m[0] * x1) * w))
     fy = max(-2147483648.0, min(2147483647.0, (Y0 + m[3] * x1) * w))
     return min(32767, max(-32768, _round_even(fx))), min(32767, max(-32768, _round_even(fy)))
-
-
-def _coverage(words, r, c):
-    """The arrow's coverage of block (r, c) of its 4x mask read as uint32 words, 0..255
-    (``arrow_kernel._cover_and_blend4``'s count and cvRound)."""
-    full = np.uint32(0xFFFFFFFF)
-    one = np.uint32(1)
-    n = 0
-    for i in range(4):
-        word = words[r * 4 + i, c]
-        if word == full:
-            n += 4
-        elif word != 0:
-            n += (word & one) + ((word >> np.uint32(8)) & one) + ((word >> np.uint32(16)) & one) \
-                + ((word >> np.uint32(24)) & one)
-    s = n * 255
-    q = s // 16
-    rem = s - q * 16
-    if rem > 8 or (rem == 8 and (q & 1) == 1):
-        q += 1
-    return q
 
 
 def window(texture, palette, m, wrap, frame, x0, y0, x1, y1, words, ax0, ay0, tb, tg, tr,

@@ -418,10 +418,9 @@ class Ekf:
         kf.P = P
         return self._fused(kind, ratio_key, ratio)
 
-    def _fused(self, kind: str, ratio_key: str | None, ratio: float) -> bool:
-        """The bookkeeping of an update gated (and applied to x and P, if accepted): the
-        ratio, the counters, the rejection timer, and the attitude error folded into the
-        quaternion (left-multiplied: NED axes) and zeroed."""
+    def _gate_books(self, kind: str, ratio_key: str | None, ratio: float) -> bool:
+        """The gate's books of an update (``_fused``, ``_fused_folded``): the ratio, the accepted
+        or rejected counter, the rejection timer; True if accepted (ratio <= 1)."""
         if ratio_key is not None:
             self._ratios[ratio_key] = ratio
         if not ratio <= 1.0:  # also catches NaN
@@ -431,6 +430,14 @@ class Ekf:
             return False
         self._reject_since[kind] = None
         self.counters[_ACCEPTED[kind]] += 1
+        return True
+
+    def _fused(self, kind: str, ratio_key: str | None, ratio: float) -> bool:
+        """The bookkeeping of an update gated (and applied to x and P, if accepted): the
+        ratio, the counters, the rejection timer, and the attitude error folded into the
+        quaternion (left-multiplied: NED axes) and zeroed."""
+        if not self._gate_books(kind, ratio_key, ratio):
+            return False
         x = self._kf.x
         kernels = ekf_kernels.KERNELS
         if kernels is not None:
@@ -451,15 +458,8 @@ class Ekf:
         """``_fused``'s bookkeeping for a kernel that folded the attitude error itself (``code``
         and ``q`` as ``ekf_kernels.fold`` returns them): the ratio, the counters, the rejection
         timer and the folded attitude, statement for statement as ``_fused``."""
-        if ratio_key is not None:
-            self._ratios[ratio_key] = ratio
-        if not ratio <= 1.0:  # also catches NaN
-            self.counters[_REJECTED[kind]] += 1
-            if self._reject_since[kind] is None:
-                self._reject_since[kind] = self._t_usec
+        if not self._gate_books(kind, ratio_key, ratio):
             return False
-        self._reject_since[kind] = None
-        self.counters[_ACCEPTED[kind]] += 1
         if code == 2:
             raise ValueError(f"quaternion {q!r} has no direction")
         if code:
