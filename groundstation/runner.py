@@ -599,6 +599,7 @@ def summary_table(report: dict) -> str:
         ("height est. RMS", fmt(es.get("height_rms_m"), " m")),
         ("simulated / wall time", f"{fmt(ti.get('sim_s'), ' s')} / {fmt(ti.get('wall_s'), ' s')}"),
         ("real-time factor", fmt(ti.get("rtf"), "x")),
+        ("real-time factor in TRACK", fmt(ti.get("track_rtf"), "x")),
     ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]

@@ -120,3 +120,13 @@ def test_report_has_the_tracking_rtf(run):
     timing = metrics.compute_report(run, 1.0)["timing"]
     track = metrics.phase_intervals(run.modes, "TRACK", float(run.truth_pos[-1, 0]))
     assert track and timing["track_rtf"] == round(metrics.track_rtf(run.wall_sim, track), 2) > 0
+
+
+def test_summary_table_shows_both_real_time_factors():
+    from groundstation.runner import summary_table
+
+    text = summary_table({"timing": {"rtf": 20.25, "track_rtf": 18.5, "sim_s": 81.0, "wall_s": 4.0}})
+    rows = dict(line.split("  ", 1) for line in text.splitlines())
+    assert rows["real-time factor"].strip() == "20.250x"
+    assert rows["real-time factor in TRACK"].strip() == "18.500x"
+    assert "n/a" in summary_table({"timing": {"rtf": 20.25}}).splitlines()[-1]
