@@ -26,6 +26,16 @@ __all__ = ["KERNEL", "constants", "N_STATE", "warm"]
 N_STATE = 24
 
 
+def quat_dcm(qw, qx, qy, qz):
+    """R(q) of a unit quaternion (body -> NED), row-major: its nine entries, as
+    ``_derivative`` and ``sitl.dynamics.Multirotor`` write them out. A helper of the other
+    sitl kernel sets (sitl.tick_kernel's magnetometer, sitl.frame_kernel's pose), compiled
+    there; the physics step keeps its own form (it builds only the entries it needs)."""
+    return (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
 def constants(cfg, gravity: float):
     """The constant array ``c`` of the kernel and the per-rotor arms (roll, pitch, yaw)."""
     import numpy as np

@@ -43,6 +43,7 @@ import numpy as np
 
 from mavio.jit import KernelSet
 from sitl import arrow_kernel
+from sitl.dynamics_kernel import quat_dcm as _dcm     # R(q), compiled here as a helper
 
 __all__ = ["KERNELS", "enable", "warm", "pose", "window", "palette_texture", "P_R", "P_M", "P_WRAP", "N_POSE",
            "POSE_OK", "POSE_HORIZON", "POSE_SINGULAR"]
@@ -109,16 +110,7 @@ def pose(qw, qx, qy, qz, pn, pe, pd, period, f, cx, cy, width, height, g, n_rows
     if pe_w < 0.5 * period:
         pe_w += period
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    w, x, y, z = qw / n, qx / n, qy / n, qz / n
-    r00 = 1 - 2 * (y * y + z * z)
-    r01 = 2 * (x * y - w * z)
-    r02 = 2 * (x * z + w * y)
-    r10 = 2 * (x * y + w * z)
-    r11 = 1 - 2 * (x * x + z * z)
-    r12 = 2 * (y * z - w * x)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _dcm(qw / n, qx / n, qy / n, qz / n)
     out[P_R + 0] = r00
     out[P_R + 1] = r01
     out[P_R + 2] = r02
@@ -396,7 +388,7 @@ def _warm_up(kernels) -> None:
                           noise, True, 40, green, green.copy(), scratch, scratch.copy(), 0, 0, 4, 4)
 
 
-_KERNEL_SET = KernelSet(globals(), helpers=("_blend", "_outline", "_wrap", "_clamp_index", "_round_even", "_fma_f32",
+_KERNEL_SET = KernelSet(globals(), helpers=("_dcm", "_blend", "_outline", "_wrap", "_clamp_index", "_round_even", "_fma_f32",
                                             "_texel_f64", "_coverage"),
                         entries=("pose", "window"), sample=_warm_up, cache=True, fastmath=False,
                         # IEEE division without numba's zero test on each one: a loop of them

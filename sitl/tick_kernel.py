@@ -29,6 +29,7 @@ import math
 
 from mavio.jit import KernelSet
 from sitl.dynamics_kernel import _advance as _physics
+from sitl.dynamics_kernel import quat_dcm as _dcm
 
 __all__ = ["KERNELS", "enable", "warm", "period", "sense", "battery_constants", "imu_constants",
            "N_BATTERY", "N_IMU", "N_MAG_IN", "N_OUT", "B_CONSUMED", "B_VPOL", "B_CURRENT", "B_VOLTAGE", "B_SOC0",
@@ -183,16 +184,7 @@ def sense(s, dt, I, IC, ibuf, ii, MV, M, mbuf, mi, O):
     vx = bn + MV[MV_DIST_NED]
     vy = be + MV[MV_DIST_NED + 1]
     vz = bd + MV[MV_DIST_NED + 2]
-    w, x, y, z = qw, qx, qy, qz
-    r00 = 1.0 - 2.0 * (y * y + z * z)
-    r01 = 2.0 * (x * y - w * z)
-    r02 = 2.0 * (x * z + w * y)
-    r10 = 2.0 * (x * y + w * z)
-    r11 = 1.0 - 2.0 * (x * x + z * z)
-    r12 = 2.0 * (y * z - w * x)
-    r20 = 2.0 * (x * z - w * y)
-    r21 = 2.0 * (y * z + w * x)
-    r22 = 1.0 - 2.0 * (x * x + y * y)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _dcm(qw, qx, qy, qz)
     bx = r00 * vx + r10 * vy + r20 * vz
     by = r01 * vx + r11 * vy + r21 * vz
     bz = r02 * vx + r12 * vy + r22 * vz
@@ -222,7 +214,7 @@ def _warm_up(kernels) -> None:
 
 # the helpers first: the entries call them through these module globals (the physics step is
 # sitl.dynamics_kernel's own function, its helpers compiled there)
-_KERNEL_SET = KernelSet(globals(), helpers=("_physics", "_finite", "_clip", "_clamp"), entries=("period", "sense"),
+_KERNEL_SET = KernelSet(globals(), helpers=("_physics", "_dcm", "_finite", "_clip", "_clamp"), entries=("period", "sense"),
                         sample=_warm_up, cache=True, fastmath=False)
 _compile = _KERNEL_SET.compile      # a fresh compiled set (tests hold their own handle)
 KERNELS = None

@@ -657,17 +657,9 @@ class Ekf:
             self._Rm[1][0, 0] = r_var
             kf.y = np.array((y0,))
             kf.S = np.array(((s,),))
-            self._ratios["mag_ratio"] = ratio
-            if code:
-                self._reject_since["mag"] = None
-                self.counters["mag_accepted"] += 1
-                if code == 2:
-                    raise ValueError(f"quaternion {(qw, qx, qy, qz)!r} has no direction")
-                self._q = (qw, qx, qy, qz)
+            # the kernel's code: 0 gated out (ratio > 1), 1 fused and folded, 2 no direction
+            if self._fused_folded("mag", "mag_ratio", ratio, code, (qw, qx, qy, qz)):
                 return True
-            self.counters["mag_rejected"] += 1
-            if self._reject_since["mag"] is None:
-                self._reject_since["mag"] = self._t_usec
             ok = False
         else:
             ok, meas, yaw = self._update_mag_numpy(mx, my, mz)
@@ -955,16 +947,7 @@ class Ekf:
                                                         p.target_gate * p.target_gate)
             kf.y = np.array((y0,))
             kf.S = np.array(((s,),))
-            if code:
-                self._reject_since["target_heading"] = None
-                self.counters["target_heading_accepted"] += 1
-                if code == 2:
-                    raise ValueError(f"quaternion {(qw, qx, qy, qz)!r} has no direction")
-                self._q = (qw, qx, qy, qz)
-            else:
-                self.counters["target_heading_rejected"] += 1
-                if self._reject_since["target_heading"] is None:
-                    self._reject_since["target_heading"] = self._t_usec
+            self._fused_folded("target_heading", None, ratio, code, (qw, qx, qy, qz))
             return
         yaw = m.yaw_of_quat(self._q if q is None else q)   # q: the attitude at the frame's capture
         H = self._H[1]

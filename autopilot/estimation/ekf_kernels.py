@@ -109,6 +109,19 @@ def propagate(P, r, fn, fe, fd, dt, qa, qv, qbg, qba, s2):
     return out
 
 
+def _dcm(qw, qx, qy, qz):
+    """geometry.quat_to_dcm of a unit quaternion: R's nine entries, row-major (body -> NED)."""
+    return (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+
+
+def _euler(qw, qx, qy, qz):
+    """geometry.dcm_to_euler(geometry.quat_to_dcm(q)): (roll, pitch, yaw)."""
+    r00, _r01, _r02, r10, _r11, _r12, r20, r21, r22 = _dcm(qw, qx, qy, qz)
+    return math.atan2(r21, r22), math.asin(_max(-1.0, _min(1.0, -r20))), math.atan2(r10, r00)
+
+
 def fuse_scalar(P, x, h, r_var, y, g2):
     n = P.shape[0]
     pht = np.zeros(n)
@@ -179,15 +192,7 @@ def mag(P, x, h, qw, qx, qy, qz, mx, my, mz, declination, noise2, g2):
     measured heading, the estimated yaw, the quaternion's 4 values): code 0 rejected by the
     gate, 1 accepted, 2 accepted but the folded quaternion has no direction (the caller
     raises, as geometry.quat_normalize does)."""
-    # geometry.dcm_to_euler(geometry.quat_to_dcm(q))
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r10 = 2 * (qx * qy + qw * qz)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
-    roll = math.atan2(r21, r22)
-    pitch = math.asin(_max(-1.0, _min(1.0, -r20)))
-    yaw = math.atan2(r10, r00)
+    roll, pitch, yaw = _euler(qw, qx, qy, qz)
     # ekf_model.mag_heading
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
@@ -243,12 +248,7 @@ def flow_update(P, x, H, R, y, qw, qx, qy, qz, vbx, vby, var, g2):
     Ekf._fuse and fuse_kernel.fuse_vector, statement for statement, then (accepted) Ekf._fused's
     fold (``fold``: APCAM9); the bookkeeping stays in Ekf._fused_folded. Returns (ratio, S, fold
     code, the quaternion's 4 values), the code as range_update's."""
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
+    r00, r01, _r02, r10, r11, _r12, r20, r21, _r22 = _dcm(qw, qx, qy, qz)
     vn, ve, vd = x[I_V], x[I_V + 1], x[I_V + 2]
     b0 = r00 * vn + r10 * ve + r20 * vd          # geometry.rotate_t's first two rows
     b1 = r01 * vn + r11 * ve + r21 * vd
@@ -335,15 +335,7 @@ def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
     gxc, gyc, gzc = gx - bgx, gy - bgy, gz - bgz
     azc = az - x[I_BAZ]
     # geometry.quat_to_dcm
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _dcm(qw, qx, qy, qz)
     an = r00 * ax + r01 * ay + r02 * azc
     ae = r10 * ax + r11 * ay + r12 * azc
     ad = r20 * ax + r21 * ay + r22 * azc
@@ -378,14 +370,7 @@ def nominal(x, qw, qx, qy, qz, gx, gy, gz, ax, ay, az, dt, gravity):
 def health(P, qw, qx, qy, qz, aligned, tilt_max, vel_max, height_max):
     """Ekf._health's Python form, statement for statement: (roll, pitch, yaw, std_tilt,
     std_yaw, std_vel, std_height, std_target, std_gyro_bias, healthy)."""
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r10 = 2 * (qx * qy + qw * qz)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
-    roll = math.atan2(r21, r22)
-    pitch = math.asin(_max(-1.0, _min(1.0, -r20)))
-    yaw = math.atan2(r10, r00)
+    roll, pitch, yaw = _euler(qw, qx, qy, qz)
     d, finite, asym = stats(P)
     std_tilt = math.sqrt(_max(d[0] + d[1], 0.0))
     std_yaw = math.sqrt(_max(d[2], 0.0))
@@ -432,15 +417,7 @@ def los(P, x, H, R, y, qw, qx, qy, qz, tau, u1, u2, depth, ang_var, depth_var, g
     (t_z < 0.05) leaves P and x untouched (ratio 0, S = R)."""
     n = H.shape[0]
     # geometry.quat_to_dcm
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _dcm(qw, qx, qy, qz)
     rel_n, rel_e, pos_d = x[I_R], x[I_R + 1], x[I_P + 2]
     if tau != 0.0:
         rel_n = x[I_R] - (x[I_VT] - x[I_V]) * tau
@@ -553,7 +530,7 @@ def _warm_up(kernels) -> None:
 
 
 # the helpers first: mag(), course() and health() call them through these module globals
-_KERNEL_SET = KernelSet(globals(), helpers=("fuse_scalar", "_min", "_max", "_wrap_pi", "_rotvec_quat", "stats",
+_KERNEL_SET = KernelSet(globals(), helpers=("_min", "_max", "_dcm", "_euler", "fuse_scalar", "_wrap_pi", "_rotvec_quat", "stats",
                                             "fuse_vector", "_los_row", "fold", "los", "course"),
                         entries=("propagate", "fuse_scalar", "stats", "mag", "nominal", "health", "los", "course", "fold",
                                  "range_update", "flow_update", "target_update"),
